@@ -1,0 +1,9 @@
+"""ttbi solver: the 3-D coupled train-track-bridge interaction model (pure numpy/scipy, no I/O)."""
+
+__version__ = "0.1.0"
+
+from .metrics import Result  # noqa: E402
+from .model import Model  # noqa: E402
+from .simulate import SimulationCancelled, SolverError, simulate  # noqa: E402
+
+__all__ = ["Model", "Result", "SimulationCancelled", "SolverError", "simulate", "__version__"]

@@ -1,0 +1,429 @@
+"""The one model schema: every input of a case, with SI units and defaults (defaults.md).
+
+The same pydantic classes are used by the solver, the REST API and the CLI, so a model that
+validates here validates everywhere, with the same error messages.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+GRAVITY = 9.81  # m/s², standard gravity used for all weights
+
+
+class _Schema(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=False)
+
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+class Bridge(_Schema):
+    """One or more simply supported spans in a row (default: the paper's 32 m box girder)."""
+
+    start: float = Field(12.0, description="x of the first span's left bearing, m (track coordinates)")
+    spans: list[PositiveFloat] = Field(
+        default_factory=lambda: [32.0], min_length=1, max_length=50, description="Span lengths in travel order, m"
+    )
+    youngs_modulus: float = Field(34.5e9, gt=0, description="Young's modulus E_b, Pa")
+    poisson_ratio: float = Field(0.2, ge=0, lt=0.5, description="Poisson ratio ν (shear modulus G = E/2(1+ν)), -")
+    area: float = Field(8.98, gt=0, description="Cross-sectional area A_b, m²")
+    inertia_vertical: float = Field(11.1, gt=0, description="Second moment of area for vertical bending I_y, m⁴")
+    inertia_lateral: float = Field(93.8, gt=0, description="Second moment of area for lateral bending I_z, m⁴")
+    torsion_constant: float = Field(22.7, gt=0, description="Saint-Venant torsion constant J_b, m⁴")
+    mass_per_length: float = Field(43630.0, gt=0, description="Mass per unit length m_b (girder and deck), kg/m")
+    torsional_mass_per_length: float | None = Field(
+        None,
+        gt=0,
+        description="Polar mass moment of inertia per length, kg·m²/m; default m_b/A·(I_y + I_z)",
+    )
+    torsion_centre_depth: float = Field(
+        1.05, ge=0, description="h_b: height of the deck (rail supports) above the torsion centre, m"
+    )
+    damping_ratio: float = Field(
+        0.02, ge=0, lt=1, description="Rayleigh damping ratio ζ, fitted to the first two vertical bending modes, -"
+    )
+    element_length: float = Field(1.0, gt=0, le=10, description="Target beam element length, m")
+
+    @property
+    def end(self) -> float:
+        return self.start + sum(self.spans)
+
+    @property
+    def torsional_mass(self) -> float:
+        if self.torsional_mass_per_length is not None:
+            return self.torsional_mass_per_length
+        return self.mass_per_length / self.area * (self.inertia_vertical + self.inertia_lateral)
+
+
+class Rail(_Schema):
+    """One rail (CHN60 by default); the two rails of the track are identical."""
+
+    youngs_modulus: float = Field(206e9, gt=0, description="Young's modulus E_r, Pa")
+    inertia_vertical: float = Field(3.217e-5, gt=0, description="Second moment of area for vertical bending, m⁴")
+    inertia_lateral: float = Field(5.24e-6, gt=0, description="Second moment of area for lateral bending, m⁴")
+    mass_per_length: float = Field(60.64, gt=0, description="Mass per unit length of one rail, kg/m")
+
+
+class Support(_Schema):
+    """Discrete rail support (pad/fastener/sleeper) per rail per sleeper."""
+
+    vertical_stiffness: float = Field(6e7, gt=0, description="Vertical stiffness k_rb^v, N/m")
+    vertical_damping: float = Field(7.5e4, ge=0, description="Vertical damping c_rb^v, N·s/m")
+    lateral_stiffness: float = Field(1.5e7, gt=0, description="Lateral stiffness k_rb^w, N/m")
+    lateral_damping: float = Field(6e4, ge=0, description="Lateral damping c_rb^w, N·s/m")
+
+
+class Track(_Schema):
+    """Left and right rails on discrete supports over the whole modelled track."""
+
+    length: float = Field(56.0, gt=0, le=2000, description="Length of the section of interest, from x = 0, m")
+    lead_in: float = Field(
+        40.0, ge=0, le=500, description="Modelled subgrade track before x = 0 (absorbs the entry transient), m"
+    )
+    lead_out: float = Field(
+        40.0, ge=0, le=500, description="Modelled subgrade track after the section (absorbs the exit transient), m"
+    )
+    sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
+    elements_per_sleeper_bay: int = Field(1, ge=1, le=8, description="Rail beam elements between two sleepers, -")
+    rail_offset: float = Field(0.757, gt=0, le=2, description="f: lateral distance of each rail from the centre line, m")
+    rail: Rail = Field(default_factory=Rail)
+    support: Support = Field(default_factory=Support)
+
+    @property
+    def x_min(self) -> float:
+        return -self.lead_in
+
+    @property
+    def x_max(self) -> float:
+        return self.length + self.lead_out
+
+
+class UnsupportedSleeper(_Schema):
+    """A sleeper whose support has failed (hanging sleeper)."""
+
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start)")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel")
+    side: Literal["left", "right", "both"] = Field("both", description="Which rail loses its support")
+    residual_fraction: float = Field(
+        0.0, ge=0, le=1, description="Fraction of the vertical stiffness and damping that remains, -"
+    )
+    remove_lateral: bool = Field(False, description="Also reduce the lateral support by residual_fraction")
+
+    @model_validator(mode="after")
+    def _one_locator(self) -> UnsupportedSleeper:
+        if (self.x is None) == (self.index is None):
+            raise ValueError("give exactly one of 'x' (m) or 'index' for an unsupported sleeper")
+        return self
+
+
+class MovingForceVehicle(_Schema):
+    """Constant axle loads moving at the train speed (no vehicle dynamics)."""
+
+    kind: Literal["moving_force"] = "moving_force"
+    length: float = Field(24.775, gt=0, description="Car length (car-to-car spacing), m")
+    axle_positions: list[float] = Field(
+        default_factory=lambda: [2.45, 4.95, 19.825, 22.325],
+        min_length=1,
+        description="Axle positions behind the car front, m",
+    )
+    axle_loads: list[PositiveFloat] = Field(
+        default_factory=lambda: [143_226.0] * 4, min_length=1, description="Axle loads, N (split equally to both rails)"
+    )
+
+    @model_validator(mode="after")
+    def _same_length(self) -> MovingForceVehicle:
+        if len(self.axle_positions) != len(self.axle_loads):
+            raise ValueError("axle_positions and axle_loads must have the same number of entries")
+        if any(p < 0 or p > self.length for p in self.axle_positions):
+            raise ValueError(f"axle_positions must lie in [0, length = {self.length}] m")
+        return self
+
+
+class SprungMassVehicle(_Schema):
+    """A mass on a spring (the 1/4 car of the paper's Example 1), bonded to the surface it runs on."""
+
+    kind: Literal["sprung_mass"] = "sprung_mass"
+    length: float = Field(24.775, gt=0, description="Car length (spacing between successive sprung masses), m")
+    position: float = Field(0.0, ge=0, description="Contact point behind the car front, m")
+    mass: float = Field(5757.0, gt=0, description="Sprung mass M_v, kg")
+    stiffness: float = Field(1.595e6, gt=0, description="Suspension stiffness k_v, N/m")
+
+
+class RailCar(_Schema):
+    """A four-axle, two-bogie car with 27 DOFs (defaults: ICE3-type trailer car)."""
+
+    kind: Literal["car27"] = "car27"
+    preset: Literal["ice3_trailer", "ice3_power"] | None = Field(
+        None, description="Start from a named parameter set; explicitly given fields override it"
+    )
+    car_body_mass: float = Field(44000.0, gt=0, description="Car body mass, kg")
+    car_body_roll_inertia: float = Field(1.0e5, gt=0, description="Car body roll inertia, kg·m²")
+    car_body_pitch_inertia: float = Field(2.7e6, gt=0, description="Car body pitch inertia, kg·m²")
+    car_body_yaw_inertia: float = Field(2.7e6, gt=0, description="Car body yaw inertia, kg·m²")
+    bogie_mass: float = Field(2400.0, gt=0, description="Bogie frame mass, kg")
+    bogie_roll_inertia: float = Field(1.8e3, gt=0, description="Bogie roll inertia, kg·m²")
+    bogie_pitch_inertia: float = Field(2.2e3, gt=0, description="Bogie pitch inertia, kg·m²")
+    bogie_yaw_inertia: float = Field(2.2e3, gt=0, description="Bogie yaw inertia, kg·m²")
+    wheelset_mass: float = Field(2400.0, gt=0, description="Wheelset mass, kg")
+    wheelset_roll_inertia: float = Field(1.1e3, gt=0, description="Wheelset roll inertia, kg·m²")
+    primary_vertical_stiffness: float = Field(7.0e5, gt=0, description="Primary suspension, vertical, per side, N/m")
+    primary_lateral_stiffness: float = Field(5.0e6, gt=0, description="Primary suspension, lateral, per side, N/m")
+    primary_vertical_damping: float = Field(5.0e3, ge=0, description="Primary suspension, vertical, N·s/m")
+    primary_lateral_damping: float = Field(0.0, ge=0, description="Primary suspension, lateral, N·s/m")
+    secondary_vertical_stiffness: float = Field(3.0e5, gt=0, description="Secondary suspension, vertical, N/m")
+    secondary_lateral_stiffness: float = Field(2.8e5, gt=0, description="Secondary suspension, lateral, N/m")
+    secondary_vertical_damping: float = Field(6.0e3, ge=0, description="Secondary suspension, vertical, N·s/m")
+    secondary_lateral_damping: float = Field(2.5e4, ge=0, description="Secondary suspension, lateral, N·s/m")
+    length: float = Field(24.775, gt=0, description="Car length over couplers, m")
+    bogie_distance: float = Field(17.375, gt=0, description="Distance between bogie centres, m")
+    wheelbase: float = Field(2.5, gt=0, description="Bogie wheelbase, m")
+    primary_lateral_span: float = Field(2.0, gt=0, description="Lateral distance between primary springs, m")
+    secondary_lateral_span: float = Field(1.9, gt=0, description="Lateral distance between secondary springs, m")
+    car_body_to_secondary: float = Field(0.8, ge=0, description="Height of car body centre above secondary, m")
+    secondary_to_bogie: float = Field(0.3, ge=0, description="Height of secondary suspension above bogie centre, m")
+    bogie_to_wheelset: float = Field(0.14, ge=0, description="Height of bogie centre above wheelset centre, m")
+    wheel_radius: float = Field(0.46, gt=0, description="Wheel rolling radius R, m")
+    contact_half_distance: float = Field(
+        0.7465, gt=0, description="e: half the lateral distance between the wheel-rail contact points, m"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("preset") == "ice3_power":
+            return {**ICE3_POWER_CAR, **data}
+        return data
+
+    @model_validator(mode="after")
+    def _geometry(self) -> RailCar:
+        if self.bogie_distance + self.wheelbase >= self.length:
+            raise ValueError(
+                f"bogie_distance + wheelbase ({self.bogie_distance + self.wheelbase} m) must be less than length "
+                f"({self.length} m)"
+            )
+        return self
+
+    @property
+    def total_mass(self) -> float:
+        return self.car_body_mass + 2 * self.bogie_mass + 4 * self.wheelset_mass
+
+    @property
+    def axle_positions(self) -> list[float]:
+        """Axle positions behind the car front, m (the car is symmetric about its centre)."""
+        centre = self.length / 2
+        half_b, half_w = self.bogie_distance / 2, self.wheelbase / 2
+        return [centre - half_b - half_w, centre - half_b + half_w, centre + half_b - half_w, centre + half_b + half_w]
+
+
+ICE3_POWER_CAR: dict[str, float] = {
+    "car_body_mass": 48000.0,
+    "car_body_roll_inertia": 1.15e5,
+    "bogie_mass": 3200.0,
+    "bogie_roll_inertia": 3.2e3,
+    "bogie_pitch_inertia": 7.2e3,
+    "bogie_yaw_inertia": 6.8e3,
+    "wheelset_roll_inertia": 1.2e3,
+    "primary_vertical_stiffness": 1.04e6,
+    "primary_lateral_stiffness": 3.0e6,
+    "secondary_vertical_stiffness": 4.0e5,
+    "secondary_lateral_stiffness": 2.4e5,
+    "secondary_lateral_damping": 3.0e4,
+}
+
+Vehicle = Annotated[RailCar | SprungMassVehicle | MovingForceVehicle, Field(discriminator="kind")]
+
+
+class Train(_Schema):
+    """A train of identical cars running at constant speed."""
+
+    speed: float = Field(100.0, gt=0, le=200, description="Train speed, m/s")
+    cars: int = Field(5, ge=1, le=20, description="Number of cars, -")
+    vehicle: Vehicle = Field(default_factory=RailCar, description="The car type (kind: car27, sprung_mass, moving_force)")
+
+
+class Contact(_Schema):
+    """Wheel-rail contact: linearized Hertz springs with no tension."""
+
+    kind: Literal["linear", "hertz"] = Field(
+        "linear", description="'linear': the given stiffnesses; 'hertz': Hertz theory linearized at the static load"
+    )
+    vertical_stiffness: float = Field(1.4e8, gt=0, description="Vertical contact stiffness k_wr^v, N/m")
+    lateral_stiffness: float = Field(1.4e8, gt=0, description="Lateral contact stiffness k_wr^w, N/m")
+    hertz_coefficient: float | None = Field(
+        None, gt=0, description="Hertz G, m/N^(2/3); default 4.57e-8·R^-0.149 (conical tread)"
+    )
+
+
+class Irregularity(_Schema):
+    """Track geometry irregularity (none by default, as in the paper's Section 4)."""
+
+    kind: Literal["none", "german_low", "german_high", "fra", "profile"] = Field(
+        "none", description="Spectrum to sample, or a user-supplied 'profile'"
+    )
+    fra_class: int = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
+    seed: int = Field(0, ge=0, description="Random seed of the sample, -")
+    wavelength_min: float = Field(1.0, gt=0, description="Shortest wavelength sampled, m")
+    wavelength_max: float = Field(120.0, gt=0, description="Longest wavelength sampled, m")
+    bands: int = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
+    x: list[float] = Field(default_factory=list, description="kind 'profile': positions, m (increasing)")
+    vertical_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, vertical, m")
+    vertical_right: list[float] = Field(default_factory=list, description="kind 'profile': right rail, vertical, m")
+    lateral_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, lateral, m")
+    lateral_right: list[float] = Field(default_factory=list, description="kind 'profile': right rail, lateral, m")
+
+    @model_validator(mode="after")
+    def _check(self) -> Irregularity:
+        if self.wavelength_min >= self.wavelength_max:
+            raise ValueError("wavelength_min must be smaller than wavelength_max")
+        if self.kind == "profile":
+            n = len(self.x)
+            if n < 2:
+                raise ValueError("kind 'profile' needs at least two positions in 'x'")
+            if any(b <= a for a, b in zip(self.x, self.x[1:], strict=False)):
+                raise ValueError("'x' of a profile must be strictly increasing")
+            for name in ("vertical_left", "vertical_right", "lateral_left", "lateral_right"):
+                values = getattr(self, name)
+                if values and len(values) != n:
+                    raise ValueError(f"'{name}' must have as many entries as 'x' ({n}) or be empty")
+        return self
+
+
+class SolverSettings(_Schema):
+    """Newmark-β time integration."""
+
+    time_step: float = Field(1e-3, gt=0, le=0.01, description="Time step Δt, s")
+    beta: float = Field(0.25, gt=0, le=0.5, description="Newmark β, -")
+    gamma: float = Field(0.5, ge=0.5, le=1.0, description="Newmark γ, -")
+    max_contact_iterations: int = Field(30, ge=1, le=200, description="Contact-state iterations per step, -")
+    method: Literal["fast", "reference"] = Field(
+        "fast", description="'fast': factorize once + low-rank contact update; 'reference': refactorize every step"
+    )
+    max_steps: int = Field(200_000, ge=1, description="Refuse runs with more time steps than this, -")
+
+
+class Output(_Schema):
+    """What to measure."""
+
+    points: dict[str, float] = Field(
+        default_factory=lambda: {"A": 6.0, "B": 28.0},
+        description="Named rail measuring points, x in m; names are letters/digits",
+    )
+    force_window_half_width: float = Field(
+        5.0, gt=0, description="Half-width of the window around each point for wheel-rail force peaks, m"
+    )
+    per_wheel_forces: bool = Field(False, description="Also return the force history of every wheel")
+    deck: Literal["ballasted", "ballastless"] = Field(
+        "ballastless", description="Deck type for the EN 1990 A2 deck acceleration limit (3.5 / 5.0 m/s²)"
+    )
+    keep_series: bool = Field(True, description="Return time histories (peaks are always returned)")
+
+    @model_validator(mode="after")
+    def _names(self) -> Output:
+        for name in self.points:
+            if not name.isalnum():
+                raise ValueError(f"point name {name!r} must be letters and digits only")
+        return self
+
+
+class Model(_Schema):
+    """A complete TTBI case. Every field has a default: the paper's Section 4 intact baseline."""
+
+    bridge: Bridge | None = Field(default_factory=Bridge, description="The bridge, or null for track on subgrade")
+    track: Track | None = Field(default_factory=Track, description="The track, or null for wheels on the bridge")
+    unsupported_sleepers: list[UnsupportedSleeper] = Field(default_factory=list, max_length=200)
+    train: Train = Field(default_factory=Train)
+    contact: Contact = Field(default_factory=Contact)
+    irregularity: Irregularity = Field(default_factory=Irregularity)
+    solver: SolverSettings = Field(default_factory=SolverSettings)
+    output: Output = Field(default_factory=Output)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Model:
+        if self.bridge is None and self.track is None:
+            raise ValueError("a model needs a bridge, a track or both")
+        if self.track is None:
+            if self.unsupported_sleepers:
+                raise ValueError("unsupported_sleepers need a track (track is null)")
+            if self.irregularity.kind != "none":
+                raise ValueError("irregularity needs a track (track is null)")
+        else:
+            track = self.track
+            if self.bridge is not None and (self.bridge.start < track.x_min or self.bridge.end > track.x_max):
+                raise ValueError(
+                    f"bridge ({self.bridge.start}–{self.bridge.end} m) must lie on the modelled track "
+                    f"({track.x_min}–{track.x_max} m)"
+                )
+            for i, sleeper in enumerate(self.unsupported_sleepers):
+                x = sleeper_position(track, sleeper)
+                if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
+                    raise ValueError(
+                        f"unsupported_sleepers.{i}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)"
+                    )
+                if abs(x / track.sleeper_spacing - round(x / track.sleeper_spacing)) > 1e-6:
+                    raise ValueError(
+                        f"unsupported_sleepers.{i}: no sleeper at x = {x} m; sleepers are every "
+                        f"{track.sleeper_spacing} m from x = 0"
+                    )
+            for name, x in self.output.points.items():
+                if not track.x_min <= x <= track.x_max:
+                    raise ValueError(f"output.points.{name}: x = {x} m is outside the track")
+        element = min(self.element_lengths())
+        dt, v = self.solver.time_step, self.train.speed
+        # A wheel must sample every element at several points, or the moving contact aliases.
+        if v * dt > element / 4:
+            raise ValueError(
+                f"solver.time_step = {dt} s is too coarse for speed {v} m/s and element length {element:.3g} m: "
+                f"allowed range 0 < time_step ≤ {element / (4 * v):.3g} s (a wheel may move at most a quarter "
+                "element per step)"
+            )
+        steps = self.step_count()
+        if steps > self.solver.max_steps:
+            raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")
+        return self
+
+    # Derived layout -------------------------------------------------------------------------------------------
+    def element_lengths(self) -> list[float]:
+        lengths = []
+        if self.track is not None:
+            lengths.append(self.track.sleeper_spacing / self.track.elements_per_sleeper_bay)
+        if self.bridge is not None:
+            lengths += [span / max(1, round(span / self.bridge.element_length)) for span in self.bridge.spans]
+        return lengths
+
+    def section(self) -> tuple[float, float]:
+        """Start and end of the modelled structure where wheels run on flexible supports, m."""
+        if self.track is not None:
+            return self.track.x_min, self.track.x_max
+        assert self.bridge is not None
+        return self.bridge.start, self.bridge.end
+
+    def section_of_interest_end(self) -> float:
+        return self.track.length if self.track is not None else self.bridge.end  # type: ignore[union-attr]
+
+    def axle_offsets(self) -> list[float]:
+        """Distance of every axle (or contact point) behind the leading one, m."""
+        vehicle = self.train.vehicle
+        if isinstance(vehicle, SprungMassVehicle):
+            per_car = [vehicle.position]
+        else:
+            per_car = list(vehicle.axle_positions)
+        offsets = [car * vehicle.length + p for car in range(self.train.cars) for p in per_car]
+        lead = min(offsets)
+        return [o - lead for o in offsets]
+
+    def duration(self) -> float:
+        """Run time: from the leading axle at the section start to the last axle past the section end, s."""
+        start, _ = self.section()
+        distance = self.section_of_interest_end() - start + max(self.axle_offsets())
+        return distance / self.train.speed
+
+    def step_count(self) -> int:
+        return int(math.ceil(self.duration() / self.solver.time_step - 1e-9))
+
+
+def sleeper_position(track: Track, sleeper: UnsupportedSleeper) -> float:
+    return sleeper.x if sleeper.x is not None else sleeper.index * track.sleeper_spacing  # type: ignore[operator]

@@ -1,0 +1,195 @@
+"""Vehicle models: the 27-DOF four-axle car, the sprung mass, and moving constant forces.
+
+Axes: x forward (direction of travel), y lateral to the left, z up. Small rotations: roll φ about x,
+pitch θ about y, yaw ψ about z. A point at r = (rx, ry, rz) from a body's centre moves laterally by
+y + ψ·rx − φ·rz and vertically by z + φ·ry − θ·rx.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import GRAVITY, Model, MovingForceVehicle, RailCar, SprungMassVehicle
+
+# DOF layout of one 27-DOF car: car body and two bogies [y, z, φ, θ, ψ], four wheelsets [y, z, φ].
+BODY_DOFS = ("y", "z", "roll", "pitch", "yaw")
+WHEELSET_DOFS = ("y", "z", "roll")
+CAR_BODY, FRONT_BOGIE, REAR_BOGIE = 0, 5, 10
+WHEELSET = (15, 18, 21, 24)
+CAR_DOFS = 27
+
+
+@dataclass
+class Contacts:
+    """Every wheel-rail contact spring of the train (vertical and lateral, left and right).
+
+    A contact's gap (positive = separation, m) is  vehicle_coefs · q[vehicle_dofs] − surface motion − r(x),
+    its force λ = stiffness · gap while active; the wheel-rail force on the wheel is −λ (upward/leftward).
+    """
+
+    offset: np.ndarray  # distance behind the leading axle, m
+    lateral_position: np.ndarray  # y of the contact point (+ left), m
+    side: np.ndarray  # 0 left, 1 right, 2 centre (sprung mass)
+    direction: np.ndarray  # 0 vertical, 1 lateral
+    vehicle_dofs: np.ndarray  # (m, 2) train DOFs
+    vehicle_coefs: np.ndarray  # (m, 2)
+    stiffness: np.ndarray  # N/m
+    bonded: np.ndarray  # True: never lifts off (sprung-mass suspension)
+    vertical_of: np.ndarray  # index of the vertical contact of the same wheel (itself for vertical ones)
+    wheel: np.ndarray  # wheel number along the train (axle·2 + side), for per-wheel output
+    car: np.ndarray  # car index
+
+    @property
+    def size(self) -> int:
+        return int(self.offset.size)
+
+
+@dataclass
+class TrainModel:
+    """Assembled vehicle matrices (block diagonal: one dense block per car) and the contacts."""
+
+    car_dofs: int
+    cars: int
+    M: np.ndarray  # (cars, d, d)
+    C: np.ndarray
+    K: np.ndarray
+    gravity: np.ndarray  # (cars·d,) gravity load, N
+    contacts: Contacts
+    moving_offsets: np.ndarray  # moving_force: axle distance behind the leading axle, m
+    moving_loads: np.ndarray  # moving_force: axle loads, N
+    static_wheel_load: float  # N
+    weight: float  # N, total weight of the train
+    car_body_dofs: tuple[int, int] | None  # (lateral, vertical) DOF within a car, for car-body accelerations
+
+    @property
+    def n(self) -> int:
+        return self.car_dofs * self.cars
+
+
+def _point(offset: int, ndof: int, r: tuple[float, float, float], direction: str) -> dict[int, float]:
+    """Local DOF → coefficient of the lateral ('y') or vertical ('z') motion of point r on a rigid body."""
+    rx, ry, rz = r
+    if direction == "y":
+        terms = {offset + 0: 1.0, offset + 2: -rz}
+        if ndof == 5:
+            terms[offset + 4] = rx
+    else:
+        terms = {offset + 1: 1.0, offset + 2: ry}
+        if ndof == 5:
+            terms[offset + 3] = -rx
+    return terms
+
+
+def car27_matrices(car: RailCar):
+    """Mass, damping and stiffness (27 × 27) of one four-axle car."""
+    M = np.zeros(CAR_DOFS)
+    M[CAR_BODY : CAR_BODY + 5] = [car.car_body_mass, car.car_body_mass, car.car_body_roll_inertia,
+                                  car.car_body_pitch_inertia, car.car_body_yaw_inertia]
+    for bogie in (FRONT_BOGIE, REAR_BOGIE):
+        M[bogie : bogie + 5] = [car.bogie_mass, car.bogie_mass, car.bogie_roll_inertia, car.bogie_pitch_inertia,
+                                car.bogie_yaw_inertia]
+    for ws in WHEELSET:
+        M[ws : ws + 3] = [car.wheelset_mass, car.wheelset_mass, car.wheelset_roll_inertia]
+    K = np.zeros((CAR_DOFS, CAR_DOFS))
+    C = np.zeros((CAR_DOFS, CAR_DOFS))
+
+    def spring(body1, n1, r1, body2, n2, r2, direction, k, c):
+        b = np.zeros(CAR_DOFS)
+        for dof, coef in _point(body1, n1, r1, direction).items():
+            b[dof] += coef
+        for dof, coef in _point(body2, n2, r2, direction).items():
+            b[dof] -= coef
+        K[:] += k * np.outer(b, b)
+        C[:] += c * np.outer(b, b)
+
+    half_b, half_w = car.bogie_distance / 2, car.wheelbase / 2
+    ds, dp = car.secondary_lateral_span / 2, car.primary_lateral_span / 2
+    for bogie, xb, wheelsets in ((FRONT_BOGIE, half_b, WHEELSET[:2]), (REAR_BOGIE, -half_b, WHEELSET[2:])):
+        for s in (1.0, -1.0):
+            body_point, bogie_point = (xb, s * ds, -car.car_body_to_secondary), (0.0, s * ds, car.secondary_to_bogie)
+            spring(CAR_BODY, 5, body_point, bogie, 5, bogie_point, "z",
+                   car.secondary_vertical_stiffness, car.secondary_vertical_damping)
+            spring(CAR_BODY, 5, body_point, bogie, 5, bogie_point, "y",
+                   car.secondary_lateral_stiffness, car.secondary_lateral_damping)
+            for ws, xw in zip(wheelsets, (half_w, -half_w), strict=True):
+                frame_point, axle_point = (xw, s * dp, -car.bogie_to_wheelset), (0.0, s * dp, 0.0)
+                spring(bogie, 5, frame_point, ws, 3, axle_point, "z",
+                       car.primary_vertical_stiffness, car.primary_vertical_damping)
+                spring(bogie, 5, frame_point, ws, 3, axle_point, "y",
+                       car.primary_lateral_stiffness, car.primary_lateral_damping)
+    return np.diag(M), C, K
+
+
+def hertz_stiffness(static_load: float, wheel_radius: float, coefficient: float | None) -> float:
+    """Hertz contact linearized at the static wheel load: k = 1.5·P0^(1/3)/G, N/m."""
+    G = coefficient if coefficient is not None else 4.57e-8 * wheel_radius**-0.149
+    return 1.5 * static_load ** (1.0 / 3.0) / G
+
+
+def build_train(model: Model) -> TrainModel:
+    """Assemble the train of a model: per-car matrices, gravity loads and contact springs."""
+    vehicle = model.train.vehicle
+    cars = model.train.cars
+    lead_offsets = np.array(model.axle_offsets())  # per axle, in car order
+    empty = np.zeros(0)
+    if isinstance(vehicle, MovingForceVehicle):
+        loads = np.tile(np.array(vehicle.axle_loads, float), cars)
+        return TrainModel(0, cars, np.zeros((cars, 0, 0)), np.zeros((cars, 0, 0)), np.zeros((cars, 0, 0)), empty,
+                          _no_contacts(), lead_offsets, loads, float(loads.mean() / 2), float(loads.sum()), None)
+    if isinstance(vehicle, SprungMassVehicle):
+        M = np.full((cars, 1, 1), vehicle.mass)
+        zero = np.zeros((cars, 1, 1))
+        gravity = np.full(cars, -vehicle.mass * GRAVITY)
+        contacts = Contacts(
+            offset=lead_offsets, lateral_position=np.zeros(cars), side=np.full(cars, 2), direction=np.zeros(cars, int),
+            vehicle_dofs=np.stack([np.arange(cars), np.arange(cars)], axis=1), vehicle_coefs=np.tile([1.0, 0.0], (cars, 1)),
+            stiffness=np.full(cars, vehicle.stiffness), bonded=np.ones(cars, bool), vertical_of=np.arange(cars),
+            wheel=np.arange(cars), car=np.arange(cars),
+        )
+        return TrainModel(1, cars, M, zero, zero.copy(), gravity, contacts, empty, empty,
+                          vehicle.mass * GRAVITY, vehicle.mass * GRAVITY * cars, None)
+
+    Mc, Cc, Kc = car27_matrices(vehicle)
+    gravity_car = np.zeros(CAR_DOFS)
+    gravity_car[CAR_BODY + 1] = -vehicle.car_body_mass * GRAVITY
+    gravity_car[FRONT_BOGIE + 1] = gravity_car[REAR_BOGIE + 1] = -vehicle.bogie_mass * GRAVITY
+    for ws in WHEELSET:
+        gravity_car[ws + 1] = -vehicle.wheelset_mass * GRAVITY
+    static_load = vehicle.total_mass * GRAVITY / 8
+    contact = model.contact
+    k_vertical = contact.vertical_stiffness
+    if contact.kind == "hertz":
+        k_vertical = hertz_stiffness(static_load, vehicle.wheel_radius, contact.hertz_coefficient)
+    e, R = vehicle.contact_half_distance, vehicle.wheel_radius
+    rows = []
+    for car in range(cars):
+        for axle in range(4):
+            base = car * CAR_DOFS + WHEELSET[axle]
+            axle_index = car * 4 + axle
+            for side, y in ((0, e), (1, -e)):
+                wheel = axle_index * 2 + side
+                # vertical: contact point z + y·φ ; lateral: contact point (R below the axle) y + R·φ
+                rows.append((lead_offsets[axle_index], y, side, 0, base + 1, base + 2, 1.0, y, k_vertical, wheel, car))
+                rows.append((lead_offsets[axle_index], y, side, 1, base + 0, base + 2, 1.0, R,
+                             contact.lateral_stiffness, wheel, car))
+    table = np.array(rows, float)
+    m = len(rows)
+    direction = table[:, 3].astype(int)
+    index = np.arange(m)
+    contacts = Contacts(
+        offset=table[:, 0], lateral_position=table[:, 1], side=table[:, 2].astype(int), direction=direction,
+        vehicle_dofs=table[:, 4:6].astype(int), vehicle_coefs=table[:, 6:8], stiffness=table[:, 8],
+        bonded=np.zeros(m, bool), vertical_of=np.where(direction == 0, index, index - 1),
+        wheel=table[:, 9].astype(int), car=table[:, 10].astype(int),
+    )
+    return TrainModel(CAR_DOFS, cars, np.repeat(Mc[None], cars, 0), np.repeat(Cc[None], cars, 0),
+                      np.repeat(Kc[None], cars, 0), np.tile(gravity_car, cars), contacts, empty, empty,
+                      static_load, vehicle.total_mass * GRAVITY * cars, (CAR_BODY + 0, CAR_BODY + 1))
+
+
+def _no_contacts() -> Contacts:
+    z = np.zeros(0)
+    zi = np.zeros(0, int)
+    return Contacts(z, z, zi, zi, np.zeros((0, 2), int), np.zeros((0, 2)), z, np.zeros(0, bool), zi, zi, zi)
