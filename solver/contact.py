@@ -2,12 +2,11 @@
 
 For every contact this gives the structural DOFs and interpolation coefficients of the surface point
 under the wheel (rail, or bridge deck when there is no track). A wheel beyond the modelled structure
-runs on rigid, smooth rail: all its coefficients are zero.
+runs on rigid, smooth rail: all its coefficients are zero. Everything here is vectorized over contacts
+because it runs once per time step.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,63 +14,76 @@ from . import beam
 from .structure import Structure, clean
 
 
-@dataclass
 class SurfaceMap:
-    """Maps contact points (x, side, direction, lateral position) to structural DOFs and coefficients."""
+    """Maps contact points (x, side, direction, lateral position) to structural DOFs and coefficients.
 
-    structure: Structure
-    width: int  # coefficients per contact
-    centre_contacts: bool  # a sprung mass on a track rides on both rails (half each)
+    The surface is one set of elements along x (both rails share one mesh; a multi-span deck is its
+    spans' elements in a row), with one DOF table per line: left rail, right rail, or the deck.
+    """
 
-    @classmethod
-    def for_structure(cls, structure: Structure, sides: np.ndarray) -> SurfaceMap:
-        if structure.rails:
-            centre = bool(np.any(sides == 2))
-            return cls(structure, 8 if centre else 4, centre)
-        return cls(structure, 6, False)
+    def __init__(self, structure: Structure, sides: np.ndarray):
+        self.structure = structure
+        lines = list(structure.rails.values()) if structure.rails else structure.spans
+        self.is_deck = not structure.rails
+        if self.is_deck:
+            # The deck: the spans' elements in a row, one line.
+            self.x_start = np.concatenate([s.x_start for s in lines])
+            self.length = np.concatenate([s.length for s in lines])
+            self.dof_a = np.concatenate([s.node_dofs[:-1] for s in lines])[None]
+            self.dof_b = np.concatenate([s.node_dofs[1:] for s in lines])[None]
+            self.height = structure.deck.height if structure.deck is not None else 0.0
+        else:
+            self.x_start, self.length = lines[0].x_start, lines[0].length
+            self.dof_a = np.stack([s.node_dofs[:-1] for s in lines])
+            self.dof_b = np.stack([s.node_dofs[1:] for s in lines])
+            self.height = 0.0
+        self.x_end = float(self.x_start[-1] + self.length[-1])
+        self.centre_contacts = bool(structure.rails) and bool(np.any(sides == 2))
+        per_line = 6 if self.is_deck else 4
+        self.width = per_line * (2 if self.centre_contacts else 1)
 
     def vectors(self, x: np.ndarray, side: np.ndarray, direction: np.ndarray, lateral_position: np.ndarray):
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
-        m = x.size
-        dofs = np.zeros((m, self.width), int)
-        coefs = np.zeros((m, self.width))
-        s = self.structure
-        for d, plane in ((0, "v"), (1, "w")):
-            sel_d = direction == d
-            if not sel_d.any():
-                continue
-            if s.rails:
-                for k, name in enumerate(("left", "right")):
-                    weight = np.where(side == k, 1.0, np.where(side == 2, 0.5, 0.0))
-                    sel = sel_d & (weight > 0)
-                    if not sel.any():
-                        continue
-                    r_dofs, r_coefs = s.rail_point(name, x[sel], plane)
-                    cols = slice(4 * k, 4 * k + 4) if self.centre_contacts else slice(0, 4)
-                    dofs[sel, cols] = r_dofs
-                    coefs[sel, cols] = r_coefs * weight[sel, None]
-            elif s.deck is not None:
-                d_dofs, d_coefs = s.deck.point(x[sel_d], lateral_position[sel_d], plane)
-                dofs[sel_d], coefs[sel_d] = d_dofs, d_coefs
-        return dofs, coefs
+        x = np.asarray(x, float)
+        inside = (x >= self.x_start[0] - 1e-9) & (x <= self.x_end + 1e-9)
+        el = np.clip(np.searchsorted(self.x_start, x, side="right") - 1, 0, self.x_start.size - 1)
+        xi = np.clip((x - self.x_start[el]) / self.length[el], 0.0, 1.0)
+        shape = beam.hermite(xi, self.length[el]) * inside[:, None]
+        comp = np.where(direction == 0, beam.V, beam.W)
+        slope = np.where(direction == 0, beam.DV, beam.DW)
+        if self.is_deck:
+            line = np.zeros(x.size, int)
+            a, b = self.dof_a[line, el], self.dof_b[line, el]
+            rows = np.arange(x.size)
+            dofs = np.stack([a[rows, comp], a[rows, slope], b[rows, comp], b[rows, slope],
+                             a[:, beam.TX], b[:, beam.TX]], axis=1)
+            # Rigid cross-section: vertical v + y·θx, lateral w − h_b·θx at the contact point.
+            arm = np.where(direction == 0, lateral_position, -self.height)
+            torsion = beam.linear(xi) * (inside * arm)[:, None]
+            return clean(dofs, np.concatenate([shape, torsion], axis=1))
+        rows = np.arange(x.size)
+        parts_d, parts_c = [], []
+        lines = ((0, 1.0), (1, 1.0)) if self.centre_contacts else ((None, 1.0),)
+        for fixed_line, _ in lines:
+            line = np.minimum(side, 1) if fixed_line is None else np.full(x.size, fixed_line)
+            weight = np.ones(x.size) if fixed_line is None else np.where(side == 2, 0.5, (side == fixed_line) * 1.0)
+            a, b = self.dof_a[line, el], self.dof_b[line, el]
+            parts_d.append(np.stack([a[rows, comp], a[rows, slope], b[rows, comp], b[rows, slope]], axis=1))
+            parts_c.append(shape * weight[:, None])
+        return clean(np.concatenate(parts_d, axis=1), np.concatenate(parts_c, axis=1))
 
     def contact_dofs(self) -> np.ndarray:
         """Every structural DOF that any contact can touch (the support of the contact flexibility)."""
-        s = self.structure
-        if s.rails:
-            tables = [line.node_dofs[:, [beam.V, beam.DV, beam.W, beam.DW]] for line in s.rails.values()]
-        else:
-            tables = [line.node_dofs[:, [beam.V, beam.DV, beam.W, beam.DW, beam.TX]] for line in s.spans]
-        allowed = np.unique(np.concatenate([t.ravel() for t in tables]))
+        cols = [beam.V, beam.DV, beam.W, beam.DW] + ([beam.TX] if self.is_deck else [])
+        allowed = np.unique(np.concatenate([self.dof_a[:, :, cols].ravel(), self.dof_b[:, :, cols].ravel()]))
         return allowed[allowed >= 0]
 
 
-def point_probe(structure: Structure, x: float, side: str | None, plane: str, y: float = 0.0):
+def point_probe(structure: Structure, x: float, side: str | None, plane: str):
     """DOFs and coefficients of one measuring point: a rail (side 'left'/'right') or the girder axis (None)."""
     xs = np.array([x], float)
     if side is not None:
         return structure.rail_point(side, xs, plane)
-    assert structure.deck is not None
     # The girder axis (torsion centre): bending only, no torsion arm.
     span_starts = np.array([sp.x_start[0] for sp in structure.spans])
     span = structure.spans[int(np.clip(np.searchsorted(span_starts, x, side="right") - 1, 0, len(span_starts) - 1))]

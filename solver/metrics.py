@@ -59,11 +59,14 @@ class Recorder:
         rows = np.repeat(np.arange(len(probes)), [len(d) for _, d, _ in probes])
         cols = np.concatenate([d for _, d, _ in probes]) if probes else np.zeros(0, int)
         vals = np.concatenate([c for _, _, c in probes]) if probes else np.zeros(0)
-        self.P = sp.csr_matrix((vals, (rows, cols)), shape=(len(probes), structure.n))
+        P = sp.csr_matrix((vals, (rows, cols)), shape=(len(probes), structure.n))
+        # Record only the few DOFs the probes read; interpolate after the run.
+        self.probe_dofs = np.unique(cols).astype(int)
+        self.P = P[:, self.probe_dofs].toarray()
         n = n_steps + 1
         self.time = np.zeros(n)
-        self.disp = np.zeros((n, len(probes)))
-        self.acc = np.zeros((n, len(probes)))
+        self.u_probe = np.zeros((n, self.probe_dofs.size))
+        self.a_probe = np.zeros((n, self.probe_dofs.size))
         m = train.contacts.size
         self.lam = np.zeros((n, m))
         self.x = np.zeros((n, m))
@@ -72,8 +75,8 @@ class Recorder:
 
     def record(self, step: int, t: float, state: dict, inp, lam: np.ndarray) -> None:
         self.time[step] = t
-        self.disp[step] = self.P @ state["u_s"]
-        self.acc[step] = self.P @ state["a_s"]
+        self.u_probe[step] = state["u_s"][self.probe_dofs]
+        self.a_probe[step] = state["a_s"][self.probe_dofs]
         if lam.size:
             self.lam[step] = lam
             self.x[step] = inp.x
@@ -89,6 +92,7 @@ class Recorder:
         peaks: dict[str, float] = {}
         series: dict[str, np.ndarray] = {}
         keep = model.output.keep_series
+        self.disp, self.acc = self.u_probe @ self.P.T, self.a_probe @ self.P.T
         for j, template in enumerate(self.names):
             for quantity, data in (("displacement", self.disp[:, j]), ("acceleration", self.acc[:, j])):
                 name = template.format(q=quantity)

@@ -82,10 +82,10 @@ class Track(_Schema):
 
     length: float = Field(56.0, gt=0, le=2000, description="Length of the section of interest, from x = 0, m")
     lead_in: float = Field(
-        40.0, ge=0, le=500, description="Modelled subgrade track before x = 0 (absorbs the entry transient), m"
+        80.0, ge=0, le=500, description="Modelled subgrade track before x = 0 (absorbs the entry transient), m"
     )
     lead_out: float = Field(
-        40.0, ge=0, le=500, description="Modelled subgrade track after the section (absorbs the exit transient), m"
+        80.0, ge=0, le=500, description="Modelled subgrade track after the section (absorbs the exit transient), m"
     )
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
     elements_per_sleeper_bay: int = Field(1, ge=1, le=8, description="Rail beam elements between two sleepers, -")

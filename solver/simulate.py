@@ -15,13 +15,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as la
+from scipy.linalg import lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import __version__
 from .contact import SurfaceMap
 from .irregularity import build_profile
+from .linalg import BandedCholesky
 from .metrics import Recorder, Result
 from .model import Model, RailCar
 from .newmark import Newmark
@@ -96,16 +97,15 @@ class FastIntegrator(_Coupled):
                  surface: SurfaceMap):
         super().__init__(structure, train, newmark, max_iterations)
         nm = newmark
-        A_s = (structure.K + nm.a0 * structure.M + nm.a1 * structure.C).tocsc()
-        self.lu = spla.splu(A_s)
+        self.lu = BandedCholesky(structure.K + nm.a0 * structure.M + nm.a1 * structure.C)
         cdofs = surface.contact_dofs()
-        self.local = -np.ones(structure.n, int)
+        self.local = np.zeros(structure.n, int)
         self.local[cdofs] = np.arange(cdofs.size)
         # Flexibility of the effective structural matrix on the DOFs wheels can touch (n_c × n_c).
-        rhs = np.zeros((structure.n, cdofs.size))
-        rhs[cdofs, np.arange(cdofs.size)] = 1.0
-        self.F = np.ascontiguousarray(self.lu.solve(rhs)[cdofs])
-        del rhs
+        unit = np.zeros((structure.n, cdofs.size))
+        unit[cdofs, np.arange(cdofs.size)] = 1.0
+        self.F = np.ascontiguousarray(self.lu.solve(unit)[cdofs])
+        del unit
         # Vehicle: dense inverse per car, then the constant vehicle part of Bᵀ A⁻¹ B and A_v⁻¹ B_v.
         self.n_v = train.n
         if train.car_dofs:
@@ -118,40 +118,58 @@ class FastIntegrator(_Coupled):
         else:
             self.Av_inv = np.zeros((train.cars, 0, 0))
             self.Gv, self.Hv = np.zeros((0, self.m)), np.zeros((self.m, self.m))
-        self._cache_key: np.ndarray | None = None
-        self._cache_F: np.ndarray | None = None
+        # F gathered on the current contact DOFs, laid out G[a, i, b, j] = F[dof a of contact i, dof b of j]
+        # so that the contraction with the coefficients is two fast einsums. Only contacts that moved to
+        # another element since the last step have their rows and columns renewed.
+        w = surface.width
+        self._loc = np.full((self.m, w), -1)
+        self._G = np.zeros((w, self.m, w, self.m))
+        self.MC = sp.hstack([structure.M, structure.C]).tocsr()
+        self.MCv = np.concatenate([train.M, train.C], axis=2) if train.car_dofs else None
 
-    def _structure_flexibility(self, dofs: np.ndarray, coefs: np.ndarray, on: np.ndarray) -> np.ndarray:
-        """B_sᵀ A_s⁻¹ B_s for the contacts `on` (those on the flexible structure)."""
-        loc = np.where(coefs[on] != 0.0, self.local[dofs[on]], 0)
-        w = loc.shape[1]
-        flat = loc.ravel()
-        Fsub = self.F[flat[:, None], flat[None, :]].reshape(on.size, w, on.size, w)
-        c = coefs[on]
-        return np.einsum("ia,iajb,jb->ij", c, Fsub, c, optimize=True)
+    def _structure_flexibility(self, dofs: np.ndarray, coefs: np.ndarray) -> np.ndarray:
+        """B_sᵀ A_s⁻¹ B_s (m × m): structural flexibility between the contact points."""
+        loc = np.where(coefs != 0.0, self.local[dofs], 0)
+        changed = np.flatnonzero(np.any(loc != self._loc, axis=1))
+        if changed.size:
+            block = self.F[loc[changed][:, :, None, None], loc.T[None, None, :, :]]  # [i, a, b, j]
+            self._G[:, changed, :, :] = block.transpose(1, 0, 2, 3)
+            self._G[:, :, :, changed] = block.transpose(2, 3, 1, 0)
+            self._loc = loc
+        cT = coefs.T
+        half = np.einsum("ai,aibj->ibj", cT, self._G)
+        return np.einsum("ibj,bj->ij", half, cT)
 
     def step(self, inp: StepInput, state: dict, active: np.ndarray):
         nm = self.nm
-        rs = self.structure_rhs(inp.load, state["u_s"], state["v_s"], state["a_s"])
+        hm, hc = nm.history(state["u_s"], state["v_s"], state["a_s"])
+        rs = inp.load + self.MC @ np.concatenate([hm, hc])
         x0s = self.lu.solve(rs)
         if self.m == 0:
             return x0s, np.zeros(0), np.zeros(0), active
-        rv = self.vehicle_rhs(state["u_v"], state["v_v"], state["a_v"])
         cars, d = self.t.cars, self.t.car_dofs
+        hm, hc = nm.history(state["u_v"], state["v_v"], state["a_v"])
+        rv = self.t.gravity + np.einsum(
+            "cij,cj->ci", self.MCv, np.concatenate([hm.reshape(cars, d), hc.reshape(cars, d)], axis=1)).ravel()
         x0v = np.einsum("cij,cj->ci", self.Av_inv, rv.reshape(cars, d)).ravel()
         g0 = (self.v_coefs * x0v[self.v_dofs]).sum(1) - (inp.coefs * x0s[inp.dofs]).sum(1) - inp.irregularity
-        H = self.Hv.copy()
-        on = np.flatnonzero(np.any(inp.coefs != 0.0, axis=1))
-        if on.size:
-            H[np.ix_(on, on)] += self._structure_flexibility(inp.dofs, inp.coefs, on)
+        H = self._structure_flexibility(inp.dofs, inp.coefs)
+        H += self.Hv
         lam = np.zeros(self.m)
         for iteration in range(1, self.max_iterations + 1):
-            act = np.flatnonzero(active)
+            all_active = bool(active.all())
+            act = None if all_active else np.flatnonzero(active)
             lam[:] = 0.0
-            if act.size:
-                S = H[np.ix_(act, act)]
-                S[np.diag_indices_from(S)] += 1.0 / self.k[act]
-                lam[act] = la.solve(S, g0[act], assume_a="pos", check_finite=False)
+            if all_active or act.size:
+                S = H.copy() if all_active else H[np.ix_(act, act)]
+                S.flat[:: S.shape[0] + 1] += 1.0 / (self.k if all_active else self.k[act])
+                _, lam_act, info = lapack.dposv(S, g0 if all_active else g0[act])
+                if info != 0:
+                    raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
+                if all_active:
+                    lam[:] = lam_act
+                else:
+                    lam[act] = lam_act
             gap = g0 - H @ lam
             new_active = self.next_active(gap, active)
             if np.array_equal(new_active, active):
@@ -160,8 +178,7 @@ class FastIntegrator(_Coupled):
         else:
             self.iteration_limit_hits += 1
         self.iterations_max = max(self.iterations_max, iteration)
-        force = np.zeros(self.s.n)
-        np.add.at(force, inp.dofs, inp.coefs * lam[:, None])
+        force = np.bincount(inp.dofs.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=self.s.n)
         xs = self.lu.solve(rs + force)
         xv = x0v - self.Gv @ lam
         return xs, xv, lam, active
@@ -237,7 +254,7 @@ class _Loads:
     def __init__(self, model: Model, structure: Structure, train: TrainModel):
         self.model, self.structure, self.train = model, structure, train
         c = train.contacts
-        self.surface = SurfaceMap.for_structure(structure, c.side)
+        self.surface = SurfaceMap(structure, c.side)
         half = model.train.vehicle.contact_half_distance if isinstance(model.train.vehicle, RailCar) else 0.7465
         self.profile = build_profile(model, half)
         self.x_start = model.section()[0]
@@ -249,17 +266,39 @@ class _Loads:
         self.force_value = np.repeat(train.moving_loads / 2.0, 2)
 
     def at(self, t: float) -> StepInput:
-        lead = self.x_start + self.model.train.speed * t
+        return next(self.chunks(np.array([t])))
+
+    def chunks(self, times: np.ndarray, size: int = 256):
+        """StepInputs for a sequence of times, computed vectorized over blocks of `size` steps."""
         c = self.train.contacts
-        x = lead - c.offset
-        dofs, coefs = self.surface.vectors(x, c.side, c.direction, c.lateral_position)
-        irr = np.zeros(c.size) if self.profile is None else self.profile.at(x, c.side, c.direction)
-        load = np.zeros(self.structure.n)
-        if self.force_value.size:
-            fx = lead - self.force_x_offset
-            f_dofs, f_coefs = self.surface.vectors(fx, self.force_side, np.zeros(fx.size, int), self.force_y)
-            np.add.at(load, f_dofs, -self.force_value[:, None] * f_coefs)
-        return StepInput(x, dofs, coefs, irr, load)
+        m = c.size
+        zero_load = np.zeros(self.structure.n)
+        for start in range(0, times.size, size):
+            t = times[start : start + size]
+            k = t.size
+            lead = self.x_start + self.model.train.speed * t
+            x = (lead[:, None] - c.offset[None, :]).ravel()
+            dofs, coefs = self.surface.vectors(x, np.tile(c.side, k), np.tile(c.direction, k),
+                                               np.tile(c.lateral_position, k))
+            if self.profile is None:
+                irr = np.zeros(k * m)
+            else:
+                irr = self.profile.at(x, np.tile(c.side, k), np.tile(c.direction, k))
+            x, irr = x.reshape(k, m), irr.reshape(k, m)
+            w = self.surface.width
+            dofs, coefs = dofs.reshape(k, m, w), coefs.reshape(k, m, w)
+            loads = None
+            if self.force_value.size:
+                nf = self.force_value.size
+                fx = (lead[:, None] - self.force_x_offset[None, :]).ravel()
+                f_dofs, f_coefs = self.surface.vectors(fx, np.tile(self.force_side, k), np.zeros(fx.size, int),
+                                                       np.tile(self.force_y, k))
+                weights = -np.tile(self.force_value, k)[:, None] * f_coefs
+                step_of = np.repeat(np.arange(k), nf)[:, None]
+                flat = (step_of * self.structure.n + f_dofs).ravel()
+                loads = np.bincount(flat, weights.ravel(), minlength=k * self.structure.n).reshape(k, -1)
+            for j in range(k):
+                yield StepInput(x[j], dofs[j], coefs[j], irr[j], zero_load if loads is None else loads[j])
 
 
 def simulate(model: Model, progress: Callable[[float], bool | None] | None = None,
@@ -293,9 +332,9 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     recorder.record(0, 0.0, state, inp, lam)
     lift_offs = 0
     report_every = max(1, n_steps // 50)
-    for step in range(1, n_steps + 1):
+    times = np.arange(1, n_steps + 1) * dt
+    for step, inp in enumerate(loads.chunks(times), start=1):
         t = step * dt
-        inp = loads.at(t)
         xs, xv, lam, new_active = integrator.step(inp, state, active)
         if not (np.isfinite(xs).all() and np.isfinite(xv).all()):
             raise SolverError(f"non-finite displacement at t = {t:.4f} s (step {step}): the integration is unstable")
