@@ -244,6 +244,14 @@ class Train(_Schema):
     cars: int = Field(5, ge=1, le=20, description="Number of cars, -")
     vehicle: Vehicle = Field(default_factory=RailCar, description="The car type (kind: car27, sprung_mass, moving_force)")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_kind(cls, data: object) -> object:
+        # Partial overrides ("train.vehicle.car_body_mass: ...") mean the default 27-DOF car.
+        if isinstance(data, dict) and isinstance(data.get("vehicle"), dict) and "kind" not in data["vehicle"]:
+            return {**data, "vehicle": {**data["vehicle"], "kind": "car27"}}
+        return data
+
 
 class Contact(_Schema):
     """Wheel-rail contact: linearized Hertz springs with no tension."""

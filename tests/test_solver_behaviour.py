@@ -1,0 +1,113 @@
+"""Symmetry, fast-vs-reference equality, convergence, lead-in length and input validation of the solver."""
+
+from __future__ import annotations
+
+import pytest
+from pydantic import ValidationError
+
+from solver import Model, simulate
+
+SHORT = {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "output": {"keep_series": False}}
+
+
+def _model(**overrides) -> Model:
+    data = {**SHORT, **overrides}
+    return Model.model_validate(data)
+
+
+def test_bilateral_defect_gives_equal_left_right_forces() -> None:
+    result = simulate(_model(unsupported_sleepers=[{"x": 28.0, "side": "both"}, {"x": 29.0, "side": "both"}]))
+    p = result.peaks
+    for template in ("wheel_rail_force_vertical_{}", "wheel_rail_force_vertical_{}_B", "rail_acceleration_vertical_{}_B"):
+        assert p[template.format("left")] == pytest.approx(p[template.format("right")], rel=1e-9), template
+    assert p["wheel_rail_force_lateral_left"] < 1e-6 * p["wheel_rail_force_vertical_left"]
+
+
+def test_left_only_defect_mirrors_right_only_defect() -> None:
+    left = simulate(_model(unsupported_sleepers=[{"x": 28.0, "side": "left"}])).peaks
+    right = simulate(_model(unsupported_sleepers=[{"x": 28.0, "side": "right"}])).peaks
+    assert left["rail_displacement_vertical_left_B"] > 1.05 * left["rail_displacement_vertical_right_B"]
+    for name, value in left.items():
+        mirrored = name.replace("left", "@").replace("right", "left").replace("@", "right")
+        assert right[mirrored] == pytest.approx(value, rel=1e-6, abs=1e-12 * max(1.0, abs(value))), name
+
+
+def test_unsupported_sleeper_raises_rail_deflection_at_the_defect() -> None:
+    intact = simulate(_model()).peaks
+    defect = simulate(_model(unsupported_sleepers=[{"x": 6.0}, {"x": 7.0}])).peaks
+    assert defect["rail_displacement_vertical_left_A"] > 1.3 * intact["rail_displacement_vertical_left_A"]
+    # A residual support fraction of 1 is no defect at all.
+    healed = simulate(_model(unsupported_sleepers=[{"x": 6.0, "residual_fraction": 1.0}])).peaks
+    assert healed["rail_displacement_vertical_left_A"] == pytest.approx(intact["rail_displacement_vertical_left_A"],
+                                                                          rel=1e-12)
+
+
+def test_fast_path_equals_reference_path() -> None:
+    # Irregularity and a one-sided defect exercise lateral contact, roll and lift-off logic in both paths.
+    model = _model(unsupported_sleepers=[{"x": 28.0, "side": "left"}, {"x": 29.0, "side": "left"}],
+                   irregularity={"kind": "german_high", "seed": 2})
+    fast = simulate(model, method="fast")
+    reference = simulate(model, method="reference")
+    assert fast.peaks.keys() == reference.peaks.keys()
+    for name, value in reference.peaks.items():
+        assert fast.peaks[name] == pytest.approx(value, rel=1e-6, abs=1e-9 * max(1e-3, abs(value))), name
+    assert fast.meta["lift_off_events"] == reference.meta["lift_off_events"]
+
+
+def test_train_starts_in_static_equilibrium() -> None:
+    model = Model.model_validate({**SHORT, "output": {"keep_series": True, "per_wheel_forces": True}})
+    result = simulate(model)
+    last_axle = result.series["wheel_rail_force_vertical_left_wheel4"]  # 19.9 m behind the leading axle
+    static = result.meta["static_wheel_load"]
+    assert last_axle[0] == pytest.approx(static, rel=1e-9)
+    # No start-up transient: before the leading axle's entry kick reaches it, the last wheel's load is static.
+    assert abs(last_axle[3] - static) < 1e-3 * static
+
+
+@pytest.mark.slow
+def test_halving_time_step_and_element_length_changes_peaks_little() -> None:
+    base = {"unsupported_sleepers": [{"x": 28.0}, {"x": 29.0}], "output": {"keep_series": False},
+            "track": {"lead_in": 40.0, "lead_out": 20.0}, "train": {"cars": 2}}
+    coarse = simulate(Model.model_validate(base)).peaks
+    fine_dt = simulate(Model.model_validate({**base, "solver": {"time_step": 5e-4}})).peaks
+    fine_mesh = simulate(Model.model_validate({
+        **base, "track": {**base["track"], "elements_per_sleeper_bay": 2}, "bridge": {"element_length": 0.5},
+    })).peaks
+    for fine in (fine_dt, fine_mesh):
+        for name in ("bridge_displacement_vertical_span1", "wheel_rail_force_vertical_left_B"):
+            assert fine[name] == pytest.approx(coarse[name], rel=0.02), name
+        assert fine["bridge_acceleration_vertical_span1"] == pytest.approx(
+            coarse["bridge_acceleration_vertical_span1"], rel=0.05)
+
+
+@pytest.mark.slow
+def test_default_lead_in_is_long_enough() -> None:
+    # Doubling the default lead-in and lead-out changes the responses at A and B by < 2 % (defaults.md).
+    default = Model()
+    doubled = Model.model_validate({"track": {"lead_in": 2 * default.track.lead_in,
+                                              "lead_out": 2 * default.track.lead_out}})
+    a, b = simulate(default).peaks, simulate(doubled).peaks
+    names = [f"rail_{q}_vertical_left_{p}" for q in ("displacement", "acceleration") for p in ("A", "B")]
+    names += ["wheel_rail_force_vertical_left_A", "wheel_rail_force_vertical_left_B",
+              "bridge_displacement_vertical_span1", "bridge_acceleration_vertical_span1"]
+    for name in names:
+        assert b[name] == pytest.approx(a[name], rel=0.02), name
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"train": {"speed": 0}}, "train.speed"),
+        ({"train": {"vehicle": {"car_body_mass": -1}}}, "car_body_mass"),
+        ({"track": {"support": {"vertical_stiffness": -5}}}, "vertical_stiffness"),
+        ({"unsupported_sleepers": [{"x": 500.0}]}, "unsupported_sleepers.0"),
+        ({"unsupported_sleepers": [{"x": 6.5}]}, "no sleeper at x = 6.5"),
+        ({"solver": {"time_step": 0.005}}, "solver.time_step"),
+        ({"train": {"vehicle": {"kind": "tram"}}}, "kind"),
+    ],
+)
+def test_invalid_input_names_the_field(data: dict, field: str) -> None:
+    with pytest.raises(ValidationError) as error:
+        Model.model_validate(data)
+    text = str(error.value)
+    assert field.split(".")[-1] in text or field in text
