@@ -359,11 +359,11 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
         "lift_off_events": lift_offs,
         "max_contact_iterations_used": integrator.iterations_max,
         "contact_iteration_limit_hits": integrator.iteration_limit_hits,
-        "rayleigh_alpha": structure.rayleigh[0],
-        "rayleigh_beta": structure.rayleigh[1],
-        "rayleigh_fit_frequencies_hz": list(structure.rayleigh_frequencies),
-        "static_wheel_load": train.static_wheel_load,
-        "train_weight": train.weight,
+        "rayleigh_alpha": float(structure.rayleigh[0]),
+        "rayleigh_beta": float(structure.rayleigh[1]),
+        "rayleigh_fit_frequencies_hz": [float(f) for f in structure.rayleigh_frequencies],
+        "static_wheel_load": float(train.static_wheel_load),
+        "train_weight": float(train.weight),
     }
     result = recorder.result(meta)
     result.meta["wall_time"] = _time.perf_counter() - wall_start

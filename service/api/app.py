@@ -1,0 +1,322 @@
+"""FastAPI app: studies, cases, results, amplification, SSE progress, health. Errors are RFC 9457 problems."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import csv
+import io
+import json
+import logging
+from collections.abc import Iterator
+from contextlib import asynccontextmanager
+from typing import Annotated, Any
+
+import yaml
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, PlainTextResponse
+from pydantic import ValidationError
+from sqlalchemy import select, text
+from sqlalchemy.orm import Session
+from sse_starlette.sse import EventSourceResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ..config import Settings, get_settings
+from ..db.models import Case, Peak, Study
+from ..db.queries import amplification, case_filters, peaks_of, series_of, study_summary
+from ..db.session import session_factory
+from ..executor import Executor, make_executor
+from ..studies import cancel_study, reap, retry_study, submit_study
+from ..study import StudyDefinition, StudyError
+
+log = logging.getLogger("ttbi.api")
+PROBLEM = "application/problem+json"
+
+
+def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
+    return JSONResponse({"type": "about:blank", "title": title, "status": status, "detail": detail, **extra},
+                        status_code=status, media_type=PROBLEM)
+
+
+def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        app.state.executor = executor if executor is not None else make_executor(settings)
+        reaper = asyncio.create_task(_reaper(settings, app))
+        yield
+        reaper.cancel()
+        if executor is None:
+            app.state.executor.close()
+
+    app = FastAPI(title="ttbi", version="0.1.0", lifespan=lifespan,
+                  description="Train-track-bridge interaction parameter studies")
+    app.state.settings = settings
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException):
+        return problem(exc.status_code, "Error", str(exc.detail))
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError):
+        errors = [{"field": ".".join(str(p) for p in e["loc"] if p != "body"), "message": e["msg"]}
+                  for e in exc.errors()]
+        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
+        return problem(422, "Invalid request", detail, errors=errors)
+
+    @app.exception_handler(StudyError)
+    async def _study(_: Request, exc: StudyError):
+        return problem(422, "Invalid study", str(exc), errors=[{"field": exc.field, "message": exc.message}])
+
+    @app.exception_handler(Exception)
+    async def _unexpected(_: Request, exc: Exception):
+        log.exception("unhandled error")
+        return problem(500, "Internal error", "an unexpected error occurred; it has been logged")
+
+    @app.middleware("http")
+    async def _limit_body(request: Request, call_next):
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > settings.max_request_bytes:
+            return problem(413, "Request too large", f"the body is {length} bytes; the limit is "
+                           f"{settings.max_request_bytes} bytes")
+        return await call_next(request)
+
+    def get_session() -> Iterator[Session]:
+        session = session_factory(settings.database_url)()
+        try:
+            yield session
+        finally:
+            session.close()
+
+    SessionDep = Annotated[Session, Depends(get_session)]
+
+    def get_study(study_id: str, session: Session) -> Study:
+        study = session.get(Study, study_id)
+        if study is None:
+            raise HTTPException(404, f"no study with id {study_id}")
+        return study
+
+    @app.get("/healthz", operation_id="healthz")
+    def healthz() -> dict:
+        return {"status": "ok"}
+
+    @app.get("/readyz", operation_id="readyz")
+    def readyz(session: SessionDep):
+        checks: dict[str, str] = {}
+        try:
+            session.execute(text("SELECT 1"))
+            checks["database"] = "ok"
+        except Exception as error:  # report, do not crash
+            checks["database"] = f"error: {type(error).__name__}"
+        if settings.executor == "celery":
+            try:
+                import redis
+
+                redis.Redis.from_url(settings.broker_url, socket_timeout=2).ping()
+                checks["broker"] = "ok"
+            except Exception as error:
+                checks["broker"] = f"error: {type(error).__name__}"
+        ok = all(v == "ok" for v in checks.values())
+        if not ok:
+            return problem(503, "Not ready", json.dumps(checks), checks=checks)
+        return {"status": "ready", "checks": checks}
+
+    api = "/api/v1"
+
+    @app.post(f"{api}/studies", status_code=202, operation_id="create_study")
+    async def create_study_route(request: Request) -> JSONResponse:
+        raw = await request.body()
+        if len(raw) > settings.max_request_bytes:
+            return problem(413, "Request too large", f"the limit is {settings.max_request_bytes} bytes")
+        try:
+            data = yaml.safe_load(raw) if "yaml" in request.headers.get("content-type", "") else json.loads(raw)
+        except (ValueError, yaml.YAMLError) as error:
+            return problem(400, "Malformed body", f"the body is not valid JSON/YAML: {error}")
+        try:
+            definition = StudyDefinition.model_validate(data)
+        except ValidationError as error:
+            errors = [{"field": ".".join(str(p) for p in e["loc"]), "message": e["msg"]} for e in error.errors()]
+            return problem(422, "Invalid study", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
+                           errors=errors)
+        study_id = await asyncio.to_thread(submit_study, settings, definition, request.app.state.executor)
+        return JSONResponse({"id": study_id, "href": f"{api}/studies/{study_id}"}, status_code=202,
+                            headers={"Location": f"{api}/studies/{study_id}"})
+
+    @app.get(f"{api}/studies", operation_id="list_studies")
+    def list_studies(session: SessionDep, state: str | None = None, name: str | None = None,
+                     cursor: str | None = None, limit: int = Query(50, ge=1, le=500)) -> dict:
+        stmt = select(Study).order_by(Study.created_at.desc(), Study.id.desc())
+        if state:
+            stmt = stmt.where(Study.state.in_(state.split(",")))
+        if name:
+            stmt = stmt.where(Study.name.contains(name))
+        if cursor:
+            created, sid = _decode_cursor(cursor)
+            stmt = stmt.where((Study.created_at < created) | ((Study.created_at == created) & (Study.id < sid)))
+        rows = session.execute(stmt.limit(limit + 1)).scalars().all()
+        items = [study_summary(session, s) for s in rows[:limit]]
+        next_cursor = _encode_cursor(rows[limit - 1].created_at.isoformat(), rows[limit - 1].id) \
+            if len(rows) > limit else None
+        return {"items": items, "next_cursor": next_cursor}
+
+    @app.get(f"{api}/studies/{{study_id}}", operation_id="get_study")
+    def get_study_route(study_id: str, session: SessionDep) -> dict:
+        study = get_study(study_id, session)
+        return {**study_summary(session, study), "definition": study.definition}
+
+    @app.get(f"{api}/studies/{{study_id}}/cases", operation_id="list_cases")
+    def list_cases(study_id: str, request: Request, session: SessionDep, state: str | None = None,
+                   speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
+                   cursor: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)) -> dict:
+        get_study(study_id, session)
+        params = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
+        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None)
+        stmt = (select(Case).where(Case.study_id == study_id, Case.position >= cursor, *filters)
+                .order_by(Case.position).limit(limit + 1))
+        rows = session.execute(stmt).scalars().all()
+        items = [_case_row(c) for c in rows[:limit]]
+        return {"items": items, "next_cursor": rows[limit].position if len(rows) > limit else None}
+
+    @app.get(f"{api}/cases/{{case_id}}", operation_id="get_case")
+    def get_case(case_id: str, session: SessionDep) -> dict:
+        case = session.get(Case, case_id)
+        if case is None:
+            raise HTTPException(404, f"no case with id {case_id}")
+        return {**_case_row(case), "model": case.model, "peaks": peaks_of(session, case), "meta": case.meta}
+
+    @app.get(f"{api}/cases/{{case_id}}/series", operation_id="get_case_series")
+    def get_series(case_id: str, session: SessionDep, channels: str | None = None, format: str = "json"):
+        case = session.get(Case, case_id)
+        if case is None:
+            raise HTTPException(404, f"no case with id {case_id}")
+        wanted = ["time", *channels.split(",")] if channels else None
+        data = series_of(session, case, wanted)
+        if format == "csv":
+            names = list(data)
+            out = io.StringIO()
+            writer = csv.writer(out)
+            writer.writerow(names)
+            writer.writerows(zip(*(data[n].tolist() for n in names), strict=False))
+            return PlainTextResponse(out.getvalue(), media_type="text/csv")
+        return {"case_id": case_id, "series": {k: v.tolist() for k, v in data.items()}}
+
+    @app.get(f"{api}/studies/{{study_id}}/amplification", operation_id="get_amplification")
+    def get_amplification(study_id: str, session: SessionDep, metric: str = Query(..., min_length=1),
+                          format: str = "json", speed_min: float | None = None, speed_max: float | None = None,
+                          defect: str | None = None):
+        get_study(study_id, session)
+        filters = case_filters(None, None, speed_min, speed_max, defect.split(",") if defect else None)
+        rows = amplification(session, study_id, metric, filters)
+        if format == "csv":
+            return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
+        return {"study_id": study_id, "metric": metric, "items": rows}
+
+    @app.get(f"{api}/results", operation_id="list_results")
+    def list_results(session: SessionDep, metric: str | None = None, state: str | None = None,
+                     speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
+                     limit: int = Query(1000, ge=1, le=10000)) -> dict:
+        filters = case_filters(None, state, speed_min, speed_max, defect.split(",") if defect else None)
+        stmt = (select(Case.id, Case.study_id, Case.speed, Case.defect, Case.params, Peak.metric, Peak.value)
+                .join(Peak, Peak.case_id == Case.result_case_id).where(*filters).limit(limit))
+        if metric:
+            stmt = stmt.where(Peak.metric == metric)
+        return {"items": [{"case_id": r[0], "study_id": r[1], "speed": r[2], "defect": r[3], "params": r[4],
+                           "metric": r[5], "value": r[6]} for r in session.execute(stmt)]}
+
+    @app.post(f"{api}/studies/{{study_id}}/cancel", status_code=202, operation_id="cancel_study")
+    def cancel(study_id: str, session: SessionDep) -> dict:
+        get_study(study_id, session)
+        cancel_study(settings, study_id)
+        return {"id": study_id, "cancel_requested": True}
+
+    @app.post(f"{api}/studies/{{study_id}}/retry", status_code=202, operation_id="retry_study")
+    def retry(study_id: str, request: Request, session: SessionDep) -> dict:
+        get_study(study_id, session)
+        return {"id": study_id, "requeued": retry_study(settings, study_id, request.app.state.executor)}
+
+    @app.get(f"{api}/studies/{{study_id}}/events", operation_id="study_events")
+    async def events(study_id: str, request: Request, session: SessionDep):
+        get_study(study_id, session)
+        last = request.headers.get("last-event-id")
+        last_seq = int(last) if last and last.isdigit() else -1
+
+        async def stream():
+            nonlocal last_seq
+            while True:
+                if await request.is_disconnected():
+                    return
+                summary = await asyncio.to_thread(_summary_for, settings, study_id)
+                seq = summary.pop("event_seq")
+                if seq != last_seq:
+                    last_seq = seq
+                    yield {"id": str(seq), "event": "progress", "data": json.dumps(summary, default=str)}
+                if summary["state"] in ("succeeded", "failed", "cancelled"):
+                    yield {"id": str(seq), "event": "end", "data": json.dumps(summary, default=str)}
+                    return
+                await asyncio.sleep(0.5)
+
+        return EventSourceResponse(stream())
+
+    return app
+
+
+def amplification_csv(rows: list[dict]) -> str:
+    axes = sorted({k for r in rows for k in r["params"]})
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["case_id", *axes, "metric", "peak", "baseline_peak", "amplification"])
+    for r in rows:
+        writer.writerow([r["case_id"], *(r["params"].get(a, "") for a in axes), r["metric"], r["peak"],
+                         r["baseline_peak"], r["amplification"]])
+    return out.getvalue()
+
+
+def _summary_for(settings: Settings, study_id: str) -> dict:
+    session = session_factory(settings.database_url)()
+    try:
+        study = session.get(Study, study_id)
+        return {**study_summary(session, study), "event_seq": study.event_seq}
+    finally:
+        session.close()
+
+
+def _case_row(case: Case) -> dict:
+    return {"id": case.id, "study_id": case.study_id, "position": case.position, "params": case.params,
+            "speed": case.speed, "defect": case.defect, "state": case.state, "is_baseline": case.is_baseline,
+            "baseline_case_id": case.baseline_case_id, "result_case_id": case.result_case_id,
+            "deliveries": case.deliveries, "progress": case.progress, "started_at": case.started_at,
+            "finished_at": case.finished_at, "wall_time": case.wall_time, "error": case.error}
+
+
+def _encode_cursor(created: str, sid: str) -> str:
+    return base64.urlsafe_b64encode(f"{created}|{sid}".encode()).decode()
+
+
+def _decode_cursor(cursor: str):
+    from datetime import datetime
+
+    try:
+        created, sid = base64.urlsafe_b64decode(cursor.encode()).decode().split("|")
+        return datetime.fromisoformat(created), sid
+    except Exception:
+        raise HTTPException(400, "invalid cursor") from None
+
+
+async def _reaper(settings: Settings, app: FastAPI) -> None:
+    """Re-queue cases whose worker stopped heartbeating."""
+    while True:
+        await asyncio.sleep(max(5.0, settings.stale_after_seconds / 4))
+        try:
+            await asyncio.to_thread(reap, settings, app.state.executor)
+        except Exception:
+            log.exception("reaper failed")
+
+
+def app_from_env() -> FastAPI:
+    """Factory used by uvicorn (`uvicorn --factory service.api.app:app_from_env`)."""
+    logging.basicConfig(level=logging.INFO)
+    return create_app()
+
+

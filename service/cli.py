@@ -1,0 +1,320 @@
+"""The ttbi command line (Typer). Errors are one clear line and a non-zero exit code."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+import yaml
+from pydantic import ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+app = typer.Typer(help="ttbi: train-track-bridge interaction parameter studies.", no_args_is_help=True,
+                  pretty_exceptions_enable=False)
+db_app = typer.Typer(help="Database maintenance.")
+app.add_typer(db_app, name="db")
+console = Console()
+err = Console(stderr=True)
+
+SUMMARY_METRICS = [
+    "bridge_acceleration_vertical_span1",
+    "bridge_displacement_vertical_span1",
+    "rail_acceleration_vertical_left_A",
+    "rail_displacement_vertical_left_A",
+    "rail_acceleration_vertical_left_B",
+    "wheel_rail_force_vertical_left_A",
+    "wheel_rail_force_vertical_left_B",
+]
+
+
+def fail(message: str, code: int = 2) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _load_yaml(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        fail(f"{path}: no such file")
+    except yaml.YAMLError as error:
+        fail(f"{path}: not valid YAML ({error})")
+    if not isinstance(data, dict):
+        fail(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def _first_error(error: ValidationError) -> str:
+    e = error.errors()[0]
+    where = ".".join(str(p) for p in e["loc"])
+    return f"{where}: {e['msg']}" if where else e["msg"]
+
+
+@app.command()
+def case(
+    model_file: Annotated[Path | None, typer.Argument(help="Model YAML (partial: overrides of the defaults)")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="dotted.key=value (YAML value), repeatable")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print {peaks, meta} as JSON")] = False,
+) -> None:
+    """Run one case and print its peaks.
+
+    Example: ttbi case examples/sleepers_2_both_A.yaml --set train.speed=60 --json
+    """
+    from solver import Model, SolverError, simulate
+
+    from .study import set_path
+
+    data = _load_yaml(model_file)
+    for item in set_ or []:
+        if "=" not in item:
+            fail(f"--set {item!r}: expected dotted.key=value")
+        key, value = item.split("=", 1)
+        set_path(data, key.strip(), yaml.safe_load(value))
+    try:
+        model = Model.model_validate(data)
+    except ValidationError as error:
+        fail(_first_error(error))
+    try:
+        result = simulate(model)
+    except SolverError as error:
+        fail(str(error), 1)
+    if as_json:
+        print(json.dumps(result.to_dict(series=False), indent=2, default=float))
+        return
+    table = Table("metric", "peak", title=f"ttbi case ({result.meta['steps']} steps, "
+                  f"{result.meta['wall_time']:.2f} s)")
+    for name, value in result.peaks.items():
+        table.add_row(name, f"{value:.6g}")
+    console.print(table)
+
+
+def _embedded_settings(database: str | None, workers: int | None):
+    from .config import Settings
+
+    overrides: dict[str, Any] = {"executor": "local"}
+    if database:
+        overrides["database_url"] = database if "://" in database else f"sqlite:///{database}"
+    if workers:
+        overrides["workers"] = workers
+    return Settings(**overrides)
+
+
+def _load_study(path: Path):
+    from .study import StudyDefinition
+
+    try:
+        return StudyDefinition.model_validate(_load_yaml(path))
+    except ValidationError as error:
+        fail(f"{path}: {_first_error(error)}")
+
+
+def print_amplification(rows: list[dict], metric: str) -> None:
+    if not rows:
+        console.print(f"no amplification rows for {metric}")
+        return
+    axes = sorted({k for r in rows for k in r["params"]})
+    table = Table(*axes, "peak", "baseline", "amplification", title=f"amplification of {metric}")
+    for r in rows:
+        amp = r["amplification"]
+        table.add_row(*(_short(r["params"].get(a, "")) for a in axes), f"{r['peak']:.4g}",
+                      f"{r['baseline_peak']:.4g}", "-" if amp is None else f"{amp:.3f}")
+    console.print(table)
+
+
+def _short(label: str) -> str:
+    return label if len(label) <= 28 else label[:25] + "..."
+
+
+@app.command()
+def run(
+    study_file: Annotated[Path, typer.Argument(help="Study YAML")],
+    database: Annotated[str | None, typer.Option(help="SQLite file or SQLAlchemy URL")] = "ttbi.db",
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: all cores)")] = None,
+    metric: Annotated[list[str] | None, typer.Option(help="Metrics of the amplification table")] = None,
+) -> None:
+    """Run a study on this machine (SQLite + local processes), then print its amplification table.
+
+    Interrupt with Ctrl-C and run again: finished cases are reused, not recomputed.
+    Example: ttbi run examples/paper_section4.yaml
+    """
+    import migrations
+
+    from .db.queries import amplification, study_summary
+    from .db.session import session_scope
+    from .executor import LocalExecutor
+    from .studies import submit_study
+    from .study import StudyError
+
+    settings = _embedded_settings(database, workers)
+    definition = _load_study(study_file)
+    migrations.upgrade(settings.database_url)
+    executor = LocalExecutor(settings)
+    try:
+        study_id = submit_study(settings, definition, executor)
+    except StudyError as error:
+        executor.close()
+        fail(f"{study_file}: {error}")
+    console.print(f"study [bold]{definition.name}[/] ({study_id}) on {settings.workers} worker process(es)")
+    try:
+        with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                      TextColumn("{task.fields[counts]}"), TimeRemainingColumn(), console=console) as bar:
+            task = bar.add_task("cases", total=1.0, counts="")
+            while True:
+                with session_scope(settings.database_url) as session:
+                    from .db.models import Study
+
+                    s = study_summary(session, session.get(Study, study_id))
+                c = s["counts"]
+                bar.update(task, completed=s["progress"], counts=" ".join(f"{k}={v}" for k, v in c.items() if v))
+                if s["state"] in ("succeeded", "failed", "cancelled"):
+                    break
+                time.sleep(0.5)
+    except KeyboardInterrupt:
+        executor.close()
+        err.print("interrupted: finished cases are stored; run the same command again to resume")
+        raise typer.Exit(130) from None
+    executor.close()
+    with session_scope(settings.database_url) as session:
+        for name in metric or SUMMARY_METRICS:
+            print_amplification(amplification(session, study_id, name), name)
+    console.print(f"state: {s['state']}; counts: {s['counts']}; store: {settings.database_url}")
+    if s["counts"]["failed"]:
+        raise typer.Exit(1)
+
+
+def _client(server: str, token: str | None):
+    import httpx
+
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=server.rstrip("/"), headers=headers, timeout=30)
+
+
+def _check(response) -> Any:
+    if response.status_code >= 400:
+        try:
+            body = response.json()
+            fail(f"{response.status_code} {body.get('title', '')}: {body.get('detail', '')}")
+        except ValueError:
+            fail(f"{response.status_code}: {response.text[:200]}")
+    return response.json() if "json" in response.headers.get("content-type", "") else response.text
+
+
+ServerOpt = Annotated[str, typer.Option(envvar="TTBI_SERVER", help="API base URL")]
+TokenOpt = Annotated[str | None, typer.Option(envvar="TTBI_TOKEN", help="API token")]
+
+
+@app.command()
+def submit(study_file: Annotated[Path, typer.Argument(help="Study YAML")],
+           server: ServerOpt = "http://127.0.0.1:8000", token: TokenOpt = None) -> None:
+    """Submit a study to a running server. Example: ttbi submit study.yaml --server http://host:8000"""
+    data = _load_yaml(study_file)
+    with _client(server, token) as client:
+        body = _check(client.post("/api/v1/studies", json=data))
+    console.print(body["id"])
+
+
+@app.command()
+def status(study_id: Annotated[str | None, typer.Argument()] = None, server: ServerOpt = "http://127.0.0.1:8000",
+           token: TokenOpt = None, watch: bool = False) -> None:
+    """Show one study (or list studies). Example: ttbi status 3f2a... --watch"""
+    with _client(server, token) as client:
+        while True:
+            if study_id is None:
+                for s in _check(client.get("/api/v1/studies"))["items"]:
+                    console.print(f"{s['id']}  {s['state']:10} {s['progress']:6.1%}  {s['name']}")
+                return
+            s = _check(client.get(f"/api/v1/studies/{study_id}"))
+            console.print(f"{s['name']}: {s['state']} {s['progress']:.1%} {s['counts']} eta={s['eta_seconds']}")
+            if not watch or s["state"] in ("succeeded", "failed", "cancelled"):
+                return
+            time.sleep(2)
+
+
+@app.command()
+def results(study_id: str, server: ServerOpt = "http://127.0.0.1:8000", token: TokenOpt = None,
+            csv: bool = False) -> None:
+    """Print the cases of a study with their states. Example: ttbi results ID --csv"""
+    with _client(server, token) as client:
+        items = _check(client.get(f"/api/v1/studies/{study_id}/cases", params={"limit": 1000}))["items"]
+    if csv:
+        print("case_id,state,speed,defect")
+        for c in items:
+            print(f"{c['id']},{c['state']},{c['speed']},{c['defect']}")
+        return
+    for c in items:
+        console.print(f"{c['id']}  {c['state']:10} v={c['speed']:<6g} {c['defect']}")
+
+
+@app.command("amplification")
+def amplification_cmd(study_id: str, metric: Annotated[str, typer.Option(help="Metric name (docs/metrics.md)")],
+                      server: ServerOpt = "http://127.0.0.1:8000", token: TokenOpt = None,
+                      csv: bool = False) -> None:
+    """Amplification factors of a study. Example: ttbi amplification ID --metric rail_acceleration_vertical_left_A"""
+    with _client(server, token) as client:
+        if csv:
+            print(_check(client.get(f"/api/v1/studies/{study_id}/amplification",
+                                    params={"metric": metric, "format": "csv"})), end="")
+            return
+        rows = _check(client.get(f"/api/v1/studies/{study_id}/amplification", params={"metric": metric}))["items"]
+    print_amplification(rows, metric)
+
+
+@app.command()
+def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1) -> None:
+    """Start the API (embedded default: SQLite + local executor). Example: ttbi serve --port 8000"""
+    import uvicorn
+
+    import migrations
+
+    from .config import get_settings
+
+    settings = get_settings()
+    if settings.database_url.startswith("sqlite"):
+        migrations.upgrade(settings.database_url)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        err.print("warning: binding to a non-loopback address; authentication is not implemented yet (issue 5)")
+    else:
+        err.print("note: the API is open (no authentication) on loopback")
+    uvicorn.run("service.api.app:app_from_env", factory=True, host=host, port=port, workers=workers)
+
+
+@app.command()
+def worker(concurrency: Annotated[int | None, typer.Option(help="Processes (default: cores)")] = None,
+           loglevel: str = "INFO") -> None:
+    """Start a Celery worker (needs TTBI_BROKER_URL and TTBI_DATABASE_URL). Example: ttbi worker"""
+    from worker.celery_app import app as celery_app
+
+    args = ["worker", f"--loglevel={loglevel}", "-Q", "ttbi"]
+    if concurrency:
+        args.append(f"--concurrency={concurrency}")
+    celery_app.worker_main(args)
+
+
+@db_app.command("upgrade")
+def db_upgrade(revision: str = "head") -> None:
+    """Run the migrations on TTBI_DATABASE_URL (SQLite or PostgreSQL). Example: ttbi db upgrade"""
+    import migrations
+
+    from .config import get_settings
+
+    url = get_settings().database_url
+    migrations.upgrade(url, revision)
+    console.print(f"database at {url.split('@')[-1]} is at revision {revision}")
+
+
+def main() -> None:  # pragma: no cover
+    sys.exit(app())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    main()

@@ -1,0 +1,33 @@
+"""Configuration from environment variables (prefix TTBI_), see the README's configuration table."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TTBI_", env_file=".env", extra="ignore")
+
+    database_url: str = Field("sqlite:///./ttbi.db", description="SQLAlchemy URL of the store")
+    broker_url: str = Field("redis://127.0.0.1:6379/0", description="Celery broker (Redis) URL")
+    executor: Literal["local", "celery"] = Field("local", description="Where cases run")
+    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="Local worker processes")
+    max_cases_per_study: int = Field(5000, ge=1, description="Limit on cases in one study")
+    max_steps_per_case: int = Field(100_000, ge=1, description="Limit on time steps of one case")
+    max_request_bytes: int = Field(1_000_000, ge=1024, description="Limit on a request body, bytes")
+    max_deliveries: int = Field(3, ge=1, description="A case is failed after this many starts without a result")
+    heartbeat_seconds: float = Field(5.0, gt=0, description="How often a running case reports progress, s")
+    stale_after_seconds: float = Field(120.0, gt=0, description="A running case without heartbeat this long is re-queued")
+    task_soft_time_limit: int = Field(1800, ge=1, description="Celery soft time limit per case, s")
+    task_time_limit: int = Field(1900, ge=1, description="Celery hard time limit per case, s")
+    series_max_points: int = Field(20_000, ge=100, description="Cap on stored points per time-history channel")
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

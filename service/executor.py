@@ -1,0 +1,63 @@
+"""One executor interface, two implementations over the same case table and the same run_case."""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Protocol
+
+from .config import Settings
+from .runner import run_case
+
+TASK_NAME = "ttbi.run_case"
+
+
+class Executor(Protocol):
+    def submit(self, case_ids: list[str]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _run(url: str, case_id: str, max_deliveries: int, heartbeat: float, max_points: int, stale: float) -> str:
+    return run_case(url, case_id, max_deliveries=max_deliveries, heartbeat_seconds=heartbeat,
+                    series_max_points=max_points, stale_after_seconds=stale)
+
+
+class LocalExecutor:
+    """A process pool on this machine (the embedded default: no servers)."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        # 'spawn' keeps worker processes free of the parent's threads and DB connections.
+        self.pool = ProcessPoolExecutor(settings.workers, mp_context=multiprocessing.get_context("spawn"))
+        self.futures: list[Future] = []
+
+    def submit(self, case_ids: list[str]) -> None:
+        s = self.settings
+        for case_id in case_ids:
+            self.futures.append(self.pool.submit(_run, s.database_url, case_id, s.max_deliveries,
+                                                 s.heartbeat_seconds, s.series_max_points, s.stale_after_seconds))
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class CeleryExecutor:
+    """Celery over Redis: messages carry only case ids; the SQL store holds the state."""
+
+    def __init__(self, settings: Settings):
+        from celery import Celery
+
+        self.app = Celery("ttbi-client", broker=settings.broker_url)
+        self.app.conf.broker_connection_retry_on_startup = True
+
+    def submit(self, case_ids: list[str]) -> None:
+        for case_id in case_ids:
+            self.app.send_task(TASK_NAME, args=[case_id])
+
+    def close(self) -> None:
+        self.app.close()
+
+
+def make_executor(settings: Settings) -> Executor:
+    return CeleryExecutor(settings) if settings.executor == "celery" else LocalExecutor(settings)

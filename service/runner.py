@@ -1,0 +1,132 @@
+"""run_case: the one function that runs a stored case, called by the local executor and the Celery task.
+
+It is idempotent: a case is claimed by a conditional UPDATE (queued -> running), so a duplicated or
+redelivered message for a case that is running elsewhere or already finished does nothing, and the
+result is written in one transaction together with the state change.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+from pydantic import ValidationError
+from sqlalchemy import and_, or_, select, update
+
+from solver import Model, SimulationCancelled, SolverError, simulate
+
+from .db.models import Case, Peak, Series, Study, utcnow
+from .db.queries import encode_series, refresh_study_state
+from .db.session import session_scope
+
+log = logging.getLogger("ttbi.runner")
+
+
+def _aware(moment: datetime) -> datetime:
+    """SQLite returns naive datetimes; all stored times are UTC."""
+    return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
+
+
+def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> dict | None:
+    """Move the case to running if it is queued, or running with a stale heartbeat; return its model."""
+    with session_scope(url) as session:
+        allowed = ("queued", "running")
+        stale = utcnow() - timedelta(seconds=stale_after)
+        claimable = or_(Case.state == "queued", and_(Case.state == "running", Case.heartbeat_at < stale))
+        claimed = session.execute(
+            update(Case).where(Case.id == case_id, claimable, Case.deliveries < max_deliveries)
+            .values(state="running", deliveries=Case.deliveries + 1, started_at=utcnow(), heartbeat_at=utcnow(),
+                    progress=0.0)
+        ).rowcount
+        case = session.get(Case, case_id)
+        if case is None:
+            return None
+        if not claimed:
+            fresh = case.heartbeat_at is not None and _aware(case.heartbeat_at) >= stale
+            if case.state in allowed and case.deliveries >= max_deliveries and not (case.state == "running" and fresh):
+                # Started too often without a result (a poison case that kills its worker): give up.
+                case.state, case.finished_at = "failed", utcnow()
+                case.error = f"gave up after {case.deliveries} deliveries without a result (worker lost each time)"
+                refresh_study_state(session, case.study_id)
+            return None
+        study = session.get(Study, case.study_id)
+        if study is not None and study.cancel_requested:
+            case.state, case.finished_at = "cancelled", utcnow()
+            refresh_study_state(session, case.study_id)
+            return None
+        refresh_study_state(session, case.study_id)
+        channels = (study.definition or {}).get("channels", []) if study else []
+        return {"model": case.model, "channels": channels, "study_id": case.study_id}
+
+
+def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 5.0,
+             series_max_points: int = 20000, stale_after_seconds: float = 120.0) -> str:
+    """Run one stored case and store its result; returns the case's final state (or 'skipped')."""
+    claim = _claim(url, case_id, max_deliveries, stale_after_seconds)
+    if claim is None:
+        return "skipped"
+    last_beat = [time.monotonic()]
+
+    def progress(fraction: float) -> bool:
+        now = time.monotonic()
+        if now - last_beat[0] < heartbeat_seconds:
+            return True
+        last_beat[0] = now
+        with session_scope(url) as session:
+            session.execute(update(Case).where(Case.id == case_id, Case.state == "running")
+                            .values(progress=fraction, heartbeat_at=utcnow()))
+            cancelled = session.execute(
+                select(Study.cancel_requested).join(Case, Case.study_id == Study.id).where(Case.id == case_id)
+            ).scalar_one_or_none()
+            session.execute(update(Study).where(Study.id == claim["study_id"])
+                            .values(event_seq=Study.event_seq + 1))
+        return not cancelled
+
+    started = time.perf_counter()
+    try:
+        model = Model.model_validate(claim["model"])
+        result = simulate(model, progress=progress)
+        peaks = result.peaks
+        bad = [name for name, value in peaks.items() if not np.isfinite(value)]
+        if bad:
+            raise SolverError(f"non-finite peaks: {', '.join(bad[:5])}")
+    except SimulationCancelled:
+        return _finish(url, case_id, "cancelled", None, None, time.perf_counter() - started)
+    except (SolverError, ValidationError, ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
+        log.warning("case %s failed: %s", case_id, error)
+        return _finish(url, case_id, "failed", None, f"{type(error).__name__}: {error}", time.perf_counter() - started)
+    except Exception as error:  # a bug, not bad input: keep the worker alive and the reason readable
+        log.exception("case %s crashed", case_id)
+        tail = traceback.format_exc(limit=3)
+        return _finish(url, case_id, "failed", None, f"internal error {type(error).__name__}: {error}\n{tail}",
+                       time.perf_counter() - started)
+    return _finish(url, case_id, "succeeded", (result, claim["channels"], series_max_points), None,
+                   time.perf_counter() - started)
+
+
+def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
+    """Store the outcome in one transaction, only if this delivery still owns the running case."""
+    with session_scope(url) as session:
+        case = session.execute(select(Case).where(Case.id == case_id).with_for_update()).scalar_one_or_none()
+        if case is None or case.state != "running":
+            return "skipped"  # another delivery finished it, or it was cancelled meanwhile
+        case.state, case.finished_at, case.wall_time, case.error, case.progress = state, utcnow(), wall, error, 1.0
+        if payload is not None:
+            result, channels, max_points = payload
+            case.result_case_id = case.id
+            case.meta = {k: v for k, v in result.meta.items()}
+            session.add_all(Peak(case_id=case.id, metric=k, value=float(v)) for k, v in result.peaks.items())
+            wanted = [c for c in channels if c in result.series]
+            if wanted:
+                stride = max(1, int(np.ceil(result.time.size / max_points)))
+                session.add(Series(case_id=case.id, channel="time", points=result.time[::stride].size,
+                                   data=encode_series(result.time[::stride])))
+                for channel in wanted:
+                    values = result.series[channel][::stride]
+                    session.add(Series(case_id=case.id, channel=channel, points=values.size,
+                                       data=encode_series(values)))
+        refresh_study_state(session, case.study_id)
+    return state

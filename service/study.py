@@ -1,0 +1,190 @@
+"""Study definitions and their expansion into cases: the one place where a study becomes cases."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+import solver
+from solver import Model
+
+DEFECT_AXIS = "unsupported_sleepers"
+INTACT = "intact"
+
+
+class StudyDefinition(BaseModel):
+    """A base model plus parameter axes; every combination of axis values is one case."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(..., min_length=1, max_length=200, description="Study name")
+    description: str = Field("", max_length=5000, description="Free text")
+    base: dict[str, Any] = Field(default_factory=dict, description="Overrides of the solver defaults (a partial Model)")
+    axes: dict[str, list[Any] | dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Dotted model paths with a list of values, or a mapping label -> value "
+        "(e.g. 'train.speed': [20, 40], 'unsupported_sleepers': {'A1_both': [{'x': 6}]})",
+    )
+    mode: Literal["grid", "zip"] = Field("grid", description="Combine axes as a full grid or zip them")
+    seeds: list[int] = Field(default_factory=list, max_length=100, description="Irregularity seeds (replicates)")
+    baseline: Literal["auto", "none"] = Field(
+        "auto", description="'auto': each defect case is compared with the case that has no unsupported sleepers "
+        "and the same values on every other axis (added when missing)")
+    channels: list[str] = Field(default_factory=list, description="Time-history channels to keep (metric names)")
+    force: bool = Field(False, description="Recompute cases even if an identical case already succeeded")
+
+    @field_validator("axes")
+    @classmethod
+    def _axes(cls, axes: dict) -> dict:
+        for path, values in axes.items():
+            if not values:
+                raise ValueError(f"axis '{path}' has no values")
+        return axes
+
+
+@dataclass
+class CaseSpec:
+    """One expanded case: labels of its axis values, the resolved model and its content hash."""
+
+    params: dict[str, str]
+    model: dict
+    model_hash: str
+    speed: float
+    defect: str
+    seed: int
+    is_baseline: bool
+    added_baseline: bool
+    baseline_key: str | None  # key of the baseline case, None for baselines
+
+
+class StudyError(ValueError):
+    """An invalid study; `field` names where, `message` says what is allowed."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+
+
+def set_path(data: dict, path: str, value: Any) -> None:
+    """Set a dotted path ('train.vehicle.car_body_mass') in nested dicts, creating levels as needed."""
+    keys = path.split(".")
+    node = data
+    for key in keys[:-1]:
+        child = node.get(key)
+        if not isinstance(child, dict):
+            child = {}
+            node[key] = child
+        node = child
+    node[keys[-1]] = value
+
+
+def label_of(value: Any) -> str:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, str | int | float | bool):
+        return str(value)
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def _axis_items(values: list | dict) -> list[tuple[str, Any]]:
+    if isinstance(values, dict):
+        return [(str(k), v) for k, v in values.items()]
+    return [(label_of(v), v) for v in values]
+
+
+def model_hash(model: dict) -> str:
+    """Content hash of a fully resolved model plus the solver version."""
+    text = json.dumps({"model": model, "solver": solver.__version__}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def resolve(base: dict, assignments: dict[str, Any], field_prefix: str = "base") -> dict:
+    """Apply axis values to the base, validate with the solver's schema, return the full model as JSON."""
+    data = copy.deepcopy(base)
+    for path, value in assignments.items():
+        set_path(data, path, copy.deepcopy(value))
+    try:
+        return Model.model_validate(data).model_dump(mode="json")
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        context = ", ".join(f"{k}={label_of(v)}" for k, v in assignments.items())
+        raise StudyError(where or field_prefix, f"{first['msg']}" + (f" (case {context})" if context else "")) from None
+
+
+def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[CaseSpec]:
+    """All cases of a study, baselines first, each with its baseline's key."""
+    axes = {path: _axis_items(values) for path, values in definition.axes.items()}
+    if definition.seeds:
+        axes["irregularity.seed"] = [(str(s), s) for s in definition.seeds]
+    names = list(axes)
+    if definition.mode == "zip":
+        lengths = {len(v) for v in axes.values()}
+        if len(lengths) > 1:
+            raise StudyError("axes", f"mode 'zip' needs axes of equal length, got {sorted(lengths)}")
+        combos = list(zip(*axes.values(), strict=True)) if axes else [()]
+    else:
+        count = 1
+        for values in axes.values():
+            count *= len(values)
+        if count > max_cases:
+            raise StudyError("axes", f"the grid has {count} cases; the limit is {max_cases} cases per study")
+        combos = list(itertools.product(*axes.values())) if axes else [()]
+
+    def key_of(labels: dict[str, str]) -> str:
+        return json.dumps(labels, sort_keys=True)
+
+    specs: dict[str, CaseSpec] = {}
+    order: list[str] = []
+
+    def add(labels: dict[str, str], values: dict[str, Any], added: bool) -> None:
+        key = key_of(labels)
+        if key in specs:
+            return
+        resolved = resolve(definition.base, values)
+        steps = Model.model_validate(resolved).step_count()
+        if steps > max_steps:
+            raise StudyError("base.solver.time_step",
+                             f"case {labels} needs {steps} time steps; the limit is {max_steps} steps per case")
+        sleepers = resolved[DEFECT_AXIS]
+        is_baseline = not sleepers
+        defect = labels.get(DEFECT_AXIS, INTACT if is_baseline else "defect")
+        baseline_key = None
+        if not is_baseline and definition.baseline == "auto":
+            baseline_labels = {**labels, DEFECT_AXIS: INTACT}
+            baseline_key = key_of(baseline_labels)
+        specs[key] = CaseSpec(
+            params=labels, model=resolved, model_hash=model_hash(resolved), speed=resolved["train"]["speed"],
+            defect=defect, seed=resolved["irregularity"]["seed"], is_baseline=is_baseline, added_baseline=added,
+            baseline_key=baseline_key,
+        )
+        order.append(key)
+
+    for combo in combos:
+        labels = {name: label for name, (label, _) in zip(names, combo, strict=True)}
+        values = {name: value for name, (_, value) in zip(names, combo, strict=True)}
+        # Normalise the label of an intact scenario so that baselines are found by their labels.
+        if DEFECT_AXIS in values and not values[DEFECT_AXIS]:
+            labels[DEFECT_AXIS] = INTACT
+        add(labels, values, added=False)
+    for key in list(order):
+        spec = specs[key]
+        if spec.baseline_key is not None and spec.baseline_key not in specs:
+            labels = json.loads(spec.baseline_key)
+            values = {name: value for name, (label, value) in
+                      ((n, next(item for item in axes[n] if item[0] == labels[n])) for n in names if n != DEFECT_AXIS)}
+            values[DEFECT_AXIS] = []
+            add(labels, values, added=True)
+    if len(order) > max_cases:
+        raise StudyError("axes", f"the study has {len(order)} cases (with baselines); the limit is {max_cases}")
+    return sorted((specs[k] for k in order), key=lambda s: not s.is_baseline)
+
+
+def spec_key(spec: CaseSpec) -> str:
+    return json.dumps(spec.params, sort_keys=True)

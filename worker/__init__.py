@@ -1,0 +1,1 @@
+"""ttbi Celery worker: a thin task around service.runner.run_case."""
