@@ -10,6 +10,7 @@ from .config import Settings
 from .runner import run_case
 
 TASK_NAME = "ttbi.run_case"
+QUEUE = "ttbi"
 
 
 class Executor(Protocol):
@@ -53,7 +54,7 @@ class CeleryExecutor:
 
     def submit(self, case_ids: list[str]) -> None:
         for case_id in case_ids:
-            self.app.send_task(TASK_NAME, args=[case_id])
+            self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE)
 
     def close(self) -> None:
         self.app.close()

@@ -8,7 +8,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 
 from service.config import get_settings
-from service.executor import TASK_NAME
+from service.executor import QUEUE, TASK_NAME
 from service.runner import run_case
 
 settings = get_settings()
@@ -24,7 +24,7 @@ app.conf.update(
     broker_connection_retry_on_startup=True,
     task_ignore_result=True,
     worker_concurrency=settings.workers or os.cpu_count(),
-    task_default_queue="ttbi",
+    task_default_queue=QUEUE,
 )
 
 

@@ -39,6 +39,18 @@ def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
                         status_code=status, media_type=PROBLEM)
 
 
+def get_session(request: Request) -> Iterator[Session]:
+    """One session per request, on the app's configured store."""
+    session = session_factory(request.app.state.settings.database_url)()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
 def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
     settings = settings or get_settings()
 
@@ -82,15 +94,6 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             return problem(413, "Request too large", f"the body is {length} bytes; the limit is "
                            f"{settings.max_request_bytes} bytes")
         return await call_next(request)
-
-    def get_session() -> Iterator[Session]:
-        session = session_factory(settings.database_url)()
-        try:
-            yield session
-        finally:
-            session.close()
-
-    SessionDep = Annotated[Session, Depends(get_session)]
 
     def get_study(study_id: str, session: Session) -> Study:
         study = session.get(Study, study_id)

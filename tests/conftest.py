@@ -1,0 +1,134 @@
+"""Shared fixtures. Services (PostgreSQL, Redis) are real; under CI a missing service fails the test."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PG_ADMIN_URL = os.environ.get("TTBI_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
+REDIS_URL = os.environ.get("TTBI_TEST_REDIS", "redis://127.0.0.1:6379/15")
+
+SMALL_STUDY = {
+    "name": "small",
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}},
+    "axes": {
+        "train.speed": [40, 60, 80, 100],
+        "unsupported_sleepers": {"A2_both": [{"x": 6.0}, {"x": 7.0}], "B1_left": [{"x": 28.0, "side": "left"}]},
+    },
+    "channels": ["rail_acceleration_vertical_left_A"],
+}
+
+
+def _require(service: str, reachable: bool) -> None:
+    if reachable:
+        return
+    message = f"{service} is not reachable"
+    if os.environ.get("CI"):
+        pytest.fail(f"{message}: CI must provide it (.ci/run starts it)")
+    pytest.skip(message)
+
+
+def _port_open(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(1)
+        return s.connect_ex((host, port)) == 0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def postgres_url():
+    """A fresh PostgreSQL database for one test, dropped afterwards."""
+    _require("PostgreSQL at 127.0.0.1:5432", _port_open("127.0.0.1", 5432))
+    from sqlalchemy import create_engine, text
+
+    name = f"ttbi_test_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE DATABASE "{name}"'))
+    url = PG_ADMIN_URL.rsplit("/", 1)[0] + f"/{name}"
+    yield url
+    from service.db.session import session_factory
+
+    session_factory.cache_clear()
+    with admin.connect() as conn:
+        conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+    admin.dispose()
+
+
+@pytest.fixture
+def redis_url():
+    _require("Redis at 127.0.0.1:6379", _port_open("127.0.0.1", 6379))
+    import redis
+
+    client = redis.Redis.from_url(REDIS_URL)
+    client.flushdb()
+    yield REDIS_URL
+    client.flushdb()
+
+
+@pytest.fixture
+def sqlite_url(tmp_path):
+    return f"sqlite:///{tmp_path / 'ttbi.db'}"
+
+
+class Processes:
+    """Starts real server processes (uvicorn, celery) and always stops them."""
+
+    def __init__(self, tmp_path: Path):
+        self.tmp_path = tmp_path
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], env: dict[str, str], name: str) -> subprocess.Popen:
+        log = open(self.tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(args, env={**os.environ, **env}, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.procs.append(proc)
+        return proc
+
+    def api(self, env: dict[str, str]) -> str:
+        port = free_port()
+        self.start([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env",
+                    "--host", "127.0.0.1", "--port", str(port)], env, "api")
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                    return base
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise AssertionError(f"API did not start: {(self.tmp_path / 'api.log').read_text()[-2000:]}")
+
+    def worker(self, env: dict[str, str], concurrency: int = 2, name: str = "worker") -> subprocess.Popen:
+        return self.start([sys.executable, "-m", "celery", "-A", "worker.celery_app:app", "worker", "-Q", "ttbi",
+                           f"--concurrency={concurrency}", "--loglevel=INFO", "-n", f"{name}@%h"], env, name)
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+@pytest.fixture
+def processes(tmp_path):
+    p = Processes(tmp_path)
+    yield p
+    p.stop()
