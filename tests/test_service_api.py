@@ -1,0 +1,151 @@
+"""API behaviour in-process (TestClient, SQLite store): validation, limits, cancel, retry, migrations."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select, update
+
+import migrations
+from service.api.app import create_app
+from service.config import Settings
+from service.db.models import Case
+from service.db.session import session_scope
+
+from .conftest import SMALL_STUDY
+
+
+class NoExecutor:
+    """Stores cases without running them, so tests control each case's fate."""
+
+    def __init__(self) -> None:
+        self.submitted: list[str] = []
+
+    def submit(self, case_ids: list[str]) -> None:
+        self.submitted += case_ids
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture
+def client(sqlite_url):
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", max_cases_per_study=50, max_steps_per_case=5000)
+    executor = NoExecutor()
+    with TestClient(create_app(settings, executor)) as c:
+        c.executor = executor
+        c.url = sqlite_url
+        yield c
+
+
+def test_invalid_parameter_is_422_naming_field_and_range(client) -> None:
+    study = {**SMALL_STUDY, "axes": {"train.speed": [-5]}}
+    r = client.post("/api/v1/studies", json=study)
+    assert r.status_code == 422
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert body["errors"][0]["field"] == "train.speed"
+    assert "greater than 0" in body["detail"]
+
+
+def test_too_many_cases_is_422_naming_the_limit(client) -> None:
+    study = {**SMALL_STUDY, "axes": {"train.speed": list(range(1, 60))}}
+    r = client.post("/api/v1/studies", json=study)
+    assert r.status_code == 422 and "limit is 50" in r.json()["detail"]
+
+
+def test_too_many_steps_and_unknown_fields_are_422(client) -> None:
+    r = client.post("/api/v1/studies", json={**SMALL_STUDY, "base": {"train": {"speed": 10.0}}, "axes": {}})
+    assert r.status_code == 422 and "steps per case" in r.json()["detail"]
+    r = client.post("/api/v1/studies", json={**SMALL_STUDY, "colour": "red"})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "colour"
+    r = client.post("/api/v1/studies", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 400
+
+
+def test_body_over_limit_is_413(client) -> None:
+    r = client.post("/api/v1/studies", content=b"x" * 2_000_000, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+
+
+def test_unknown_ids_are_404_problems(client) -> None:
+    for path in ("/api/v1/studies/nope", "/api/v1/cases/nope", "/api/v1/studies/nope/amplification?metric=x"):
+        r = client.get(path)
+        assert r.status_code == 404 and r.headers["content-type"].startswith("application/problem+json")
+
+
+def test_cancel_marks_queued_cases_cancelled_at_once(client) -> None:
+    study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    assert client.post(f"/api/v1/studies/{study_id}/cancel").status_code == 202
+    status = client.get(f"/api/v1/studies/{study_id}").json()
+    assert status["counts"]["cancelled"] == 12 and status["state"] == "cancelled"
+
+
+def test_retry_requeues_failed_cases(client) -> None:
+    study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(client.url) as session:
+        ids = list(session.execute(select(Case.id).where(Case.study_id == study_id).limit(2)).scalars())
+        session.execute(update(Case).where(Case.id.in_(ids)).values(state="failed", error="boom"))
+    client.executor.submitted.clear()
+    r = client.post(f"/api/v1/studies/{study_id}/retry")
+    assert r.json()["requeued"] == 2
+    assert sorted(client.executor.submitted) == sorted(ids)
+    cases = client.get(f"/api/v1/studies/{study_id}/cases", params={"state": "queued"}).json()["items"]
+    assert len(cases) == 12
+
+
+def test_case_filters_by_axis_values(client) -> None:
+    study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    items = client.get(f"/api/v1/studies/{study_id}/cases",
+                       params={"speed_min": 60, "speed_max": 80, "defect": "A2_both,intact"}).json()["items"]
+    assert {(c["speed"], c["defect"]) for c in items} == {(60, "A2_both"), (80, "A2_both"), (60, "intact"),
+                                                          (80, "intact")}
+    items = client.get(f"/api/v1/studies/{study_id}/cases", params={"param.train.speed": "40"}).json()["items"]
+    assert {c["speed"] for c in items} == {40}
+    page = client.get(f"/api/v1/studies/{study_id}/cases", params={"limit": 5}).json()
+    rest = client.get(f"/api/v1/studies/{study_id}/cases", params={"cursor": page["next_cursor"]}).json()
+    assert len(page["items"]) + len(rest["items"]) == 12
+
+
+def test_running_case_stops_at_next_check_after_cancel(sqlite_url) -> None:
+    from service.runner import run_case
+    from service.studies import cancel_study, submit_study
+    from service.study import StudyDefinition
+
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url)
+    definition = StudyDefinition.model_validate({"name": "one", "base": {"train": {"speed": 20}}})
+    study_id = submit_study(settings, definition, None)
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalar_one()
+    import threading
+
+    outcome = {}
+    thread = threading.Thread(target=lambda: outcome.update(state=run_case(sqlite_url, case_id,
+                                                                            heartbeat_seconds=0.05)))
+    thread.start()
+    time.sleep(1.0)
+    cancel_study(settings, study_id)
+    thread.join(timeout=60)
+    assert outcome["state"] == "cancelled"
+
+
+def test_migrations_match_models_and_round_trip(postgres_url, sqlite_url) -> None:
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    from service.db.models import Base
+    from service.db.session import make_engine
+
+    for url in (sqlite_url, postgres_url):
+        migrations.upgrade(url)
+        migrations.downgrade(url, "base")
+        migrations.upgrade(url)
+        engine = make_engine(url)
+        with engine.connect() as conn:
+            diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        engine.dispose()
+        assert diff == [], f"{url.split(':')[0]}: models and migrations differ: {diff}"
