@@ -1,0 +1,48 @@
+"""Solver benchmark: prints JSON with wall times of the fast and the reference path and their peak difference.
+
+Run: .venv/bin/python benchmarks/solver_bench.py [--quick]
+Targets (issue 2): default case at 100 m/s <= 1.0 s, at 20 m/s <= 5 s, fast >= 10x the reference path.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the target says
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from solver import Model, simulate  # noqa: E402
+
+
+def timed(model: Model, method: str, repeats: int = 3):
+    best, result = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = simulate(model, method=method)
+        best = min(best, time.perf_counter() - t0)
+    return best, result
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv
+    out: dict = {}
+    for speed in (100.0, 20.0):
+        model = Model.model_validate({"train": {"speed": speed}, "output": {"keep_series": False}})
+        fast_time, fast = timed(model, "fast", 1 if quick else 3)
+        entry = {"steps": fast.meta["steps"], "dofs": fast.meta["dofs"], "fast_seconds": round(fast_time, 3),
+                 "fast_ms_per_step": round(1e3 * fast_time / fast.meta["steps"], 4)}
+        if speed == 100.0:
+            ref_time, ref = timed(model, "reference", 1)
+            diff = max(abs(fast.peaks[k] - ref.peaks[k]) / abs(ref.peaks[k])
+                       for k in ref.peaks if abs(ref.peaks[k]) > 1e-9)
+            entry.update(reference_seconds=round(ref_time, 3), speedup=round(ref_time / fast_time, 2),
+                         max_relative_peak_difference=diff)
+        out[f"default_case_{int(speed)}_m_per_s"] = entry
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

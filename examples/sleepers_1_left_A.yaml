@@ -1,0 +1,2 @@
+# One unsupported sleeper at point A (x = 6.0 m), side: left.
+unsupported_sleepers: [{x: 6.0, side: left}]

@@ -1,0 +1,63 @@
+"""The README's main command on a reduced copy of the paper study, the example files and CLI errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from solver import Model
+from service.study import StudyDefinition, expand
+
+ROOT = Path(__file__).resolve().parents[1]
+TTBI = [sys.executable, "-m", "service.cli"]
+
+
+def _ttbi(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("path", sorted(p.name for p in (ROOT / "examples").glob("*.yaml")))
+def test_every_example_validates(path: str) -> None:
+    data = yaml.safe_load((ROOT / "examples" / path).read_text()) or {}
+    if "axes" in data:
+        specs = expand(StudyDefinition.model_validate(data), 5000, 10**6)
+        assert len(specs) == 45  # 5 speeds x 9 scenarios (the intact one included)
+    else:
+        Model.model_validate(data)
+
+
+@pytest.mark.slow
+def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
+    study = yaml.safe_load((ROOT / "examples" / "paper_section4.yaml").read_text())
+    study["axes"]["train.speed"] = [100]
+    study["axes"]["unsupported_sleepers"] = {k: study["axes"]["unsupported_sleepers"][k]
+                                             for k in ("intact", "A2_both", "B2_left")}
+    study["base"]["train"] = {"cars": 1}
+    (tmp_path / "study.yaml").write_text(yaml.safe_dump(study))
+    done = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "amplification of rail_acceleration_vertical_left_A" in done.stdout
+    assert "A2_both" in done.stdout and "succeeded" in done.stdout
+    assert (tmp_path / "ttbi.db").exists()
+    again = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)  # resume: nothing recomputed
+    assert again.returncode == 0 and "'reused': 3" in again.stdout
+
+
+def test_case_command_prints_json_peaks() -> None:
+    done = _ttbi("case", "examples/example1_sprung_mass.yaml", "--json")
+    assert done.returncode == 0, done.stderr
+    body = json.loads(done.stdout)
+    assert body["peaks"]["bridge_displacement_vertical_span1"] == pytest.approx(2.40e-3, rel=0.02)
+    assert body["meta"]["steps"] > 0
+
+
+def test_case_command_bad_input_is_one_line_and_nonzero() -> None:
+    done = _ttbi("case", "--set", "train.speed=-3")
+    assert done.returncode != 0
+    assert "train.speed" in done.stderr and "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
