@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from solver import Model
 from service.study import StudyDefinition, expand
+from solver import Model
 
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]

@@ -145,7 +145,7 @@ def amplification(session: Session, study_id: str, metric: str, filters: list | 
         .order_by(Case.position)
     )
     rows = []
-    for case_id, params, speed, defect, state, base_id, value, base_value in session.execute(stmt):
+    for case_id, params, speed, defect, _state, base_id, value, base_value in session.execute(stmt):
         rows.append({"case_id": case_id, "baseline_case_id": base_id, "params": params, "speed": speed,
                      "defect": defect, "metric": metric, "peak": value, "baseline_peak": base_value,
                      "amplification": value / base_value if base_value else None})
