@@ -137,14 +137,11 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
             raise StudyError("axes", f"the grid has {count} cases; the limit is {max_cases} cases per study")
         combos = list(itertools.product(*axes.values())) if axes else [()]
 
-    def key_of(labels: dict[str, str]) -> str:
-        return json.dumps(labels, sort_keys=True)
-
     specs: dict[str, CaseSpec] = {}
     order: list[str] = []
 
     def add(labels: dict[str, str], values: dict[str, Any], added: bool) -> None:
-        key = key_of(labels)
+        key = _labels_key(labels)
         if key in specs:
             return
         resolved = resolve(definition.base, values)
@@ -158,7 +155,7 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
         baseline_key = None
         if not is_baseline and definition.baseline == "auto":
             baseline_labels = {**labels, DEFECT_AXIS: INTACT}
-            baseline_key = key_of(baseline_labels)
+            baseline_key = _labels_key(baseline_labels)
         specs[key] = CaseSpec(
             params=labels, model=resolved, model_hash=model_hash(resolved), speed=resolved["train"]["speed"],
             defect=defect, seed=resolved["irregularity"]["seed"], is_baseline=is_baseline, added_baseline=added,
@@ -186,5 +183,10 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
     return sorted((specs[k] for k in order), key=lambda s: not s.is_baseline)
 
 
+def _labels_key(labels: dict[str, str]) -> str:
+    return json.dumps(labels, sort_keys=True)
+
+
 def spec_key(spec: CaseSpec) -> str:
-    return json.dumps(spec.params, sort_keys=True)
+    """The key by which cases (and their baselines) are matched within a study."""
+    return _labels_key(spec.params)

@@ -63,8 +63,8 @@ class SurfaceMap:
             return clean(dofs, np.concatenate([shape, torsion], axis=1))
         rows = np.arange(x.size)
         parts_d, parts_c = [], []
-        lines = ((0, 1.0), (1, 1.0)) if self.centre_contacts else ((None, 1.0),)
-        for fixed_line, _ in lines:
+        # One line per contact (its own rail), or both rails at half weight for centre contacts.
+        for fixed_line in ((0, 1) if self.centre_contacts else (None,)):
             line = np.minimum(side, 1) if fixed_line is None else np.full(x.size, fixed_line)
             weight = np.ones(x.size) if fixed_line is None else np.where(side == 2, 0.5, (side == fixed_line) * 1.0)
             a, b = self.dof_a[line, el], self.dof_b[line, el]
