@@ -31,6 +31,16 @@ class BandedCholesky:
         if info != 0:
             raise np.linalg.LinAlgError(f"matrix is not positive definite (LAPACK dpbtrf info = {info})")
 
+    def inverse_block(self, dofs: np.ndarray) -> np.ndarray:
+        """(A⁻¹)[dofs][:, dofs], solving for the unit vectors directly in the band ordering (no big gathers)."""
+        where = self.inverse[dofs]
+        unit = np.zeros((self.n, dofs.size), order="F")
+        unit[where, np.arange(dofs.size)] = 1.0
+        x, info = lapack.dpbtrs(self.factor, unit, lower=0, overwrite_b=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"banded solve failed (LAPACK dpbtrs info = {info})")
+        return np.ascontiguousarray(x[where])
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         x, info = lapack.dpbtrs(self.factor, b[self.perm], lower=0)
         if info != 0:

@@ -73,19 +73,20 @@ class Recorder:
         self.car_acc = np.zeros((n, train.cars, 2))
         self.sprung_acc = np.zeros((n, train.cars)) if train.car_dofs == 1 else None
 
-    def record(self, step: int, t: float, state: dict, inp, lam: np.ndarray) -> None:
+    def record(self, step: int, t: float, state, inp, lam: np.ndarray) -> None:
+        """`state` has the arrays u_s, a_s (structure) and a_v (vehicles) of this step."""
         self.time[step] = t
-        self.u_probe[step] = state["u_s"][self.probe_dofs]
-        self.a_probe[step] = state["a_s"][self.probe_dofs]
+        self.u_probe[step] = state.u_s[self.probe_dofs]
+        self.a_probe[step] = state.a_s[self.probe_dofs]
         if lam.size:
             self.lam[step] = lam
             self.x[step] = inp.x
         dofs = self.train.car_body_dofs
         if dofs is not None:
-            a = state["a_v"].reshape(self.train.cars, self.train.car_dofs)
+            a = state.a_v.reshape(self.train.cars, self.train.car_dofs)
             self.car_acc[step] = a[:, list(dofs)]
         if self.sprung_acc is not None:
-            self.sprung_acc[step] = state["a_v"]
+            self.sprung_acc[step] = state.a_v
 
     def result(self, meta: dict) -> Result:
         model, train = self.model, self.train

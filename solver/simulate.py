@@ -47,10 +47,12 @@ class StepInput:
     coefs: np.ndarray  # (m, w) interpolation coefficients
     irregularity: np.ndarray  # (m,) rail irregularity at each contact, m
     load: np.ndarray  # (n_s,) prescribed structural load (moving forces), N
+    on: tuple[int, int]  # contacts lo:hi include every contact on the flexible structure
+    moved: np.ndarray  # (m,) bool: the contact's DOFs (or which of them it touches) differ from the last step
 
 
 class _Coupled:
-    """State and contact logic shared by both integrators."""
+    """Newmark state of structure and vehicles (one vector [u; v; a]) and the contact logic of both paths."""
 
     def __init__(self, structure: Structure, train: TrainModel, newmark: Newmark, max_iterations: int):
         self.s, self.t, self.nm = structure, train, newmark
@@ -59,31 +61,78 @@ class _Coupled:
         self.k = c.stiffness
         self.m = c.size
         self.is_vertical = c.direction == 0
-        self.vertical_of = c.vertical_of
-        self.bonded = c.bonded
         # Vehicle part of every contact's kinematic vector, in global vehicle DOF numbers.
         self.v_dofs, self.v_coefs = c.vehicle_dofs, c.vehicle_coefs
         self.iterations_max = 0
         self.iteration_limit_hits = 0
+        self.n_s, self.n_v = structure.n, train.n
+        n = self.n = self.n_s + self.n_v
+        self.z = np.zeros(3 * n)  # [u; v; a] of the structure, then the vehicles
+        self.u, self.v, self.a = self.z[:n], self.z[n : 2 * n], self.z[2 * n :]
+        self.u_s, self.a_s = self.u[: self.n_s], self.a[: self.n_s]
+        self.u_v, self.a_v = self.u[self.n_s :], self.a[self.n_s :]
+        # Effective load of the total Newmark formulation: f + M p + C q with p = a0 u + a2 v + a3 a and
+        # q = a1 u + a4 v + a5 a, one sparse product [M C] [p; q] per step.
+        self.MC = sp.hstack([_block_diag(structure.M, train.M), _block_diag(structure.C, train.C)]).tocsr()
+        self.pq = np.zeros(2 * n)
+        self.gravity = np.concatenate([np.zeros(self.n_s), train.gravity])
 
-    def next_active(self, gap: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """Contact state implied by the gaps: a vertical contact is closed while compressed (gap < 0)."""
-        vertical = self.bonded | (gap < 0.0)
-        closed = np.where(self.is_vertical, vertical, vertical[self.vertical_of])
-        return closed
+    def start(self, u_s: np.ndarray, u_v: np.ndarray) -> None:
+        """Static equilibrium: displacements given, velocities and accelerations zero."""
+        self.z[:] = 0.0
+        self.u_s[:], self.u_v[:] = u_s, u_v
 
-    def vehicle_rhs(self, u_v, v_v, a_v):
-        hm, hc = self.nm.history(u_v, v_v, a_v)
-        cars, d = self.t.cars, self.t.car_dofs
-        if d == 0:
-            return np.zeros(0)
-        return self.t.gravity + (
-            np.einsum("cij,cj->ci", self.t.M, hm.reshape(cars, d)) + np.einsum("cij,cj->ci", self.t.C, hc.reshape(cars, d))
-        ).ravel()
+    def history_vectors(self) -> np.ndarray:
+        """[p; q] of the current state (in a reused buffer)."""
+        nm, n = self.nm, self.n
+        p, q = self.pq[:n], self.pq[n:]
+        np.multiply(self.u, nm.a0, out=p)
+        p += nm.a2 * self.v
+        p += nm.a3 * self.a
+        np.multiply(self.u, nm.a1, out=q)
+        q += nm.a4 * self.v
+        q += nm.a5 * self.a
+        return self.pq
 
-    def structure_rhs(self, load, u_s, v_s, a_s):
-        hm, hc = self.nm.history(u_s, v_s, a_s)
-        return load + self.s.M @ hm + self.s.C @ hc
+    def effective_load(self, structural_load: np.ndarray) -> np.ndarray:
+        r = self.MC @ self.history_vectors()
+        r += self.gravity
+        r[: self.n_s] += structural_load
+        return r
+
+    def advance(self, x: np.ndarray) -> None:
+        """Newmark update of velocities and accelerations from the new displacements x."""
+        nm = self.nm
+        a_new = nm.a0 * (x - self.u) - nm.a2 * self.v - nm.a3 * self.a
+        self.v += nm.dt * ((1.0 - nm.gamma) * self.a + nm.gamma * a_new)
+        self.a[:] = a_new
+        self.u[:] = x
+
+    def next_active(self, gap: np.ndarray) -> np.ndarray:
+        return contact_state(self.t.contacts, gap)
+
+
+def _block_diag(structural: sp.spmatrix, vehicle_blocks: np.ndarray) -> sp.csr_matrix:
+    if vehicle_blocks.shape[1] == 0:
+        return sp.csr_matrix(structural)
+    return sp.block_diag([structural, *vehicle_blocks], format="csr")
+
+
+def contact_state(contacts, gap: np.ndarray) -> np.ndarray:
+    """Contact state implied by the gaps: a vertical contact is closed while compressed (gap < 0); a lateral
+    contact is closed while its wheel's vertical contact is (a lifted wheel carries no lateral force either)."""
+    vertical = contacts.bonded | (gap < 0.0)
+    return np.where(contacts.direction == 0, vertical, vertical[contacts.vertical_of])
+
+
+def contact_vectors(inp: StepInput, train: TrainModel, n_s: int) -> sp.csc_matrix:
+    """Full kinematic vectors B ((n_s + n_v) × m) of all contacts: gap = Bᵀ x − ρ."""
+    c = train.contacts
+    m, w = inp.dofs.shape
+    rows = np.concatenate([inp.dofs.ravel(), (n_s + c.vehicle_dofs).ravel()])
+    cols = np.concatenate([np.repeat(np.arange(m), w), np.repeat(np.arange(m), c.vehicle_dofs.shape[1])])
+    vals = np.concatenate([-inp.coefs.ravel(), c.vehicle_coefs.ravel()])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n_s + train.n, m))
 
 
 def _vehicle_block(train: TrainModel, a0: float, a1: float) -> np.ndarray:
@@ -102,59 +151,71 @@ class FastIntegrator(_Coupled):
         self.local = np.zeros(structure.n, int)
         self.local[cdofs] = np.arange(cdofs.size)
         # Flexibility of the effective structural matrix on the DOFs wheels can touch (n_c × n_c).
-        unit = np.zeros((structure.n, cdofs.size))
-        unit[cdofs, np.arange(cdofs.size)] = 1.0
-        self.F = np.ascontiguousarray(self.lu.solve(unit)[cdofs])
-        del unit
-        # Vehicle: dense inverse per car, then the constant vehicle part of Bᵀ A⁻¹ B and A_v⁻¹ B_v.
-        self.n_v = train.n
+        self.F = self.lu.inverse_block(cdofs)
+        # Vehicles: dense inverse per car, then the constant vehicle part of Bᵀ A⁻¹ B and A_v⁻¹ B_v.
+        n_s, m = self.n_s, self.m
         if train.car_dofs:
-            self.Av_inv = np.linalg.inv(_vehicle_block(train, nm.a0, nm.a1))
-            Bv = np.zeros((self.n_v, self.m))
-            np.add.at(Bv, (self.v_dofs, np.arange(self.m)[:, None]), self.v_coefs)
-            d = train.car_dofs
-            Gv = np.einsum("cij,cjm->cim", self.Av_inv, Bv.reshape(train.cars, d, self.m)).reshape(self.n_v, self.m)
-            self.Gv, self.Hv = Gv, Bv.T @ Gv
+            Av_inv = sp.block_diag(list(np.linalg.inv(_vehicle_block(train, nm.a0, nm.a1))), format="csr")
+            Bv = np.zeros((self.n_v, m))
+            np.add.at(Bv, (self.v_dofs, np.arange(m)[:, None]), self.v_coefs)
+            self.Gv = np.ascontiguousarray(Av_inv @ Bv)
+            self.Hv = Bv.T @ self.Gv
+            self.Bv_T = np.ascontiguousarray(Bv.T)
         else:
-            self.Av_inv = np.zeros((train.cars, 0, 0))
-            self.Gv, self.Hv = np.zeros((0, self.m)), np.zeros((self.m, self.m))
-        # F gathered on the current contact DOFs, laid out G[a, i, b, j] = F[dof a of contact i, dof b of j]
-        # so that the contraction with the coefficients is two fast einsums. Only contacts that moved to
-        # another element since the last step have their rows and columns renewed.
+            Av_inv = sp.csr_matrix((0, 0))
+            self.Gv, self.Hv, self.Bv_T = np.zeros((0, m)), np.zeros((m, m)), np.zeros((m, 0))
+        # One sparse product per step gives the structural effective load and the vehicles' contact-free
+        # displacements A_v⁻¹ r_v together.
+        self.fast_history = sp.vstack([self.MC[:n_s], Av_inv @ self.MC[n_s:]]).tocsr()
+        self.fast_constant = np.concatenate([np.zeros(n_s), Av_inv @ train.gravity])
+        self.compliance = 1.0 / self.k
+        # F gathered on the current contact DOFs: R[i, a, j, b] = F[dof a of contact i, dof b of contact j].
+        # Only the rows of contacts that moved to another element are renewed (stamped with the step), so
+        # R[i, :, j] is current when i was renewed no earlier than j, and H_ij is read from R[i, j] or R[j, i].
+        # Only contacts lo:hi (on the flexible structure; contacts are ordered along the train) take part:
+        # the others have zero coefficients.
         w = surface.width
-        self._loc = np.full((self.m, w), -1)
-        self._G = np.zeros((w, self.m, w, self.m))
-        self.MC = sp.hstack([structure.M, structure.C]).tocsr()
-        self.MCv = np.concatenate([train.M, train.C], axis=2) if train.car_dofs else None
+        self._R = np.zeros((m, w, m, w))
+        self._stamp = np.zeros(m, int)
+        self._steps = 0
 
-    def _structure_flexibility(self, dofs: np.ndarray, coefs: np.ndarray) -> np.ndarray:
-        """B_sᵀ A_s⁻¹ B_s (m × m): structural flexibility between the contact points."""
-        loc = np.where(coefs != 0.0, self.local[dofs], 0)
-        changed = np.flatnonzero(np.any(loc != self._loc, axis=1))
+    def _structure_flexibility(self, inp: StepInput) -> np.ndarray:
+        """B_sᵀ A_s⁻¹ B_s between the contacts lo:hi (the rest is zero)."""
+        lo, hi = inp.on
+        self._steps += 1
+        changed = lo + np.flatnonzero(inp.moved[lo:hi])
+        w = inp.dofs.shape[1]
         if changed.size:
-            block = self.F[loc[changed][:, :, None, None], loc.T[None, None, :, :]]  # [i, a, b, j]
-            self._G[:, changed, :, :] = block.transpose(1, 0, 2, 3)
-            self._G[:, :, :, changed] = block.transpose(2, 3, 1, 0)
-            self._loc = loc
-        cT = coefs.T
-        half = np.einsum("ai,aibj->ibj", cT, self._G)
-        return np.einsum("ibj,bj->ij", half, cT)
+            # A DOF with a zero coefficient may map anywhere: it is multiplied by zero.
+            rows, cols = self.local[inp.dofs[changed]].ravel(), self.local[inp.dofs[lo:hi]].ravel()
+            self._R[changed, :, lo:hi, :] = self.F[rows][:, cols].reshape(changed.size, w, hi - lo, w)
+            self._stamp[changed] = self._steps
+        c = inp.coefs[lo:hi]
+        half = np.einsum("ia,iajb->ijb", c, self._R[lo:hi, :, lo:hi, :])
+        by_row = np.matmul(half.transpose(1, 0, 2), c[:, :, None])[:, :, 0].T  # Σ_b half[i, j, b] c[j, b]
+        stamp = self._stamp[lo:hi]
+        newer = stamp[:, None] < stamp[None, :]
+        by_row[newer] = by_row.T[newer]
+        return by_row
 
-    def step(self, inp: StepInput, state: dict, active: np.ndarray):
-        nm = self.nm
-        hm, hc = nm.history(state["u_s"], state["v_s"], state["a_s"])
-        rs = inp.load + self.MC @ np.concatenate([hm, hc])
+    def step(self, inp: StepInput, active: np.ndarray):
+        """Advance one step; returns the contact forces λ and the new contact state."""
+        n_s = self.n_s
+        r = self.fast_history @ self.history_vectors()
+        r += self.fast_constant
+        rs, x0v = r[:n_s], r[n_s:]
+        rs += inp.load
         x0s = self.lu.solve(rs)
         if self.m == 0:
-            return x0s, np.zeros(0), np.zeros(0), active
-        cars, d = self.t.cars, self.t.car_dofs
-        hm, hc = nm.history(state["u_v"], state["v_v"], state["a_v"])
-        rv = self.t.gravity + np.einsum(
-            "cij,cj->ci", self.MCv, np.concatenate([hm.reshape(cars, d), hc.reshape(cars, d)], axis=1)).ravel()
-        x0v = np.einsum("cij,cj->ci", self.Av_inv, rv.reshape(cars, d)).ravel()
-        g0 = (self.v_coefs * x0v[self.v_dofs]).sum(1) - (inp.coefs * x0s[inp.dofs]).sum(1) - inp.irregularity
-        H = self._structure_flexibility(inp.dofs, inp.coefs)
-        H += self.Hv
+            self.advance(x0s)
+            return np.zeros(0), active
+        g0 = self.Bv_T @ x0v
+        g0 -= (inp.coefs * x0s[inp.dofs]).sum(1)
+        g0 -= inp.irregularity
+        H = self.Hv.copy()
+        lo, hi = inp.on
+        if hi > lo:
+            H[lo:hi, lo:hi] += self._structure_flexibility(inp)
         lam = np.zeros(self.m)
         for iteration in range(1, self.max_iterations + 1):
             all_active = bool(active.all())
@@ -162,8 +223,8 @@ class FastIntegrator(_Coupled):
             lam[:] = 0.0
             if all_active or act.size:
                 S = H.copy() if all_active else H[np.ix_(act, act)]
-                S.flat[:: S.shape[0] + 1] += 1.0 / (self.k if all_active else self.k[act])
-                _, lam_act, info = lapack.dposv(S, g0 if all_active else g0[act])
+                S.flat[:: S.shape[0] + 1] += self.compliance if all_active else self.compliance[act]
+                _, lam_act, info = lapack.dposv(S, g0 if all_active else g0[act], overwrite_a=1)
                 if info != 0:
                     raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
                 if all_active:
@@ -171,17 +232,18 @@ class FastIntegrator(_Coupled):
                 else:
                     lam[act] = lam_act
             gap = g0 - H @ lam
-            new_active = self.next_active(gap, active)
+            new_active = self.next_active(gap)
             if np.array_equal(new_active, active):
                 break
             active = new_active
         else:
             self.iteration_limit_hits += 1
         self.iterations_max = max(self.iterations_max, iteration)
-        force = np.bincount(inp.dofs.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=self.s.n)
-        xs = self.lu.solve(rs + force)
-        xv = x0v - self.Gv @ lam
-        return xs, xv, lam, active
+        rs += np.bincount(inp.dofs.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
+        x0v -= self.Gv @ lam
+        r[:n_s] = self.lu.solve(rs)
+        self.advance(r)
+        return lam, active
 
 
 class ReferenceIntegrator(_Coupled):
@@ -191,60 +253,45 @@ class ReferenceIntegrator(_Coupled):
         super().__init__(structure, train, newmark, max_iterations)
         nm = newmark
         A_s = structure.K + nm.a0 * structure.M + nm.a1 * structure.C
-        A_v = sp.block_diag(list(_vehicle_block(train, nm.a0, nm.a1)), format="csc") if train.car_dofs else None
-        self.A = sp.block_diag([A_s, A_v], format="csc") if A_v is not None else A_s.tocsc()
-        self.n_s = structure.n
+        self.A = _block_diag(A_s, _vehicle_block(train, nm.a0, nm.a1)).tocsc()
 
-    def contact_vectors(self, inp: StepInput):
-        """Full kinematic vectors B (n × m) of all contacts: gap = Bᵀ x − ρ."""
-        m, w = inp.dofs.shape
-        rows = np.concatenate([inp.dofs.ravel(), (self.n_s + self.v_dofs).ravel()])
-        cols = np.concatenate([np.repeat(np.arange(m), w), np.repeat(np.arange(m), 2)])
-        vals = np.concatenate([-inp.coefs.ravel(), self.v_coefs.ravel()])
-        return sp.csc_matrix((vals, (rows, cols)), shape=(self.A.shape[0], m))
-
-    def step(self, inp: StepInput, state: dict, active: np.ndarray):
-        rs = self.structure_rhs(inp.load, state["u_s"], state["v_s"], state["a_s"])
-        rv = self.vehicle_rhs(state["u_v"], state["v_v"], state["a_v"])
-        r = np.concatenate([rs, rv])
-        B = self.contact_vectors(inp)
-        lam = np.zeros(self.m)
+    def step(self, inp: StepInput, active: np.ndarray):
+        r = self.effective_load(inp.load)
+        B = contact_vectors(inp, self.t, self.n_s)
         for iteration in range(1, self.max_iterations + 1):
             D = sp.diags(np.where(active, self.k, 0.0))
             x = spla.splu((self.A + B @ D @ B.T).tocsc()).solve(r + B @ (D @ inp.irregularity))
             gap = B.T @ x - inp.irregularity
             lam = np.where(active, self.k * gap, 0.0)
-            new_active = self.next_active(gap, active)
+            new_active = self.next_active(gap)
             if np.array_equal(new_active, active):
                 break
             active = new_active
         else:
             self.iteration_limit_hits += 1
         self.iterations_max = max(self.iterations_max, iteration)
-        return x[: self.n_s], x[self.n_s :], lam, active
+        self.advance(x)
+        return lam, active
 
 
 def static_state(structure: Structure, train: TrainModel, inp: StepInput, max_iterations: int = 50):
     """Static equilibrium of the coupled system under gravity (and moving forces) at one train position."""
-    K_v = sp.block_diag(list(train.K), format="csc") if train.car_dofs else None
-    K = sp.block_diag([structure.K, K_v], format="csc") if K_v is not None else structure.K.tocsc()
-    solver = ReferenceIntegrator.__new__(ReferenceIntegrator)
-    _Coupled.__init__(solver, structure, train, Newmark(1.0), max_iterations)
-    solver.A, solver.n_s = K, structure.n
+    K = _block_diag(structure.K, train.K).tocsc()
     r = np.concatenate([inp.load, train.gravity])
     active = np.ones(train.contacts.size, bool)
     if train.contacts.size == 0:
         return spla.spsolve(K, r), np.zeros(0), np.zeros(0), active
-    B = solver.contact_vectors(inp)
+    B = contact_vectors(inp, train, structure.n)
+    k = train.contacts.stiffness
     for _ in range(max_iterations):
-        D = sp.diags(np.where(active, solver.k, 0.0))
+        D = sp.diags(np.where(active, k, 0.0))
         x = spla.spsolve((K + B @ D @ B.T).tocsc(), r + B @ (D @ inp.irregularity))
         gap = B.T @ x - inp.irregularity
-        new_active = solver.next_active(gap, active)
+        new_active = contact_state(train.contacts, gap)
         if np.array_equal(new_active, active):
             break
         active = new_active
-    lam = np.where(active, solver.k * gap, 0.0)
+    lam = np.where(active, k * gap, 0.0)
     return x[: structure.n], x[structure.n :], lam, active
 
 
@@ -273,6 +320,7 @@ class _Loads:
         c = self.train.contacts
         m = c.size
         zero_load = np.zeros(self.structure.n)
+        previous = None
         for start in range(0, times.size, size):
             t = times[start : start + size]
             k = t.size
@@ -287,6 +335,19 @@ class _Loads:
             x, irr = x.reshape(k, m), irr.reshape(k, m)
             w = self.surface.width
             dofs, coefs = dofs.reshape(k, m, w), coefs.reshape(k, m, w)
+            # Which contacts moved onto other DOFs since the previous step (all of them at the first step).
+            touched = np.where(coefs != 0.0, dofs, -1)
+            moved = np.empty((k, m), bool)
+            moved[0] = True if previous is None else np.any(touched[0] != previous, axis=1)
+            moved[1:] = np.any(touched[1:] != touched[:-1], axis=2)
+            previous = touched[-1]
+            # The contacts on the flexible structure: from the first to the last with a nonzero coefficient.
+            touching = coefs.any(axis=2)
+            lo, hi = np.zeros(k, int), np.zeros(k, int)
+            if m:
+                some = touching.any(axis=1)
+                lo[some] = touching[some].argmax(axis=1)
+                hi[some] = m - touching[some, ::-1].argmax(axis=1)
             loads = None
             if self.force_value.size:
                 nf = self.force_value.size
@@ -298,7 +359,8 @@ class _Loads:
                 flat = (step_of * self.structure.n + f_dofs).ravel()
                 loads = np.bincount(flat, weights.ravel(), minlength=k * self.structure.n).reshape(k, -1)
             for j in range(k):
-                yield StepInput(x[j], dofs[j], coefs[j], irr[j], zero_load if loads is None else loads[j])
+                yield StepInput(x[j], dofs[j], coefs[j], irr[j], zero_load if loads is None else loads[j],
+                                (int(lo[j]), int(hi[j])), moved[j])
 
 
 def simulate(model: Model, progress: Callable[[float], bool | None] | None = None,
@@ -326,26 +388,22 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     recorder = Recorder(model, structure, train, n_steps)
     inp = loads.at(0.0)
     u_s, u_v, lam, active = static_state(structure, train, inp)
-    n_s, n_v = structure.n, train.n
-    state = {"u_s": u_s, "v_s": np.zeros(n_s), "a_s": np.zeros(n_s),
-             "u_v": u_v, "v_v": np.zeros(n_v), "a_v": np.zeros(n_v)}
-    recorder.record(0, 0.0, state, inp, lam)
+    integrator.start(u_s, u_v)
+    recorder.record(0, 0.0, integrator, inp, lam)
     lift_offs = 0
     report_every = max(1, n_steps // 50)
     times = np.arange(1, n_steps + 1) * dt
     for step, inp in enumerate(loads.chunks(times), start=1):
         t = step * dt
-        xs, xv, lam, new_active = integrator.step(inp, state, active)
-        if not (np.isfinite(xs).all() and np.isfinite(xv).all()):
+        lam, new_active = integrator.step(inp, active)
+        if not np.isfinite(integrator.u.sum()):
             raise SolverError(f"non-finite displacement at t = {t:.4f} s (step {step}): the integration is unstable")
         lift_offs += int(np.count_nonzero(active & ~new_active & integrator.is_vertical))
         active = new_active
-        v_s, a_s = newmark.update(xs, state["u_s"], state["v_s"], state["a_s"])
-        v_v, a_v = newmark.update(xv, state["u_v"], state["v_v"], state["a_v"])
-        state = {"u_s": xs, "v_s": v_s, "a_s": a_s, "u_v": xv, "v_v": v_v, "a_v": a_v}
-        recorder.record(step, t, state, inp, lam)
+        recorder.record(step, t, integrator, inp, lam)
         if progress is not None and step % report_every == 0 and progress(step / n_steps) is False:
             raise SimulationCancelled(f"cancelled at step {step} of {n_steps}")
+    n_s, n_v = structure.n, train.n
     meta = {
         "solver_version": __version__,
         "method": method,
