@@ -140,6 +140,7 @@ def run(
     database: Annotated[str | None, typer.Option(help="SQLite file or SQLAlchemy URL")] = "ttbi.db",
     workers: Annotated[int | None, typer.Option(help="Worker processes (default: all cores)")] = None,
     metric: Annotated[list[str] | None, typer.Option(help="Metrics of the amplification table")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Write the standard figures here (PNG); '' for none")] = Path("plots"),
 ) -> None:
     """Run a study on this machine (SQLite + local processes), then print its amplification table.
 
@@ -186,6 +187,14 @@ def run(
     with session_scope(settings.database_url) as session:
         for name in metric or SUMMARY_METRICS:
             print_amplification(amplification(session, study_id, name), name)
+        if plots is not None and str(plots) not in ("", "."):
+            from .db.models import Study
+            from .plots import write_standard_plots
+
+            written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+            if written:
+                console.print(f"figures: {len(written)} PNG files in {plots / definition.name}/ "
+                              f"(more: ttbi plot {study_id} speed|sleepers|heatmap|history --metric M)")
     console.print(f"state: {s['state']}; counts: {s['counts']}; store: {settings.database_url}")
     if s["counts"]["failed"]:
         raise typer.Exit(1)
@@ -266,6 +275,59 @@ def amplification_cmd(study_id: str, metric: Annotated[str, typer.Option(help="M
             return
         rows = _check(client.get(f"/api/v1/studies/{study_id}/amplification", params={"metric": metric}))["items"]
     print_amplification(rows, metric)
+
+
+@app.command()
+def plot(
+    study_id: Annotated[str, typer.Argument(help="Study id (printed by ttbi run / ttbi submit)")],
+    kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
+    metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md)")] = None,
+    speed: Annotated[float | None, typer.Option(help="sleepers: speed of the cases, m/s (default: highest)")] = None,
+    x_axis: Annotated[str, typer.Option(help="heatmap: axis along x")] = "train.speed",
+    y_axis: Annotated[str, typer.Option(help="heatmap: axis along y")] = "unsupported_sleepers",
+    case_id: Annotated[str | None, typer.Option("--case", help="history: defect case id (default: the worst)")] = None,
+    channel: Annotated[str | None, typer.Option(help="history: stored channel (default: the metric)")] = None,
+    server: Annotated[str | None, typer.Option(envvar="TTBI_SERVER", help="API base URL; default: the local store")] = None,
+    database: Annotated[str, typer.Option(help="Local store (SQLite file or URL) when no --server")] = "ttbi.db",
+    token: TokenOpt = None,
+) -> None:
+    """Draw a figure of a study as PNG or SVG.
+
+    Examples: ttbi plot ID speed --metric rail_acceleration_vertical_left_A -o speed.png;
+    ttbi plot ID heatmap --metric bridge_acceleration_vertical_span1 -o heat.svg; ttbi plot ID history
+    """
+    from .plots import FORMATS, PlotError, render_plot
+
+    metric_name = metric or "rail_acceleration_vertical_left_A"
+    out = out or Path(f"{kind}-{metric_name}.png")
+    fmt = out.suffix.lstrip(".").lower()
+    if fmt not in FORMATS:
+        fail(f"--out: '{out}' must end in .png or .svg")
+    params = {"metric": metric_name, "format": fmt, "speed": speed, "x_axis": x_axis, "y_axis": y_axis,
+              "case": case_id, "channel": channel}
+    if server:
+        with _client(server, token) as client:
+            response = client.get(f"/api/v1/studies/{study_id}/plots/{kind}",
+                                  params={k: v for k, v in params.items() if v is not None})
+            if response.status_code >= 400:
+                _check(response)
+            data = response.content
+    else:
+        from .db.models import Study
+        from .db.session import session_scope
+
+        url = _embedded_settings(database, None).database_url
+        with session_scope(url) as session:
+            study = session.get(Study, study_id)
+            if study is None:
+                fail(f"no study {study_id} in {url}")
+            try:
+                data = render_plot(session, study, kind, fmt, metric_name, speed, x_axis, y_axis, case_id, channel)
+            except PlotError as error:
+                fail(str(error))
+    out.write_bytes(data)
+    console.print(f"wrote {out}")
 
 
 @app.command()

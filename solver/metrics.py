@@ -155,3 +155,20 @@ class Recorder:
         loaded = in_section & (P > 0.05 * P0)
         ratio = np.divide(Q, P, out=np.zeros_like(P), where=loaded)
         peaks["derailment_coefficient"] = float(ratio.max())
+
+
+_QUANTITY_UNITS = {  # word in the metric name -> (display unit, factor from the SI base unit)
+    "displacement": ("mm", 1e3),
+    "acceleration": ("m/s²", 1.0),
+    "force": ("kN", 1e-3),
+}
+
+
+def metric_label(name: str) -> tuple[str, str, float]:
+    """(readable quantity, display unit, factor from the stored SI value) of a metric name of docs/metrics.md."""
+    words = name.split("_")
+    for word, (unit, factor) in _QUANTITY_UNITS.items():
+        if word in words:
+            text = " ".join(w for w in words if w not in ("span1",))
+            return text[0].upper() + text[1:], unit, factor
+    return name.replace("_", " ").capitalize(), "-", 1.0

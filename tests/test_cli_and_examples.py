@@ -44,6 +44,9 @@ def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
     assert "amplification of rail_acceleration_vertical_left_A" in done.stdout
     assert "A2_both" in done.stdout and "succeeded" in done.stdout
     assert (tmp_path / "ttbi.db").exists()
+    figures = sorted(p.name for p in (tmp_path / "plots" / study["name"]).glob("*.png"))
+    assert "speed-rail_acceleration_vertical_left_A.png" in figures and "heatmap-rail_acceleration_vertical_left_A.png" \
+        in figures and "history-rail_acceleration_vertical_left_A.png" in figures, figures
     again = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)  # resume: nothing recomputed
     assert again.returncode == 0 and "'reused': 3" in again.stdout
 

@@ -13,9 +13,9 @@ from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
 import yaml
-from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import ValidationError
 from sqlalchemy import select, text
 from sqlalchemy.orm import Session
@@ -27,6 +27,7 @@ from ..db.models import Case, Peak, Study
 from ..db.queries import amplification, case_filters, peaks_of, series_of, study_summary
 from ..db.session import session_factory
 from ..executor import Executor, make_executor
+from ..plots import FORMATS, KINDS, PlotError, render_plot
 from ..studies import cancel_study, reap, retry_study, submit_study
 from ..study import StudyDefinition, StudyError
 
@@ -81,6 +82,10 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     @app.exception_handler(StudyError)
     async def _study(_: Request, exc: StudyError):
         return problem(422, "Invalid study", str(exc), errors=[{"field": exc.field, "message": exc.message}])
+
+    @app.exception_handler(PlotError)
+    async def _plot(_: Request, exc: PlotError):
+        return problem(422, "Cannot draw this plot", str(exc), errors=[{"field": exc.field, "message": exc.message}])
 
     @app.exception_handler(Exception)
     async def _unexpected(_: Request, exc: Exception):
@@ -215,6 +220,23 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         if format == "csv":
             return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
         return {"study_id": study_id, "metric": metric, "items": rows}
+
+    @app.get(f"{api}/studies/{{study_id}}/plots/{{kind}}", operation_id="get_study_plot",
+             response_class=Response, responses={200: {"content": {t: {} for t in FORMATS.values()},
+                                                       "description": "The figure"}})
+    def get_plot(study_id: str, kind: Annotated[str, Path(description=f"One of {', '.join(KINDS)}")],
+                 session: SessionDep,
+                 metric: Annotated[str | None, Query(description="Metric (docs/metrics.md)")] = None,
+                 format: Annotated[str, Query(description="png or svg")] = "png",
+                 speed: Annotated[float | None, Query(gt=0, description="sleepers: speed of the cases, m/s")] = None,
+                 x_axis: Annotated[str, Query(description="heatmap: axis along x")] = "train.speed",
+                 y_axis: Annotated[str, Query(description="heatmap: axis along y")] = "unsupported_sleepers",
+                 case: Annotated[str | None, Query(description="history: defect case id (default: the worst)")] = None,
+                 channel: Annotated[str | None, Query(description="history: stored channel (default: metric)")] = None):
+        """Figures: peak vs speed, peak vs number of unsupported sleepers, amplification heat map, time history."""
+        study = get_study(study_id, session)
+        data = render_plot(session, study, kind, format, metric, speed, x_axis, y_axis, case, channel)
+        return Response(data, media_type=FORMATS[format])
 
     @app.get(f"{api}/results", operation_id="list_results")
     def list_results(session: SessionDep, metric: str | None = None, state: str | None = None,

@@ -1,0 +1,278 @@
+"""Figures of a study (matplotlib, PNG or SVG): the one place that turns stored peaks and series into plots.
+
+Kinds (the paper's figures in brackets):
+- ``speed``: peak of a metric against train speed, one line per defect, the intact baseline dashed (Figs. 10, 16);
+- ``sleepers``: peak against the number of unsupported sleepers per location and side, from the intact
+  baseline at 0 (Figs. 8, 14);
+- ``heatmap``: amplification factor over two study axes (1 = intact baseline);
+- ``history``: time history of a channel, defect case and its intact baseline overlaid (Figs. 6, 7, 9).
+
+Figures are built with matplotlib's object API (no pyplot state), so they are safe in API threads.
+"""
+
+from __future__ import annotations
+
+import io
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.colors import TwoSlopeNorm
+from matplotlib.figure import Figure
+from sqlalchemy import and_, select
+from sqlalchemy.orm import Session
+
+from solver.metrics import metric_label
+
+from .db.models import Case, Peak, Study
+from .db.queries import amplification, series_of
+from .study import DEFECT_AXIS, INTACT
+
+KINDS = ("speed", "sleepers", "heatmap", "history")
+FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
+SPEED_AXIS = "train.speed"
+DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
+
+
+class PlotError(ValueError):
+    """A plot that cannot be drawn from this study; `field` names the parameter at fault."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+
+
+@dataclass
+class _PeakRow:
+    case_id: str
+    params: dict[str, str]
+    speed: float
+    defect: str
+    is_baseline: bool
+    sleepers: list[dict]
+    sleeper_spacing: float  # m
+    peak: float
+
+
+def _peak_rows(session: Session, study_id: str, metric: str) -> list[_PeakRow]:
+    stmt = (
+        select(Case.id, Case.params, Case.speed, Case.defect, Case.is_baseline, Case.model, Peak.value)
+        .join(Peak, and_(Peak.case_id == Case.result_case_id, Peak.metric == metric))
+        .where(Case.study_id == study_id)
+        .order_by(Case.position)
+    )
+    rows = [_PeakRow(i, p, s, d, b, (m or {}).get("unsupported_sleepers") or [],
+                     float(((m or {}).get("track") or {}).get("sleeper_spacing", 1.0)), v)
+            for i, p, s, d, b, m, v in session.execute(stmt)]
+    if not rows:
+        raise PlotError("metric", f"no stored peaks of '{metric}' in this study (see docs/metrics.md for names; "
+                        "peaks exist once cases have succeeded)")
+    return rows
+
+
+def _other_axes(row: _PeakRow, *skip: str) -> str:
+    return ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(row.params.items()) if k not in skip)
+
+
+def _y_label(metric: str) -> tuple[str, float]:
+    text, unit, factor = metric_label(metric)
+    return f"{text} ({unit})", factor
+
+
+def _render(fig: Figure, fmt: str) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, bbox_inches="tight", dpi=120)
+    return buffer.getvalue()
+
+
+def _new_figure() -> Figure:
+    fig = Figure(figsize=(8, 5))
+    fig.subplots()
+    return fig
+
+
+def plot_speed(session: Session, study: Study, metric: str) -> Figure:
+    rows = _peak_rows(session, study.id, metric)
+    label, factor = _y_label(metric)
+    lines: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    for r in rows:
+        other = _other_axes(r, SPEED_AXIS, DEFECT_AXIS)
+        name = (INTACT + " (baseline)" if r.is_baseline else r.defect) + (f" [{other}]" if other else "")
+        lines[name].append((r.speed, r.peak * factor))
+    fig = _new_figure()
+    ax = fig.axes[0]
+    for name, points in sorted(lines.items(), key=lambda kv: (INTACT not in kv[0], kv[0])):
+        x, y = zip(*sorted(points), strict=True)
+        baseline = name.startswith(INTACT)
+        ax.plot(x, y, "k--" if baseline else "-", marker="o", lw=2 if baseline else 1.3, label=name,
+                zorder=5 if baseline else 2)
+    ax.set_xlabel("Train speed (m/s)")
+    ax.set_ylabel(label)
+    ax.set_title(f"{study.name}: peak {metric} against speed")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    return fig
+
+
+def _sleeper_group(sleepers: list[dict], spacing: float) -> str:
+    positions = [s["x"] if s.get("x") is not None else s.get("index", 0) * spacing for s in sleepers]
+    sides = sorted({s.get("side", "both") for s in sleepers})
+    return f"from x = {min(positions):g} m, {'/'.join(sides)}"
+
+
+def plot_sleepers(session: Session, study: Study, metric: str, speed: float | None) -> Figure:
+    rows = _peak_rows(session, study.id, metric)
+    speeds = sorted({r.speed for r in rows})
+    if speed is None:
+        speed = speeds[-1]
+    chosen = [r for r in rows if abs(r.speed - speed) < 1e-9]
+    if not chosen:
+        raise PlotError("speed", f"no cases at {speed:g} m/s; the study has {', '.join(f'{s:g}' for s in speeds)}")
+    label, factor = _y_label(metric)
+    baselines = {_other_axes(r, DEFECT_AXIS, SPEED_AXIS): r.peak * factor for r in chosen if r.is_baseline}
+    lines: dict[str, list[tuple[int, float]]] = defaultdict(list)
+    for r in chosen:
+        if r.is_baseline or not r.sleepers:
+            continue
+        other = _other_axes(r, DEFECT_AXIS, SPEED_AXIS)
+        line = lines[_sleeper_group(r.sleepers, r.sleeper_spacing) + (f" [{other}]" if other else "")]
+        line.append((len(r.sleepers), r.peak * factor))
+        if other in baselines:  # every line starts at the intact baseline, 0 sleepers
+            line.append((0, baselines[other]))
+    fig = _new_figure()
+    ax = fig.axes[0]
+    for name, points in sorted(lines.items()):
+        x, y = zip(*sorted(set(points)), strict=True)
+        ax.plot(x, y, marker="o", label=name)
+    for other, value in baselines.items():
+        ax.axhline(value, color="k", ls="--", lw=1, label=f"{INTACT} (baseline)" + (f" [{other}]" if other else ""))
+    ax.set_xlabel("Number of unsupported sleepers (-)")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.set_ylabel(label)
+    ax.set_title(f"{study.name}: peak {metric} at {speed:g} m/s")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axis: str) -> Figure:
+    rows = amplification(session, study.id, metric)
+    if not rows:
+        raise PlotError("metric", f"no amplification factors of '{metric}' yet (defect cases and their baselines "
+                        "must have succeeded)")
+    axes = set(rows[0]["params"])
+    for field, axis in (("x_axis", x_axis), ("y_axis", y_axis)):
+        if axis not in axes:
+            raise PlotError(field, f"'{axis}' is not an axis of this study; axes: {', '.join(sorted(axes))}")
+    xs = list(dict.fromkeys(r["params"][x_axis] for r in rows))
+    ys = list(dict.fromkeys(r["params"][y_axis] for r in rows))
+    if x_axis == SPEED_AXIS:
+        xs.sort(key=float)
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for r in rows:  # several cases per cell (other axes): the worst one
+        if r["amplification"] is None:
+            continue
+        i, j = ys.index(r["params"][y_axis]), xs.index(r["params"][x_axis])
+        grid[i, j] = np.nanmax([grid[i, j], r["amplification"]])
+    fig = Figure(figsize=(1.2 * len(xs) + 3, 0.45 * len(ys) + 2))
+    ax = fig.subplots()
+    finite = grid[np.isfinite(grid)]
+    low = min(float(finite.min()) if finite.size else 1.0, 0.9)
+    high = max(float(finite.max()) if finite.size else 1.0, 1.1)
+    image = ax.imshow(grid, cmap="RdBu_r", norm=TwoSlopeNorm(vcenter=1.0, vmin=low, vmax=high), aspect="auto")
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            if np.isfinite(grid[i, j]):
+                shade = image.norm(grid[i, j])
+                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if shade > 0.8 or shade < 0.2 else "black")
+    ax.set_xticks(range(len(xs)), xs)
+    ax.set_yticks(range(len(ys)), ys)
+    ax.set_xlabel("Train speed (m/s)" if x_axis == SPEED_AXIS else x_axis)
+    ax.set_ylabel(y_axis)
+    fig.colorbar(image, ax=ax, label="Amplification (-), 1 = intact baseline")
+    ax.set_title(f"{study.name}: amplification of {metric}" + (" (worst over other axes)" if len(axes) > 2 else ""))
+    return fig
+
+
+def plot_history(session: Session, study: Study, metric: str, case_id: str | None, channel: str | None) -> Figure:
+    if case_id is None:
+        rows = [r for r in amplification(session, study.id, metric) if r["amplification"] is not None]
+        if not rows:
+            raise PlotError("case", "no finished defect case with a baseline to plot; pass case=ID")
+        case_id = max(rows, key=lambda r: r["amplification"])["case_id"]
+    case = session.get(Case, case_id)
+    if case is None or case.study_id != study.id:
+        raise PlotError("case", f"no case {case_id} in this study")
+    channel = channel or metric
+    baseline = session.get(Case, case.baseline_case_id) if case.baseline_case_id else None
+    fig = _new_figure()
+    ax = fig.axes[0]
+    label, factor = _y_label(channel)
+    drawn = 0
+    for which, c, style in (("intact (baseline)", baseline, "k-"), (case.defect, case, "r-")):
+        if c is None:
+            continue
+        data = series_of(session, c, ["time", channel])
+        if channel not in data:
+            continue
+        ax.plot(data["time"], data[channel] * factor, style, lw=0.9 if c is case else 1.3, label=f"{which}",
+                alpha=0.85 if c is case else 1.0)
+        drawn += 1
+    if not drawn:
+        raise PlotError("channel", f"no stored time history '{channel}' for case {case_id}; the study's "
+                        f"channels are {', '.join(study.definition.get('channels', [])) or 'none'}")
+    ax.set_xlabel("Time (s)")
+    ax.set_ylabel(label)
+    ax.set_title(f"{study.name}: {channel}, {case.defect} vs intact at {case.speed:g} m/s")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", metric: str | None = None,
+                speed: float | None = None, x_axis: str = SPEED_AXIS, y_axis: str = DEFECT_AXIS,
+                case_id: str | None = None, channel: str | None = None) -> bytes:
+    """The figure `kind` of a study as PNG or SVG bytes; PlotError names the parameter if it cannot be drawn."""
+    if kind not in KINDS:
+        raise PlotError("kind", f"'{kind}' is not a plot kind; choose one of {', '.join(KINDS)}")
+    if fmt not in FORMATS:
+        raise PlotError("format", f"'{fmt}' is not supported; choose one of {', '.join(FORMATS)}")
+    metric = metric or DEFAULT_METRIC
+    if kind == "speed":
+        fig = plot_speed(session, study, metric)
+    elif kind == "sleepers":
+        fig = plot_sleepers(session, study, metric, speed)
+    elif kind == "heatmap":
+        fig = plot_heatmap(session, study, metric, x_axis, y_axis)
+    else:
+        fig = plot_history(session, study, metric, case_id, channel)
+    return _render(fig, fmt)
+
+
+STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the amplification table
+    ("speed", "rail_acceleration_vertical_left_A"),
+    ("speed", "rail_acceleration_vertical_left_B"),
+    ("speed", "bridge_acceleration_vertical_span1"),
+    ("speed", "wheel_rail_force_vertical_left_A"),
+    ("sleepers", "rail_acceleration_vertical_left_A"),
+    ("sleepers", "wheel_rail_force_vertical_left_A"),
+    ("heatmap", "rail_acceleration_vertical_left_A"),
+    ("heatmap", "bridge_acceleration_vertical_span1"),
+    ("history", "rail_acceleration_vertical_left_A"),
+]
+
+
+def write_standard_plots(session: Session, study: Study, directory, fmt: str = "png") -> list:
+    """Draw STANDARD_FIGURES of a study into `directory` (a pathlib.Path); skips what the study cannot show."""
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for kind, metric in STANDARD_FIGURES:
+        try:
+            data = render_plot(session, study, kind, fmt, metric)
+        except PlotError:
+            continue
+        path = directory / f"{kind}-{metric}.{fmt}"
+        path.write_bytes(data)
+        written.append(path)
+    return written
