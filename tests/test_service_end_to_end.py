@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 
 import httpx
 import pytest
+import yaml
 
 import migrations
 
-from .conftest import SMALL_STUDY
+from .conftest import ROOT, SMALL_STUDY
 
 
 def _follow_sse(base: str, study_id: str, timeout: float = 300) -> list[dict]:
@@ -81,6 +84,16 @@ def test_study_runs_on_sqlite_with_local_executor(sqlite_url, processes) -> None
     base = processes.api({"TTBI_DATABASE_URL": sqlite_url, "TTBI_EXECUTOR": "local", "TTBI_WORKERS": "2",
                           "TTBI_HEARTBEAT_SECONDS": "0.5"})
     _check_study(base)
+    # The example client against the same server: submit, follow SSE to the end, save the CSV.
+    study = {**SMALL_STUDY, "name": "client", "axes": {**SMALL_STUDY["axes"], "train.speed": [90]}}
+    (processes.tmp_path / "study.yaml").write_text(yaml.safe_dump(study))
+    out = processes.tmp_path / "amplification.csv"
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "client.py"), str(processes.tmp_path / "study.yaml"),
+                           "--server", base, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "100.0%  succeeded" in done.stdout
+    lines = out.read_text().splitlines()
+    assert len(lines) == 3 and "amplification" in lines[0]  # header + A2_both and B1_left at 90 m/s
 
 
 def test_celery_task_delivered_twice_writes_one_result(postgres_url, redis_url, processes) -> None:
