@@ -149,3 +149,30 @@ def test_migrations_match_models_and_round_trip(postgres_url, sqlite_url) -> Non
             diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
         engine.dispose()
         assert diff == [], f"{url.split(':')[0]}: models and migrations differ: {diff}"
+
+
+def test_results_across_studies_filter_and_paginate(client) -> None:
+    from service.db.models import Peak
+
+    ids = [client.post("/api/v1/studies", json={**SMALL_STUDY, "name": f"r{i}", "force": True}).json()["id"]
+           for i in range(2)]
+    with session_scope(client.url) as session:
+        cases = session.execute(select(Case.id, Case.speed)).all()
+        session.execute(update(Case).values(state="succeeded", result_case_id=Case.id))
+        metrics = ((1.0, "rail_acceleration_vertical_left_A"), (2.0, "bridge_displacement_vertical_span1"))
+        session.add_all(Peak(case_id=cid, metric=m, value=speed * k) for cid, speed in cases for k, m in metrics)
+    metric = "rail_acceleration_vertical_left_A"
+    seen, cursor = [], None
+    while True:
+        params = {"metric": metric, "limit": 5, "speed_min": 60, **({"cursor": cursor} if cursor else {})}
+        page = client.get("/api/v1/results", params=params).json()
+        seen += page["items"]
+        cursor = page["next_cursor"]
+        if cursor is None:
+            break
+    # 2 studies x 3 speeds >= 60 x (2 defects + baseline), each once, all of the asked metric and range.
+    assert len(seen) == 18 == len({r["case_id"] for r in seen})
+    assert all(r["metric"] == metric and r["speed"] >= 60 and r["value"] == r["speed"] for r in seen)
+    one = client.get("/api/v1/results", params={"study_id": ids[0], "param.unsupported_sleepers": "B1_left"}).json()
+    assert {r["study_id"] for r in one["items"]} == {ids[0]} and len(one["items"]) == 8  # 4 speeds x 2 metrics
+    assert client.get("/api/v1/results", params={"cursor": "garbage"}).status_code == 400

@@ -10,6 +10,7 @@ import json
 import logging
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
+from datetime import datetime
 from typing import Annotated, Any
 
 import yaml
@@ -161,7 +162,11 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         if name:
             stmt = stmt.where(Study.name.contains(name))
         if cursor:
-            created, sid = _decode_cursor(cursor)
+            created_text, sid = _decode_cursor(cursor)
+            try:
+                created = datetime.fromisoformat(created_text)
+            except ValueError:
+                raise HTTPException(400, "invalid cursor") from None
             stmt = stmt.where((Study.created_at < created) | ((Study.created_at == created) & (Study.id < sid)))
         rows = session.execute(stmt.limit(limit + 1)).scalars().all()
         items = [study_summary(session, s) for s in rows[:limit]]
@@ -239,16 +244,28 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return Response(data, media_type=FORMATS[format])
 
     @app.get(f"{api}/results", operation_id="list_results")
-    def list_results(session: SessionDep, metric: str | None = None, state: str | None = None,
+    def list_results(request: Request, session: SessionDep, metric: str | None = None, state: str | None = None,
                      speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
+                     study_id: str | None = None, cursor: str | None = None,
                      limit: int = Query(1000, ge=1, le=10000)) -> dict:
-        filters = case_filters(None, state, speed_min, speed_max, defect.split(",") if defect else None)
+        """Peaks across studies, with the case filters of /studies/{id}/cases (param.PATH=label,...)."""
+        params = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
+        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None)
         stmt = (select(Case.id, Case.study_id, Case.speed, Case.defect, Case.params, Peak.metric, Peak.value)
-                .join(Peak, Peak.case_id == Case.result_case_id).where(*filters).limit(limit))
+                .join(Peak, Peak.case_id == Case.result_case_id).where(*filters)
+                .order_by(Case.id, Peak.metric))
         if metric:
-            stmt = stmt.where(Peak.metric == metric)
-        return {"items": [{"case_id": r[0], "study_id": r[1], "speed": r[2], "defect": r[3], "params": r[4],
-                           "metric": r[5], "value": r[6]} for r in session.execute(stmt)]}
+            stmt = stmt.where(Peak.metric.in_(metric.split(",")))
+        if study_id:
+            stmt = stmt.where(Case.study_id == study_id)
+        if cursor:
+            after_case, after_metric = _decode_cursor(cursor)
+            stmt = stmt.where((Case.id > after_case) | ((Case.id == after_case) & (Peak.metric > after_metric)))
+        rows = session.execute(stmt.limit(limit + 1)).all()
+        items = [{"case_id": r[0], "study_id": r[1], "speed": r[2], "defect": r[3], "params": r[4],
+                  "metric": r[5], "value": r[6]} for r in rows[:limit]]
+        next_cursor = _encode_cursor(rows[limit - 1][0], rows[limit - 1][5]) if len(rows) > limit else None
+        return {"items": items, "next_cursor": next_cursor}
 
     @app.post(f"{api}/studies/{{study_id}}/cancel", status_code=202, operation_id="cancel_study")
     def cancel(study_id: str, session: SessionDep) -> dict:
@@ -315,16 +332,15 @@ def _case_row(case: Case) -> dict:
             "finished_at": case.finished_at, "wall_time": case.wall_time, "error": case.error}
 
 
-def _encode_cursor(created: str, sid: str) -> str:
-    return base64.urlsafe_b64encode(f"{created}|{sid}".encode()).decode()
+def _encode_cursor(first: str, second: str) -> str:
+    """An opaque keyset cursor: the sort key of the last item of a page."""
+    return base64.urlsafe_b64encode(f"{first}|{second}".encode()).decode()
 
 
-def _decode_cursor(cursor: str):
-    from datetime import datetime
-
+def _decode_cursor(cursor: str) -> tuple[str, str]:
     try:
-        created, sid = base64.urlsafe_b64decode(cursor.encode()).decode().split("|")
-        return datetime.fromisoformat(created), sid
+        first, second = base64.urlsafe_b64decode(cursor.encode()).decode().split("|")
+        return first, second
     except Exception:
         raise HTTPException(400, "invalid cursor") from None
 
