@@ -115,8 +115,16 @@ class Recorder:
             if keep:
                 series["contact_force_vertical"] = force[:, 0]
         if train.car_body_dofs is not None:
+            # While the car's centre is inside the section of interest (not the entry and exit kicks).
+            track = model.track
+            lo, hi = (0.0, track.length) if track is not None else model.section()
+            member = np.zeros((c.size, train.cars))
+            member[np.arange(c.size), c.car] = 1.0
+            centre = (self.x @ member) / member.sum(axis=0)
+            inside = (centre >= lo) & (centre <= hi)
             for k, word in ((1, "vertical"), (0, "lateral")):
-                peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k])))
+                peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k]), where=inside,
+                                                                       initial=0.0))
                 if keep:
                     series[f"car_body_acceleration_{word}"] = self.car_acc[:, 0, k]
         if self.sprung_acc is not None:

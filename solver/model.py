@@ -87,6 +87,9 @@ class Track(_Schema):
     lead_out: float = Field(
         80.0, ge=0, le=500, description="Modelled subgrade track after the section (absorbs the exit transient), m"
     )
+    rail_ends: Literal["clamped", "free"] = Field(
+        "clamped", description="How the modelled rails join the rigid rail beyond them: 'clamped' (continuous rail, "
+        "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
     elements_per_sleeper_bay: int = Field(1, ge=1, le=8, description="Rail beam elements between two sleepers, -")
     rail_offset: float = Field(0.757, gt=0, le=2, description="f: lateral distance of each rail from the centre line, m")
@@ -423,10 +426,18 @@ class Model(_Schema):
         lead = min(offsets)
         return [o - lead for o in offsets]
 
-    def duration(self) -> float:
-        """Run time: from the leading axle at the section start to the last axle past the section end, s."""
+    def start_position(self) -> float:
+        """Leading axle at t = 0, m: at the start of the modelled structure, moved back (by less than one step) to a
+        multiple of v·Δt, so that the train passes x = 0 at a time step whatever the lead-in length: the sampling
+        phase of the response at A and B, which moves rail acceleration peaks by up to ~15 % at Δt = 1 ms, is then
+        independent of where the model begins."""
         start, _ = self.section()
-        distance = self.section_of_interest_end() - start + max(self.axle_offsets())
+        step = self.train.speed * self.solver.time_step
+        return math.floor(start / step + 1e-9) * step
+
+    def duration(self) -> float:
+        """Run time: from the leading axle at the start to the last axle past the end of the section of interest, s."""
+        distance = self.section_of_interest_end() - self.start_position() + max(self.axle_offsets())
         return distance / self.train.speed
 
     def step_count(self) -> int:

@@ -304,7 +304,7 @@ class _Loads:
         self.surface = SurfaceMap(structure, c.side)
         half = model.train.vehicle.contact_half_distance if isinstance(model.train.vehicle, RailCar) else 0.7465
         self.profile = build_profile(model, half)
-        self.x_start = model.section()[0]
+        self.x_start = model.start_position()
         # Moving forces: each axle load split equally between the two wheels at ±e.
         n_axles = train.moving_loads.size
         self.force_x_offset = np.repeat(train.moving_offsets, 2)

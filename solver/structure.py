@@ -182,6 +182,9 @@ def _rails(model: Model, numbering: _Numbering) -> tuple[dict[str, BeamLine], np
     restrained = np.zeros((n_el + 1, beam.NODE_DOFS), bool)
     # Rail axial and torsional DOFs carry no load in this model (no longitudinal or twisting forces): restrained.
     restrained[:, [beam.U, beam.TX]] = True
+    if track.rail_ends == "clamped":
+        # The rails continue as the rigid rail beyond the model: a wheel crosses the joint without a jump.
+        restrained[[0, -1]] = True
     rails = {
         side: BeamLine(x_start, np.full(n_el, h), numbering.nodes(n_el + 1, restrained)) for side in ("left", "right")
     }

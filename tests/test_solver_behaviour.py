@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
@@ -81,17 +82,35 @@ def test_halving_time_step_and_element_length_changes_peaks_little() -> None:
 
 
 @pytest.mark.slow
-def test_default_lead_in_is_long_enough() -> None:
-    # Doubling the default lead-in and lead-out changes the responses at A and B by < 2 % (defaults.md).
-    default = Model()
-    doubled = Model.model_validate({"track": {"lead_in": 2 * default.track.lead_in,
+@pytest.mark.parametrize("speed", [20.0, 60.0, 100.0])
+def test_default_lead_in_is_long_enough(speed: float) -> None:
+    # Doubling the default lead-in and lead-out changes the responses at A and B by < 2 % (defaults.md), at a low
+    # speed (where the rail's own ringing after an entry kick would dominate), at one whose steps are not
+    # commensurate with the lead-in (60 m/s: 80 m is 1333.3 steps) and at the highest.
+    default = Model.model_validate({"train": {"speed": speed}, "output": {"keep_series": False}})
+    doubled = Model.model_validate({"train": {"speed": speed}, "output": {"keep_series": False},
+                                    "track": {"lead_in": 2 * default.track.lead_in,
                                               "lead_out": 2 * default.track.lead_out}})
     a, b = simulate(default).peaks, simulate(doubled).peaks
-    names = [f"rail_{q}_vertical_left_{p}" for q in ("displacement", "acceleration") for p in ("A", "B")]
-    names += ["wheel_rail_force_vertical_left_A", "wheel_rail_force_vertical_left_B",
-              "bridge_displacement_vertical_span1", "bridge_acceleration_vertical_span1"]
+    names = [f"rail_{q}_vertical_{s}_{p}" for q in ("displacement", "acceleration") for p in ("A", "B")
+             for s in ("left", "right")]
+    names += [f"wheel_rail_force_vertical_left_{p}" for p in ("A", "B")]
+    names += ["bridge_displacement_vertical_span1", "bridge_acceleration_vertical_span1"]
     for name in names:
         assert b[name] == pytest.approx(a[name], rel=0.02), name
+
+
+def test_free_rail_ends_ring_and_clamped_ends_do_not() -> None:
+    # A wheel entering a free rail end gets a kick whose undamped ~460 Hz rail waves reach A before the train does.
+    def ringing(ends: str) -> float:
+        m = Model.model_validate({"train": {"speed": 20.0, "cars": 1},
+                                  "track": {"rail_ends": ends, "lead_in": 40.0, "lead_out": 10.0}})
+        r = simulate(m)
+        front = m.start_position() + m.train.speed * r.time
+        return float(np.abs(r.series["rail_acceleration_vertical_left_A"][front < -4.0]).max())
+
+    free, clamped = ringing("free"), ringing("clamped")
+    assert free > 5 * clamped, (free, clamped)
 
 
 @pytest.mark.parametrize(
