@@ -105,6 +105,13 @@ def test_case_filters_by_axis_values(client) -> None:
                                                           (80, "intact")}
     items = client.get(f"/api/v1/studies/{study_id}/cases", params={"param.train.speed": "40"}).json()["items"]
     assert {c["speed"] for c in items} == {40}
+    # Any axis by numeric range of its values, combined with an IN list on another axis.
+    items = client.get(f"/api/v1/studies/{study_id}/cases",
+                       params={"min.train.speed": 50, "max.train.speed": 90,
+                               "param.unsupported_sleepers": "B1_left"}).json()["items"]
+    assert {(c["speed"], c["defect"]) for c in items} == {(60, "B1_left"), (80, "B1_left")}
+    r = client.get(f"/api/v1/studies/{study_id}/cases", params={"min.train.speed": "fast"})
+    assert r.status_code == 422 and "min.train.speed" in r.json()["detail"]
     page = client.get(f"/api/v1/studies/{study_id}/cases", params={"limit": 5}).json()
     rest = client.get(f"/api/v1/studies/{study_id}/cases", params={"cursor": page["next_cursor"]}).json()
     assert len(page["items"]) + len(rest["items"]) == 12
@@ -176,3 +183,15 @@ def test_results_across_studies_filter_and_paginate(client) -> None:
     one = client.get("/api/v1/results", params={"study_id": ids[0], "param.unsupported_sleepers": "B1_left"}).json()
     assert {r["study_id"] for r in one["items"]} == {ids[0]} and len(one["items"]) == 8  # 4 speeds x 2 metrics
     assert client.get("/api/v1/results", params={"cursor": "garbage"}).status_code == 400
+
+
+def test_numeric_range_on_a_label_axis_is_422_on_postgres(postgres_url) -> None:
+    migrations.upgrade(postgres_url)
+    settings = Settings(database_url=postgres_url, executor="local")
+    with TestClient(create_app(settings, NoExecutor())) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+        ok = c.get(f"/api/v1/studies/{study_id}/cases", params={"min.train.speed": 70}).json()["items"]
+        assert {x["speed"] for x in ok} == {80, 100}
+        r = c.get(f"/api/v1/studies/{study_id}/cases", params={"min.unsupported_sleepers": 1})
+        assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+        assert c.get(f"/api/v1/studies/{study_id}").status_code == 200  # the session recovered

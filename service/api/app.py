@@ -19,6 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import ValidationError
 from sqlalchemy import select, text
+from sqlalchemy.exc import DataError
 from sqlalchemy.orm import Session
 from sse_starlette.sse import EventSourceResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -83,6 +84,11 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     @app.exception_handler(StudyError)
     async def _study(_: Request, exc: StudyError):
         return problem(422, "Invalid study", str(exc), errors=[{"field": exc.field, "message": exc.message}])
+
+    @app.exception_handler(DataError)
+    async def _data(_: Request, exc: DataError):
+        return problem(422, "Invalid filter", "a filter value does not fit the stored values (e.g. a numeric range "
+                       "min./max. on an axis whose values are not numbers)")
 
     @app.exception_handler(PlotError)
     async def _plot(_: Request, exc: PlotError):
@@ -184,8 +190,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                    speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
                    cursor: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)) -> dict:
         get_study(study_id, session)
-        params = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
-        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None)
+        params, ranges = _axis_filters(request)
+        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
         stmt = (select(Case).where(Case.study_id == study_id, Case.position >= cursor, *filters)
                 .order_by(Case.position).limit(limit + 1))
         rows = session.execute(stmt).scalars().all()
@@ -216,11 +222,13 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return {"case_id": case_id, "series": {k: v.tolist() for k, v in data.items()}}
 
     @app.get(f"{api}/studies/{{study_id}}/amplification", operation_id="get_amplification")
-    def get_amplification(study_id: str, session: SessionDep, metric: str = Query(..., min_length=1),
-                          format: str = "json", speed_min: float | None = None, speed_max: float | None = None,
-                          defect: str | None = None):
+    def get_amplification(study_id: str, request: Request, session: SessionDep,
+                          metric: str = Query(..., min_length=1), format: str = "json",
+                          speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None):
+        """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
         get_study(study_id, session)
-        filters = case_filters(None, None, speed_min, speed_max, defect.split(",") if defect else None)
+        params, ranges = _axis_filters(request)
+        filters = case_filters(params, None, speed_min, speed_max, defect.split(",") if defect else None, ranges)
         rows = amplification(session, study_id, metric, filters)
         if format == "csv":
             return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
@@ -249,8 +257,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                      study_id: str | None = None, cursor: str | None = None,
                      limit: int = Query(1000, ge=1, le=10000)) -> dict:
         """Peaks across studies, with the case filters of /studies/{id}/cases (param.PATH=label,...)."""
-        params = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
-        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None)
+        params, ranges = _axis_filters(request)
+        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
         stmt = (select(Case.id, Case.study_id, Case.speed, Case.defect, Case.params, Peak.metric, Peak.value)
                 .join(Peak, Peak.case_id == Case.result_case_id).where(*filters)
                 .order_by(Case.id, Peak.metric))
@@ -330,6 +338,23 @@ def _case_row(case: Case) -> dict:
             "baseline_case_id": case.baseline_case_id, "result_case_id": case.result_case_id,
             "deliveries": case.deliveries, "progress": case.progress, "started_at": case.started_at,
             "finished_at": case.finished_at, "wall_time": case.wall_time, "error": case.error}
+
+
+def _axis_filters(request: Request) -> tuple[dict[str, str], dict[str, tuple[float | None, float | None]]]:
+    """Axis filters from the query: param.PATH=a,b (labels, IN list), min.PATH=x and max.PATH=y (numeric range)."""
+    labels = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
+    ranges: dict[str, tuple[float | None, float | None]] = {}
+    for key, value in request.query_params.items():
+        for prefix, slot in (("min.", 0), ("max.", 1)):
+            if key.startswith(prefix):
+                try:
+                    number = float(value)
+                except ValueError:
+                    raise HTTPException(422, f"{key}: '{value}' is not a number") from None
+                bounds = list(ranges.get(key[4:], (None, None)))
+                bounds[slot] = number
+                ranges[key[4:]] = (bounds[0], bounds[1])
+    return labels, ranges
 
 
 def _encode_cursor(first: str, second: str) -> str:

@@ -7,7 +7,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import and_, func, select, update
+from sqlalchemy import Float, and_, cast, func, select, update
 from sqlalchemy.orm import Session, aliased
 
 from ..study import CaseSpec, StudyDefinition, spec_key
@@ -114,8 +114,10 @@ def study_summary(session: Session, study: Study) -> dict[str, Any]:
 
 
 def case_filters(params: dict[str, str] | None = None, state: str | None = None, speed_min: float | None = None,
-                 speed_max: float | None = None, defects: list[str] | None = None) -> list:
-    """WHERE clauses for case queries: state, speed range, defect IN list, other axes by label."""
+                 speed_max: float | None = None, defects: list[str] | None = None,
+                 ranges: dict[str, tuple[float | None, float | None]] | None = None) -> list:
+    """WHERE clauses for case queries: state, speed range, defect IN list, other axes by label (IN list) or by
+    numeric range of their values."""
     clauses = []
     if state:
         clauses.append(Case.state.in_(state.split(",")))
@@ -127,6 +129,12 @@ def case_filters(params: dict[str, str] | None = None, state: str | None = None,
         clauses.append(Case.defect.in_(defects))
     for path, labels in (params or {}).items():
         clauses.append(Case.params[path].as_string().in_(labels.split(",")))
+    for path, (low, high) in (ranges or {}).items():
+        value = cast(Case.params[path].as_string(), Float)
+        if low is not None:
+            clauses.append(value >= low)
+        if high is not None:
+            clauses.append(value <= high)
     return clauses
 
 
