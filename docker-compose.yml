@@ -1,5 +1,7 @@
 # Distributed deployment: API (uvicorn), Celery workers, Redis, PostgreSQL, a one-shot migration.
 # Scale workers with: docker compose up --scale worker=4
+# The API requires bearer tokens; create the first one with:
+#   docker compose run --rm migrate ttbi token create --name admin --admin
 x-ttbi: &ttbi
   build: {context: ., dockerfile: docs/deploy/Dockerfile}
   image: ttbi:latest
@@ -7,6 +9,7 @@ x-ttbi: &ttbi
     TTBI_DATABASE_URL: postgresql+psycopg://ttbi:ttbi@postgres:5432/ttbi
     TTBI_BROKER_URL: redis://redis:6379/0
     TTBI_EXECUTOR: celery
+    TTBI_AUTH_REQUIRED: "true"
   depends_on:
     postgres: {condition: service_healthy}
     redis: {condition: service_healthy}

@@ -330,9 +330,77 @@ def plot(
     console.print(f"wrote {out}")
 
 
+token_app = typer.Typer(help="API tokens: create, revoke, list (stored hashed; a secret is shown once).",
+                         no_args_is_help=True)
+app.add_typer(token_app, name="token")
+DatabaseOpt = Annotated[str | None, typer.Option(help="Store (SQLite file or URL); default TTBI_DATABASE_URL")]
+
+
+def _store_url(database: str | None) -> str:
+    import migrations
+
+    from .config import Settings
+
+    url = Settings().database_url if database is None else (database if "://" in database else f"sqlite:///{database}")
+    migrations.upgrade(url)
+    return url
+
+
+@token_app.command("create")
+def token_create(name: Annotated[str, typer.Option(help="Token name; it is the owner of the studies it creates")],
+                 admin: Annotated[bool, typer.Option(help="May see every owner's studies")] = False,
+                 database: DatabaseOpt = None) -> None:
+    """Create a token and print its secret (once). Example: ttbi token create --name alice"""
+    from .auth import TokenError, create_token
+    from .db.session import session_scope
+
+    try:
+        with session_scope(_store_url(database)) as session:
+            secret = create_token(session, name, admin)
+    except TokenError as error:
+        fail(str(error))
+    print(secret)
+    err.print(f"token '{name}'{' (admin)' if admin else ''} created; it is shown only now. Use it as "
+              "'Authorization: Bearer <token>' or TTBI_TOKEN=<token>.")
+
+
+@token_app.command("revoke")
+def token_revoke(name: Annotated[str, typer.Argument(help="Token name")], database: DatabaseOpt = None) -> None:
+    """Revoke a token at once. Example: ttbi token revoke alice"""
+    from .auth import TokenError, revoke_token
+    from .db.session import session_scope
+
+    try:
+        with session_scope(_store_url(database)) as session:
+            revoke_token(session, name)
+    except TokenError as error:
+        fail(str(error))
+    console.print(f"token '{name}' revoked")
+
+
+@token_app.command("list")
+def token_list(database: DatabaseOpt = None) -> None:
+    """List tokens (names, prefixes, admin, revoked; never secrets). Example: ttbi token list"""
+    from .auth import list_tokens
+    from .db.session import session_scope
+
+    with session_scope(_store_url(database)) as session:
+        for t in list_tokens(session):
+            state = f"revoked {t['revoked_at']:%Y-%m-%d %H:%M}" if t["revoked_at"] else "active"
+            console.print(f"{t['name']:20} {t['prefix']}…  {'admin' if t['admin'] else 'user ':5}  {state}")
+
+
 @app.command()
-def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1) -> None:
-    """Start the API (embedded default: SQLite + local executor). Example: ttbi serve --port 8000"""
+def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1,
+          auth: Annotated[bool, typer.Option(help="Require API tokens (always on for non-loopback addresses)")] = False
+          ) -> None:
+    """Start the API (embedded default: SQLite + local executor). Example: ttbi serve --port 8000
+
+    Bound to a non-loopback address (e.g. --host 0.0.0.0) every /api/v1 route requires a bearer token
+    (ttbi token create --name NAME); on loopback the API runs open unless --auth or TTBI_AUTH_REQUIRED=true.
+    """
+    import os
+
     import uvicorn
 
     import migrations
@@ -342,10 +410,13 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1) -> None:
     settings = get_settings()
     if settings.database_url.startswith("sqlite"):
         migrations.upgrade(settings.database_url)
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        err.print("warning: binding to a non-loopback address; authentication is not implemented yet (issue 5)")
+    required = auth or settings.auth_required or host not in ("127.0.0.1", "localhost", "::1")
+    os.environ["TTBI_AUTH_REQUIRED"] = "true" if required else "false"  # read by the app factory in each worker
+    get_settings.cache_clear()
+    if required:
+        err.print("authentication: on (bearer tokens required; create one with 'ttbi token create --name NAME')")
     else:
-        err.print("note: the API is open (no authentication) on loopback")
+        err.print("note: the API is open (no authentication) on loopback; use --auth to require tokens")
     uvicorn.run("service.api.app:app_from_env", factory=True, host=host, port=port, workers=workers)
 
 

@@ -26,6 +26,9 @@ class Settings(BaseSettings):
     task_soft_time_limit: int = Field(1800, ge=1, description="Celery soft time limit per case, s")
     task_time_limit: int = Field(1900, ge=1, description="Celery hard time limit per case, s")
     series_max_points: int = Field(20_000, ge=100, description="Cap on stored points per time-history channel")
+    auth_required: bool = Field(
+        False, description="Require a bearer token on every /api/v1 route (on in docker-compose; `ttbi serve` turns it "
+        "on when binding to a non-loopback address)")
 
 
 @lru_cache

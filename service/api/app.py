@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from sse_starlette.sse import EventSourceResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from ..auth import Principal, authenticate, list_tokens
 from ..config import Settings, get_settings
 from ..db.models import Case, Peak, Study
 from ..db.queries import amplification, case_filters, peaks_of, series_of, study_summary
@@ -35,6 +36,10 @@ from ..study import StudyDefinition, StudyError
 
 log = logging.getLogger("ttbi.api")
 PROBLEM = "application/problem+json"
+
+
+TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
+          422: "Invalid request"}
 
 
 def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
@@ -52,6 +57,31 @@ def get_session(request: Request) -> Iterator[Session]:
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def get_principal(request: Request, session: SessionDep) -> Principal | None:
+    """The caller's token, required when the app runs with auth (None when it runs open)."""
+    if not request.app.state.settings.auth_required:
+        return None
+    scheme, _, secret = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not secret.strip():
+        raise HTTPException(401, "this server requires a bearer token: 'Authorization: Bearer <token>' "
+                            "(an administrator creates one with 'ttbi token create --name NAME')",
+                            headers={"WWW-Authenticate": "Bearer"})
+    principal = authenticate(session, secret.strip())
+    if principal is None:
+        raise HTTPException(401, "the token is unknown or revoked", headers={"WWW-Authenticate": "Bearer"})
+    return principal
+
+
+PrincipalDep = Annotated[Principal | None, Depends(get_principal)]
+
+
+def visible(stmt, principal: Principal | None):
+    """Restrict a query on studies to those the caller owns (admins and open mode see all)."""
+    if principal is None or principal.admin:
+        return stmt
+    return stmt.where(Study.owner == principal.owner)
 
 
 def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
@@ -72,7 +102,9 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException):
-        return problem(exc.status_code, "Error", str(exc.detail))
+        response = problem(exc.status_code, TITLES.get(exc.status_code, "Error"), str(exc.detail))
+        response.headers.update(exc.headers or {})
+        return response
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError):
@@ -107,11 +139,21 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                            f"{settings.max_request_bytes} bytes")
         return await call_next(request)
 
-    def get_study(study_id: str, session: Session) -> Study:
+    def get_study(study_id: str, session: Session, principal: Principal | None) -> Study:
         study = session.get(Study, study_id)
-        if study is None:
-            raise HTTPException(404, f"no study with id {study_id}")
+        if study is None or not (principal is None or principal.admin or study.owner == principal.owner):
+            raise HTTPException(404, f"no study with id {study_id}")  # another owner's study does not exist
         return study
+
+    def get_case_of(case_id: str, session: Session, principal: Principal | None) -> Case:
+        case = session.get(Case, case_id)
+        if case is None:
+            raise HTTPException(404, f"no case with id {case_id}")
+        try:
+            get_study(case.study_id, session, principal)
+        except HTTPException:
+            raise HTTPException(404, f"no case with id {case_id}") from None
+        return case
 
     @app.get("/healthz", operation_id="healthz")
     def healthz() -> dict:
@@ -141,7 +183,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     api = "/api/v1"
 
     @app.post(f"{api}/studies", status_code=202, operation_id="create_study")
-    async def create_study_route(request: Request) -> JSONResponse:
+    async def create_study_route(request: Request, principal: PrincipalDep) -> JSONResponse:
         raw = await request.body()
         if len(raw) > settings.max_request_bytes:
             return problem(413, "Request too large", f"the limit is {settings.max_request_bytes} bytes")
@@ -155,14 +197,15 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             errors = [{"field": ".".join(str(p) for p in e["loc"]), "message": e["msg"]} for e in error.errors()]
             return problem(422, "Invalid study", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
                            errors=errors)
-        study_id = await asyncio.to_thread(submit_study, settings, definition, request.app.state.executor)
+        study_id = await asyncio.to_thread(submit_study, settings, definition, request.app.state.executor,
+                                           principal.owner if principal else None)
         return JSONResponse({"id": study_id, "href": f"{api}/studies/{study_id}"}, status_code=202,
                             headers={"Location": f"{api}/studies/{study_id}"})
 
     @app.get(f"{api}/studies", operation_id="list_studies")
-    def list_studies(session: SessionDep, state: str | None = None, name: str | None = None,
+    def list_studies(session: SessionDep, principal: PrincipalDep, state: str | None = None, name: str | None = None,
                      cursor: str | None = None, limit: int = Query(50, ge=1, le=500)) -> dict:
-        stmt = select(Study).order_by(Study.created_at.desc(), Study.id.desc())
+        stmt = visible(select(Study).order_by(Study.created_at.desc(), Study.id.desc()), principal)
         if state:
             stmt = stmt.where(Study.state.in_(state.split(",")))
         if name:
@@ -181,15 +224,16 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return {"items": items, "next_cursor": next_cursor}
 
     @app.get(f"{api}/studies/{{study_id}}", operation_id="get_study")
-    def get_study_route(study_id: str, session: SessionDep) -> dict:
-        study = get_study(study_id, session)
+    def get_study_route(study_id: str, session: SessionDep, principal: PrincipalDep) -> dict:
+        study = get_study(study_id, session, principal)
         return {**study_summary(session, study), "definition": study.definition}
 
     @app.get(f"{api}/studies/{{study_id}}/cases", operation_id="list_cases")
-    def list_cases(study_id: str, request: Request, session: SessionDep, state: str | None = None,
+    def list_cases(study_id: str, request: Request, session: SessionDep, principal: PrincipalDep,
+                   state: str | None = None,
                    speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
                    cursor: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)) -> dict:
-        get_study(study_id, session)
+        get_study(study_id, session, principal)
         params, ranges = _axis_filters(request)
         filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
         stmt = (select(Case).where(Case.study_id == study_id, Case.position >= cursor, *filters)
@@ -199,17 +243,14 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return {"items": items, "next_cursor": rows[limit].position if len(rows) > limit else None}
 
     @app.get(f"{api}/cases/{{case_id}}", operation_id="get_case")
-    def get_case(case_id: str, session: SessionDep) -> dict:
-        case = session.get(Case, case_id)
-        if case is None:
-            raise HTTPException(404, f"no case with id {case_id}")
+    def get_case(case_id: str, session: SessionDep, principal: PrincipalDep) -> dict:
+        case = get_case_of(case_id, session, principal)
         return {**_case_row(case), "model": case.model, "peaks": peaks_of(session, case), "meta": case.meta}
 
     @app.get(f"{api}/cases/{{case_id}}/series", operation_id="get_case_series")
-    def get_series(case_id: str, session: SessionDep, channels: str | None = None, format: str = "json"):
-        case = session.get(Case, case_id)
-        if case is None:
-            raise HTTPException(404, f"no case with id {case_id}")
+    def get_series(case_id: str, session: SessionDep, principal: PrincipalDep, channels: str | None = None,
+                   format: str = "json"):
+        case = get_case_of(case_id, session, principal)
         wanted = ["time", *channels.split(",")] if channels else None
         data = series_of(session, case, wanted)
         if format == "csv":
@@ -222,11 +263,11 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return {"case_id": case_id, "series": {k: v.tolist() for k, v in data.items()}}
 
     @app.get(f"{api}/studies/{{study_id}}/amplification", operation_id="get_amplification")
-    def get_amplification(study_id: str, request: Request, session: SessionDep,
+    def get_amplification(study_id: str, request: Request, session: SessionDep, principal: PrincipalDep,
                           metric: str = Query(..., min_length=1), format: str = "json",
                           speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None):
         """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
-        get_study(study_id, session)
+        get_study(study_id, session, principal)
         params, ranges = _axis_filters(request)
         filters = case_filters(params, None, speed_min, speed_max, defect.split(",") if defect else None, ranges)
         rows = amplification(session, study_id, metric, filters)
@@ -238,7 +279,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
              response_class=Response, responses={200: {"content": {t: {} for t in FORMATS.values()},
                                                        "description": "The figure"}})
     def get_plot(study_id: str, kind: Annotated[str, Path(description=f"One of {', '.join(KINDS)}")],
-                 session: SessionDep,
+                 session: SessionDep, principal: PrincipalDep,
                  metric: Annotated[str | None, Query(description="Metric (docs/metrics.md)")] = None,
                  format: Annotated[str, Query(description="png or svg")] = "png",
                  speed: Annotated[float | None, Query(gt=0, description="sleepers: speed of the cases, m/s")] = None,
@@ -247,12 +288,13 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                  case: Annotated[str | None, Query(description="history: defect case id (default: the worst)")] = None,
                  channel: Annotated[str | None, Query(description="history: stored channel (default: metric)")] = None):
         """Figures: peak vs speed, peak vs number of unsupported sleepers, amplification heat map, time history."""
-        study = get_study(study_id, session)
+        study = get_study(study_id, session, principal)
         data = render_plot(session, study, kind, format, metric, speed, x_axis, y_axis, case, channel)
         return Response(data, media_type=FORMATS[format])
 
     @app.get(f"{api}/results", operation_id="list_results")
-    def list_results(request: Request, session: SessionDep, metric: str | None = None, state: str | None = None,
+    def list_results(request: Request, session: SessionDep, principal: PrincipalDep, metric: str | None = None,
+                     state: str | None = None,
                      speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
                      study_id: str | None = None, cursor: str | None = None,
                      limit: int = Query(1000, ge=1, le=10000)) -> dict:
@@ -262,6 +304,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         stmt = (select(Case.id, Case.study_id, Case.speed, Case.defect, Case.params, Peak.metric, Peak.value)
                 .join(Peak, Peak.case_id == Case.result_case_id).where(*filters)
                 .order_by(Case.id, Peak.metric))
+        if principal is not None and not principal.admin:
+            stmt = stmt.join(Study, Study.id == Case.study_id).where(Study.owner == principal.owner)
         if metric:
             stmt = stmt.where(Peak.metric.in_(metric.split(",")))
         if study_id:
@@ -275,20 +319,27 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         next_cursor = _encode_cursor(rows[limit - 1][0], rows[limit - 1][5]) if len(rows) > limit else None
         return {"items": items, "next_cursor": next_cursor}
 
+    @app.get(f"{api}/tokens", operation_id="list_tokens")
+    def tokens(session: SessionDep, principal: PrincipalDep) -> dict:
+        """API tokens (names, prefixes, admin flag, revocation; never secrets). Admin tokens only."""
+        if principal is not None and not principal.admin:
+            raise HTTPException(403, "listing tokens needs an admin token")
+        return {"items": list_tokens(session)}
+
     @app.post(f"{api}/studies/{{study_id}}/cancel", status_code=202, operation_id="cancel_study")
-    def cancel(study_id: str, session: SessionDep) -> dict:
-        get_study(study_id, session)
+    def cancel(study_id: str, session: SessionDep, principal: PrincipalDep) -> dict:
+        get_study(study_id, session, principal)
         cancel_study(settings, study_id)
         return {"id": study_id, "cancel_requested": True}
 
     @app.post(f"{api}/studies/{{study_id}}/retry", status_code=202, operation_id="retry_study")
-    def retry(study_id: str, request: Request, session: SessionDep) -> dict:
-        get_study(study_id, session)
+    def retry(study_id: str, request: Request, session: SessionDep, principal: PrincipalDep) -> dict:
+        get_study(study_id, session, principal)
         return {"id": study_id, "requeued": retry_study(settings, study_id, request.app.state.executor)}
 
     @app.get(f"{api}/studies/{{study_id}}/events", operation_id="study_events")
-    async def events(study_id: str, request: Request, session: SessionDep):
-        get_study(study_id, session)
+    async def events(study_id: str, request: Request, session: SessionDep, principal: PrincipalDep):
+        get_study(study_id, session, principal)
         last = request.headers.get("last-event-id")
         last_seq = int(last) if last and last.isdigit() else -1
 

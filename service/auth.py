@@ -1,0 +1,64 @@
+"""API tokens: creation, revocation and lookup. A token's owner is its name; admins see every study."""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+from dataclasses import dataclass
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from .db.models import ApiToken, utcnow
+
+TOKEN_PREFIX = "ttbi_"
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: the owner name of studies it creates, and whether it sees all studies."""
+
+    owner: str
+    admin: bool
+
+
+class TokenError(ValueError):
+    """A token operation that cannot be done (duplicate name, unknown token); the message says why."""
+
+
+def _digest(secret: str) -> str:
+    # Tokens are 256-bit random secrets, so a plain SHA-256 is enough (no password-stretching needed).
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+def create_token(session: Session, name: str, admin: bool = False) -> str:
+    """Store a new token named `name` and return its secret (shown once, never stored)."""
+    if not name or len(name) > 100:
+        raise TokenError("the token name must have 1 to 100 characters")
+    if session.execute(select(ApiToken.id).where(ApiToken.name == name)).first() is not None:
+        raise TokenError(f"a token named '{name}' exists already (revoke it, or choose another name)")
+    secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
+    session.add(ApiToken(name=name, token_hash=_digest(secret), prefix=secret[:10], is_admin=admin))
+    session.flush()
+    return secret
+
+
+def revoke_token(session: Session, name: str) -> None:
+    token = session.execute(select(ApiToken).where(ApiToken.name == name)).scalar_one_or_none()
+    if token is None:
+        raise TokenError(f"no token named '{name}'")
+    token.revoked_at = token.revoked_at or utcnow()
+
+
+def list_tokens(session: Session) -> list[dict]:
+    rows = session.execute(select(ApiToken).order_by(ApiToken.created_at)).scalars()
+    return [{"name": t.name, "prefix": t.prefix, "admin": t.is_admin, "created_at": t.created_at,
+             "revoked_at": t.revoked_at} for t in rows]
+
+
+def authenticate(session: Session, secret: str) -> Principal | None:
+    """The principal of a valid, unrevoked token; None otherwise."""
+    token = session.execute(select(ApiToken).where(ApiToken.token_hash == _digest(secret))).scalar_one_or_none()
+    if token is None or token.revoked_at is not None:
+        return None
+    return Principal(owner=token.name, admin=token.is_admin)

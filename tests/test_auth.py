@@ -1,0 +1,121 @@
+"""Bearer tokens: hashed storage, 401/403 problems, per-owner visibility (404 for others, lists too), admins."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+import migrations
+from service.api.app import create_app
+from service.auth import create_token
+from service.config import Settings
+from service.db.models import ApiToken, Case
+from service.db.session import session_scope
+
+from .conftest import ROOT, SMALL_STUDY, free_port
+from .test_service_api import NoExecutor
+
+
+@pytest.fixture
+def secured(sqlite_url):
+    migrations.upgrade(sqlite_url)
+    with session_scope(sqlite_url) as session:
+        tokens = {name: create_token(session, name, admin=name == "root") for name in ("alice", "bob", "root")}
+    settings = Settings(database_url=sqlite_url, executor="local", auth_required=True)
+    with TestClient(create_app(settings, NoExecutor())) as client:
+        client.tokens, client.url = tokens, sqlite_url
+        yield client
+
+
+def _as(client, who: str) -> dict:
+    return {"Authorization": f"Bearer {client.tokens[who]}"}
+
+
+def test_every_api_route_needs_a_token(secured) -> None:
+    for method, path in (("GET", "/api/v1/studies"), ("POST", "/api/v1/studies"), ("GET", "/api/v1/results"),
+                         ("GET", "/api/v1/studies/x"), ("GET", "/api/v1/cases/x"), ("GET", "/api/v1/tokens"),
+                         ("POST", "/api/v1/studies/x/cancel"), ("GET", "/api/v1/studies/x/events")):
+        r = secured.request(method, path, json=SMALL_STUDY if method == "POST" else None)
+        assert r.status_code == 401, (method, path, r.status_code)
+        assert r.headers["content-type"].startswith("application/problem+json")
+        assert r.headers["www-authenticate"] == "Bearer"
+    bad = secured.get("/api/v1/studies", headers={"Authorization": "Bearer ttbi_not-a-token"})
+    assert bad.status_code == 401 and "unknown or revoked" in bad.json()["detail"]
+    assert secured.get("/healthz").status_code == 200  # probes stay open
+
+
+def test_studies_belong_to_their_owner(secured) -> None:
+    alice = secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, "alice")).json()["id"]
+    bob = secured.post("/api/v1/studies", json={**SMALL_STUDY, "name": "bob's"}, headers=_as(secured, "bob")).json()["id"]
+    with session_scope(secured.url) as session:
+        alice_case = session.execute(select(Case.id).where(Case.study_id == alice)).scalars().first()
+    # Another owner: 404 for the study, its cases, its actions, and absent from lists.
+    for method, path in (("GET", f"/api/v1/studies/{alice}"), ("GET", f"/api/v1/studies/{alice}/cases"),
+                         ("GET", f"/api/v1/cases/{alice_case}"), ("GET", f"/api/v1/cases/{alice_case}/series"),
+                         ("POST", f"/api/v1/studies/{alice}/cancel"), ("POST", f"/api/v1/studies/{alice}/retry"),
+                         ("GET", f"/api/v1/studies/{alice}/amplification?metric=x"),
+                         ("GET", f"/api/v1/studies/{alice}/plots/speed"), ("GET", f"/api/v1/studies/{alice}/events")):
+        assert secured.request(method, path, headers=_as(secured, "bob")).status_code == 404, path
+    listed = {s["id"] for s in secured.get("/api/v1/studies", headers=_as(secured, "bob")).json()["items"]}
+    assert listed == {bob}
+    owner = secured.get(f"/api/v1/studies/{alice}", headers=_as(secured, "alice")).json()
+    assert owner["owner"] == "alice"
+    # The admin sees everything.
+    everything = {s["id"] for s in secured.get("/api/v1/studies", headers=_as(secured, "root")).json()["items"]}
+    assert everything == {alice, bob}
+    assert secured.get(f"/api/v1/cases/{alice_case}", headers=_as(secured, "root")).status_code == 200
+    # Token listing is for admins: 403 otherwise, and never shows a secret.
+    assert secured.get("/api/v1/tokens", headers=_as(secured, "bob")).status_code == 403
+    names = secured.get("/api/v1/tokens", headers=_as(secured, "root")).json()["items"]
+    assert {t["name"] for t in names} == {"alice", "bob", "root"}
+    assert not any(secret in str(names) for secret in secured.tokens.values())
+
+
+def test_cli_tokens_are_stored_hashed_and_revocable(secured) -> None:
+    database = secured.url.removeprefix("sqlite:///")
+    cli = [sys.executable, "-m", "service.cli", "token"]
+    made = subprocess.run([*cli, "create", "--name", "carol", "--database", database], capture_output=True,
+                          text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    secret = made.stdout.strip()
+    assert secret.startswith("ttbi_") and len(secret) > 40
+    with session_scope(secured.url) as session:
+        stored = session.execute(select(ApiToken).where(ApiToken.name == "carol")).scalar_one()
+        assert secret not in (stored.token_hash, stored.prefix) and len(stored.token_hash) == 64
+    again = subprocess.run([*cli, "create", "--name", "carol", "--database", database], capture_output=True,
+                           text=True, timeout=60)
+    assert again.returncode != 0 and "exists already" in again.stderr
+    headers = {"Authorization": f"Bearer {secret}"}
+    assert secured.get("/api/v1/studies", headers=headers).status_code == 200
+    gone = subprocess.run([*cli, "revoke", "carol", "--database", database], capture_output=True, text=True,
+                          timeout=60)
+    assert gone.returncode == 0, gone.stderr
+    assert secured.get("/api/v1/studies", headers=headers).status_code == 401
+
+
+def test_serve_on_a_public_address_requires_tokens(tmp_path) -> None:
+    port = free_port()
+    env = {"TTBI_DATABASE_URL": f"sqlite:///{tmp_path / 'ttbi.db'}", "PATH": "/usr/bin:/bin"}
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "0.0.0.0", "--port", str(port)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                r = httpx.get(f"http://127.0.0.1:{port}/api/v1/studies", timeout=1)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        else:
+            raise AssertionError("server did not start")
+        assert r.status_code == 401
+    finally:
+        proc.terminate()
+        output = proc.communicate(timeout=15)[0]
+    assert "authentication: on" in output
