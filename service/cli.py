@@ -330,6 +330,35 @@ def plot(
     console.print(f"wrote {out}")
 
 
+@app.command()
+def delete(study_id: Annotated[str, typer.Argument(help="Study id")],
+           yes: Annotated[bool, typer.Option("--yes", help="Confirm: deleting cannot be undone")] = False,
+           server: Annotated[str | None, typer.Option(envvar="TTBI_SERVER", help="API base URL; default: local")] = None,
+           database: Annotated[str, typer.Option(help="Local store when no --server")] = "ttbi.db",
+           token: TokenOpt = None) -> None:
+    """Delete a study, its cases, peaks and series (results reused by other studies are kept).
+
+    Example: ttbi delete 3f2a... --yes
+    """
+    if not yes:
+        fail("deleting a study cannot be undone: add --yes to confirm")
+    if server:
+        with _client(server, token) as client:
+            body = _check(client.delete(f"/api/v1/studies/{study_id}", params={"confirm": "true"}))
+    else:
+        from .db.models import Study
+        from .db.session import session_scope
+        from .studies import delete_study
+
+        settings = _embedded_settings(database, None)
+        with session_scope(settings.database_url) as session:
+            if session.get(Study, study_id) is None:
+                fail(f"no study {study_id} in {settings.database_url}")
+        body = delete_study(settings, study_id)
+    console.print(f"deleted {study_id}: {body['cases']} cases; {body['results_kept_for_other_studies']} results "
+                  "kept for other studies")
+
+
 token_app = typer.Typer(help="API tokens: create, revoke, list (stored hashed; a secret is shown once).",
                          no_args_is_help=True)
 app.add_typer(token_app, name="token")

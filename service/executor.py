@@ -16,6 +16,10 @@ QUEUE = "ttbi"
 class Executor(Protocol):
     def submit(self, case_ids: list[str]) -> None: ...
 
+    def backlog(self) -> int | None:
+        """Messages waiting to be run (None if unknown)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -39,6 +43,10 @@ class LocalExecutor:
             self.futures.append(self.pool.submit(_run, s.database_url, case_id, s.max_deliveries,
                                                  s.heartbeat_seconds, s.series_max_points, s.stale_after_seconds))
 
+    def backlog(self) -> int:
+        self.futures = [f for f in self.futures if not f.done()]
+        return len(self.futures)
+
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
 
@@ -51,10 +59,22 @@ class CeleryExecutor:
 
         self.app = Celery("ttbi-client", broker=settings.broker_url)
         self.app.conf.broker_connection_retry_on_startup = True
+        self.broker_url = settings.broker_url
 
     def submit(self, case_ids: list[str]) -> None:
         for case_id in case_ids:
             self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE)
+
+    def backlog(self) -> int | None:
+        """Messages in the Redis lists of the queue (kombu keeps one list per priority step)."""
+        import redis
+
+        try:
+            client = redis.Redis.from_url(self.broker_url, socket_timeout=2)
+            keys = [QUEUE] + [f"{QUEUE}\x06\x16{p}" for p in range(1, 10)]
+            return int(sum(client.llen(k) for k in keys))
+        except redis.RedisError:
+            return None  # broker unreachable: do not guess
 
     def close(self) -> None:
         self.app.close()

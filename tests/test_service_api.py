@@ -26,6 +26,9 @@ class NoExecutor:
     def submit(self, case_ids: list[str]) -> None:
         self.submitted += case_ids
 
+    def backlog(self) -> int | None:
+        return None  # unknown: the reaper never re-sends queued cases
+
     def close(self) -> None:
         pass
 
@@ -195,3 +198,58 @@ def test_numeric_range_on_a_label_axis_is_422_on_postgres(postgres_url) -> None:
         r = c.get(f"/api/v1/studies/{study_id}/cases", params={"min.unsupported_sleepers": 1})
         assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
         assert c.get(f"/api/v1/studies/{study_id}").status_code == 200  # the session recovered
+
+
+def _fake_results(url: str, study_id: str) -> None:
+    """Mark a study's cases succeeded with one peak and one series each (no solver run)."""
+    from service.db.models import Peak, Series
+    from service.db.queries import encode_series
+
+    with session_scope(url) as session:
+        cases = session.execute(select(Case.id, Case.speed).where(Case.study_id == study_id)).all()
+        session.execute(update(Case).where(Case.study_id == study_id)
+                        .values(state="succeeded", result_case_id=Case.id, progress=1.0))
+        for cid, speed in cases:
+            session.add(Peak(case_id=cid, metric="rail_acceleration_vertical_left_A", value=speed))
+            session.add(Series(case_id=cid, channel="time", points=3, data=encode_series([0.0, 1.0, 2.0])))
+
+
+def test_delete_needs_confirmation_and_keeps_results_reused_elsewhere(client) -> None:
+    from service.db.models import Peak, Study
+
+    first = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    _fake_results(client.url, first)
+    other_axes = {**SMALL_STUDY["axes"], "train.speed": [30, 50]}
+    other = client.post("/api/v1/studies", json={**SMALL_STUDY, "name": "other", "axes": other_axes}).json()["id"]
+    _fake_results(client.url, other)
+    reusing = client.post("/api/v1/studies", json={**SMALL_STUDY, "name": "again"}).json()["id"]
+    assert client.get(f"/api/v1/studies/{reusing}").json()["counts"]["reused"] == 12
+    with session_scope(client.url) as session:
+        other_peaks = session.execute(select(Peak.case_id, Peak.value).join(Case, Case.id == Peak.case_id)
+                                      .where(Case.study_id == other)).all()
+    r = client.delete(f"/api/v1/studies/{first}")
+    assert r.status_code == 400 and "confirm=true" in r.json()["detail"]
+    assert client.get(f"/api/v1/studies/{first}").status_code == 200  # nothing happened
+    r = client.delete(f"/api/v1/studies/{first}", params={"confirm": "true"})
+    assert r.status_code == 200 and r.json()["cases"] == 12 and r.json()["results_kept_for_other_studies"] == 12
+    assert client.get(f"/api/v1/studies/{first}").status_code == 404
+    # The reusing study still has every result; the unrelated study is untouched.
+    table = client.get(f"/api/v1/studies/{reusing}/amplification",
+                       params={"metric": "rail_acceleration_vertical_left_A"}).json()["items"]
+    assert len(table) == 8 and all(row["amplification"] == 1.0 for row in table)
+    cases = client.get(f"/api/v1/studies/{reusing}/cases", params={"limit": 100}).json()["items"]
+    for c in cases:
+        detail = client.get(f"/api/v1/cases/{c['id']}").json()
+        assert detail["peaks"]["rail_acceleration_vertical_left_A"] == c["speed"]
+        assert client.get(f"/api/v1/cases/{c['id']}/series").json()["series"]["time"] == [0.0, 1.0, 2.0]
+    with session_scope(client.url) as session:
+        assert session.get(Study, first) is None
+        assert session.execute(select(Case).where(Case.study_id == first)).first() is None
+        assert session.execute(select(Peak.case_id, Peak.value).join(Case, Case.id == Peak.case_id)
+                               .where(Case.study_id == other)).all() == other_peaks
+    # Deleting the reusing study now removes the results (nobody else uses them).
+    r = client.delete(f"/api/v1/studies/{reusing}", params={"confirm": "true"})
+    assert r.json()["results_kept_for_other_studies"] == 0
+    with session_scope(client.url) as session:
+        counted = session.execute(select(Peak.case_id).join(Case, Case.id == Peak.case_id)).all()
+        assert len(counted) == len(other_peaks) == 6  # only the unrelated study's results remain

@@ -31,7 +31,7 @@ from ..db.queries import amplification, case_filters, peaks_of, series_of, study
 from ..db.session import session_factory
 from ..executor import Executor, make_executor
 from ..plots import FORMATS, KINDS, PlotError, render_plot
-from ..studies import cancel_study, reap, retry_study, submit_study
+from ..studies import cancel_study, delete_study, reap, retry_study, submit_study
 from ..study import StudyDefinition, StudyError
 
 log = logging.getLogger("ttbi.api")
@@ -319,6 +319,16 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         next_cursor = _encode_cursor(rows[limit - 1][0], rows[limit - 1][5]) if len(rows) > limit else None
         return {"items": items, "next_cursor": next_cursor}
 
+    @app.delete(f"{api}/studies/{{study_id}}", operation_id="delete_study")
+    def delete(study_id: str, session: SessionDep, principal: PrincipalDep,
+               confirm: Annotated[bool, Query(description="Must be true: deleting cannot be undone")] = False) -> dict:
+        """Delete a study with its cases, peaks and series; results reused by other studies are kept."""
+        get_study(study_id, session, principal)
+        if not confirm:
+            raise HTTPException(400, "deleting a study cannot be undone: repeat the request with confirm=true")
+        session.close()
+        return {"id": study_id, "deleted": True, **delete_study(settings, study_id)}
+
     @app.get(f"{api}/tokens", operation_id="list_tokens")
     def tokens(session: SessionDep, principal: PrincipalDep) -> dict:
         """API tokens (names, prefixes, admin flag, revocation; never secrets). Admin tokens only."""
@@ -353,7 +363,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                 if seq != last_seq:
                     last_seq = seq
                     yield {"id": str(seq), "event": "progress", "data": json.dumps(summary, default=str)}
-                if summary["state"] in ("succeeded", "failed", "cancelled"):
+                if summary["state"] in ("succeeded", "failed", "cancelled", "deleted"):
                     yield {"id": str(seq), "event": "end", "data": json.dumps(summary, default=str)}
                     return
                 await asyncio.sleep(0.5)
@@ -378,6 +388,8 @@ def _summary_for(settings: Settings, study_id: str) -> dict:
     session = session_factory(settings.database_url)()
     try:
         study = session.get(Study, study_id)
+        if study is None:  # deleted while someone follows it
+            return {"id": study_id, "state": "deleted", "event_seq": -2}
         return {**study_summary(session, study), "event_seq": study.event_seq}
     finally:
         session.close()
@@ -424,7 +436,7 @@ def _decode_cursor(cursor: str) -> tuple[str, str]:
 async def _reaper(settings: Settings, app: FastAPI) -> None:
     """Re-queue cases whose worker stopped heartbeating."""
     while True:
-        await asyncio.sleep(max(5.0, settings.stale_after_seconds / 4))
+        await asyncio.sleep(settings.reaper_interval_seconds)
         try:
             await asyncio.to_thread(reap, settings, app.state.executor)
         except Exception:

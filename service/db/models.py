@@ -56,6 +56,7 @@ class Case(Base):
     __table_args__ = (
         Index("ix_cases_study_state", "study_id", "state"),
         Index("ix_cases_hash_state", "model_hash", "state"),
+        Index("ix_cases_state_queued_at", "state", "queued_at"),
     )
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
@@ -76,6 +77,9 @@ class Case(Base):
     state: Mapped[str] = mapped_column(String(16), default="queued")
     deliveries: Mapped[int] = mapped_column(Integer, default=0)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
+    # When the case was last handed to the executor: a queued case whose message is older than this and that no
+    # broker holds any more (Redis restarted, the API's local pool stopped) is handed over again by the reaper.
+    queued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), default=utcnow, nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

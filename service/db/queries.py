@@ -193,4 +193,15 @@ def stale_running(session: Session, older_than: float) -> list[str]:
 def requeue(session: Session, case_ids: list[str]) -> None:
     if case_ids:
         session.execute(update(Case).where(Case.id.in_(case_ids), Case.state == "running")
-                        .values(state="queued", progress=0.0))
+                        .values(state="queued", progress=0.0, queued_at=utcnow()))
+
+
+def lost_queued(session: Session, older_than: float, limit: int = 10000) -> list[str]:
+    """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost)."""
+    cutoff = utcnow() - timedelta(seconds=older_than)
+    ids = list(session.execute(
+        select(Case.id).where(Case.state == "queued", Case.queued_at < cutoff).order_by(Case.queued_at).limit(limit)
+    ).scalars())
+    if ids:
+        session.execute(update(Case).where(Case.id.in_(ids)).values(queued_at=utcnow()))
+    return ids
