@@ -6,7 +6,7 @@ import os
 from functools import lru_cache
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -26,12 +26,21 @@ class Settings(BaseSettings):
     lost_message_after_seconds: float = Field(
         30.0, gt=0, description="A queued case is handed over again after this long if the broker holds no message, s")
     reaper_interval_seconds: float = Field(5.0, gt=0, description="How often the API's reaper looks for lost cases, s")
-    task_soft_time_limit: int = Field(1800, ge=1, description="Celery soft time limit per case, s")
+    task_soft_time_limit: int = Field(1800, ge=0, description="Celery soft time limit per case (0: none), s")
     task_time_limit: int = Field(1900, ge=1, description="Celery hard time limit per case, s")
     series_max_points: int = Field(20_000, ge=100, description="Cap on stored points per time-history channel")
     auth_required: bool = Field(
         False, description="Require a bearer token on every /api/v1 route (on in docker-compose; `ttbi serve` turns it "
         "on when binding to a non-loopback address)")
+
+
+    @model_validator(mode="after")
+    def _limits(self) -> Settings:
+        if self.task_soft_time_limit and self.task_soft_time_limit >= self.task_time_limit:
+            # Celery ignores the hard limit when the soft one is not below it (celery/celery#9125).
+            raise ValueError(f"TTBI_TASK_SOFT_TIME_LIMIT ({self.task_soft_time_limit} s) must be below "
+                             f"TTBI_TASK_TIME_LIMIT ({self.task_time_limit} s), or 0 for none")
+        return self
 
 
 @lru_cache

@@ -15,6 +15,7 @@ from datetime import UTC, datetime, timedelta
 import numpy as np
 from pydantic import ValidationError
 from sqlalchemy import and_, or_, select, update
+from sqlalchemy.exc import DBAPIError
 
 from solver import Model, SimulationCancelled, SolverError, simulate
 
@@ -63,8 +64,13 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> d
 
 
 def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 5.0,
-             series_max_points: int = 20000, stale_after_seconds: float = 120.0) -> str:
-    """Run one stored case and store its result; returns the case's final state (or 'skipped')."""
+             series_max_points: int = 20000, stale_after_seconds: float = 120.0,
+             time_limit_errors: tuple[type[BaseException], ...] = (), time_limit: float | None = None) -> str:
+    """Run one stored case and store its result; returns the case's final state (or 'skipped').
+
+    `time_limit_errors` are the exceptions an executor raises inside the case when its time is up (Celery's
+    SoftTimeLimitExceeded); the case then fails with a message naming the limit.
+    """
     claim = _claim(url, case_id, max_deliveries, stale_after_seconds)
     if claim is None:
         return "skipped"
@@ -75,14 +81,18 @@ def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_secon
         if now - last_beat[0] < heartbeat_seconds:
             return True
         last_beat[0] = now
-        with session_scope(url) as session:
-            session.execute(update(Case).where(Case.id == case_id, Case.state == "running")
-                            .values(progress=fraction, heartbeat_at=utcnow()))
-            cancelled = session.execute(
-                select(Study.cancel_requested).join(Case, Case.study_id == Study.id).where(Case.id == case_id)
-            ).scalar_one_or_none()
-            session.execute(update(Study).where(Study.id == claim["study_id"])
-                            .values(event_seq=Study.event_seq + 1))
+        try:
+            with session_scope(url) as session:
+                session.execute(update(Case).where(Case.id == case_id, Case.state == "running")
+                                .values(progress=fraction, heartbeat_at=utcnow()))
+                cancelled = session.execute(
+                    select(Study.cancel_requested).join(Case, Case.study_id == Study.id).where(Case.id == case_id)
+                ).scalar_one_or_none()
+                session.execute(update(Study).where(Study.id == claim["study_id"])
+                                .values(event_seq=Study.event_seq + 1))
+        except DBAPIError as error:  # the store is briefly unreachable: skip this heartbeat, keep computing
+            log.warning("case %s: heartbeat not stored (%s)", case_id, type(error).__name__)
+            return True
         return not cancelled
 
     started = time.perf_counter()
@@ -95,6 +105,10 @@ def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_secon
             raise SolverError(f"non-finite peaks: {', '.join(bad[:5])}")
     except SimulationCancelled:
         return _finish(url, case_id, "cancelled", None, None, time.perf_counter() - started)
+    except time_limit_errors:
+        limit = f" of {time_limit:g} s" if time_limit else ""
+        return _finish(url, case_id, "failed", None, f"TimeLimit: the case exceeded the time limit per case{limit} "
+                       "(TTBI_TASK_SOFT_TIME_LIMIT)", time.perf_counter() - started)
     except (SolverError, ValidationError, ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
         log.warning("case %s failed: %s", case_id, error)
         return _finish(url, case_id, "failed", None, f"{type(error).__name__}: {error}", time.perf_counter() - started)
@@ -107,8 +121,26 @@ def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_secon
                    time.perf_counter() - started)
 
 
-def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
-    """Store the outcome in one transaction, only if this delivery still owns the running case."""
+def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall: float,
+            attempts: int = 4) -> str:
+    """Store the outcome in one transaction, only if this delivery still owns the running case.
+
+    A lost database connection rolls the transaction back (nothing partial is stored) and the write is retried
+    on a new connection; if every attempt fails the error propagates and the case is re-run later (the reaper
+    re-queues it when its heartbeat goes stale).
+    """
+    for attempt in range(1, attempts + 1):
+        try:
+            return _store(url, case_id, state, payload, error, wall)
+        except DBAPIError as failure:
+            if attempt == attempts:
+                raise
+            log.warning("case %s: storing the result failed (%s), retrying", case_id, type(failure).__name__)
+            time.sleep(0.2 * 2**attempt)
+    raise AssertionError("unreachable")
+
+
+def _store(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
     with session_scope(url) as session:
         case = session.execute(select(Case).where(Case.id == case_id).with_for_update()).scalar_one_or_none()
         if case is None or case.state != "running":

@@ -93,15 +93,21 @@ class Processes:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, args: list[str], env: dict[str, str], name: str) -> subprocess.Popen:
-        log = open(self.tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
-        proc = subprocess.Popen(args, env={**os.environ, **env}, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        log = open(self.tmp_path / f"{name}.log", "a")  # noqa: SIM115 - closed with the process
+        # Each process leads its own group, so a test can kill a worker with all its pool children at once.
+        proc = subprocess.Popen(args, env={**os.environ, **env}, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                                start_new_session=True)
         self.procs.append(proc)
         return proc
 
-    def api(self, env: dict[str, str]) -> str:
-        port = free_port()
+    def log(self, name: str) -> str:
+        path = self.tmp_path / f"{name}.log"
+        return path.read_text()[-3000:] if path.exists() else ""
+
+    def api(self, env: dict[str, str], port: int | None = None, name: str = "api") -> str:
+        port = port or free_port()
         self.start([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env",
-                    "--host", "127.0.0.1", "--port", str(port)], env, "api")
+                    "--host", "127.0.0.1", "--port", str(port)], env, name)
         base = f"http://127.0.0.1:{port}"
         deadline = time.time() + 30
         while time.time() < deadline:
@@ -110,11 +116,23 @@ class Processes:
                     return base
             except httpx.HTTPError:
                 time.sleep(0.2)
-        raise AssertionError(f"API did not start: {(self.tmp_path / 'api.log').read_text()[-2000:]}")
+        raise AssertionError(f"API did not start: {self.log(name)}")
 
     def worker(self, env: dict[str, str], concurrency: int = 2, name: str = "worker") -> subprocess.Popen:
         return self.start([sys.executable, "-m", "celery", "-A", "worker.celery_app:app", "worker", "-Q", "ttbi",
                            f"--concurrency={concurrency}", "--loglevel=INFO", "-n", f"{name}@%h"], env, name)
+
+    def redis(self, port: int | None = None) -> tuple[str, subprocess.Popen]:
+        """A private Redis server that keeps nothing on disk (a restart loses every message)."""
+        port = port or free_port()
+        proc = self.start(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+                           "--appendonly", "no", "--dir", str(self.tmp_path)], {}, f"redis-{port}")
+        deadline = time.time() + 10
+        while not _port_open("127.0.0.1", port):
+            if time.time() > deadline:
+                raise AssertionError(f"redis-server did not start: {self.log(f'redis-{port}')}")
+            time.sleep(0.05)
+        return f"redis://127.0.0.1:{port}/0", proc
 
     def stop(self) -> None:
         for proc in self.procs:

@@ -6,6 +6,7 @@ import os
 
 from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
+from sqlalchemy.exc import DBAPIError
 
 from service.config import get_settings
 from service.executor import QUEUE, TASK_NAME
@@ -17,7 +18,7 @@ app.conf.update(
     task_acks_late=True,  # a case whose worker dies is redelivered ...
     task_reject_on_worker_lost=True,  # ... instead of being acknowledged and lost
     worker_prefetch_multiplier=1,  # long tasks: never hold a queue of cases behind a running one
-    task_soft_time_limit=settings.task_soft_time_limit,
+    task_soft_time_limit=settings.task_soft_time_limit or None,  # 0: no soft limit
     task_time_limit=settings.task_time_limit,
     # Redis redelivers unacknowledged messages after the visibility timeout: keep it above the hard limit.
     broker_transport_options={"visibility_timeout": settings.task_time_limit + 600},
@@ -33,6 +34,9 @@ def run_case_task(self, case_id: str) -> str:
     try:
         return run_case(settings.database_url, case_id, max_deliveries=settings.max_deliveries,
                         heartbeat_seconds=settings.heartbeat_seconds, series_max_points=settings.series_max_points,
-                        stale_after_seconds=settings.stale_after_seconds)
+                        stale_after_seconds=settings.stale_after_seconds,
+                        time_limit_errors=(SoftTimeLimitExceeded,), time_limit=settings.task_soft_time_limit)
     except SoftTimeLimitExceeded:
         return "timeout"
+    except DBAPIError as error:  # the store was unreachable before the case was claimed or stored: try again
+        raise self.retry(exc=error, countdown=2, max_retries=10) from error

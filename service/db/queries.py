@@ -63,9 +63,13 @@ def counts(session: Session, study_id: str) -> dict[str, int]:
 
 
 def refresh_study_state(session: Session, study_id: str) -> Study:
-    """Derive the study's state and times from its cases' counts (one aggregate query)."""
-    study = session.get(Study, study_id)
-    assert study is not None
+    """Derive the study's state and times from its cases' counts (one aggregate query).
+
+    The study row is locked first, so that two cases finishing at the same moment in two transactions are
+    counted one after the other (otherwise each sees the other still running and the study never ends).
+    """
+    study = session.execute(select(Study).where(Study.id == study_id).with_for_update()
+                            .execution_options(populate_existing=True)).scalar_one()
     c = counts(session, study_id)
     total = sum(c.values())
     done = sum(c[s] for s in TERMINAL)

@@ -1,0 +1,240 @@
+"""Faults with real processes (uvicorn, Celery workers, Redis, PostgreSQL), each bounded in time.
+
+Every test checks the same end state: the study finishes by itself, its counts are exact and every succeeded case
+has exactly one complete result (all peaks and every requested channel).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import httpx
+import pytest
+from httpx_sse import connect_sse
+from sqlalchemy import create_engine, func, select, text
+
+import migrations
+from service.db.models import Case, Peak, Series
+from service.db.session import session_scope
+
+from .conftest import free_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+# Cases of about 0.5-2 s: long enough to be caught running, short enough for a bounded test.
+STUDY = {
+    "name": "faults",
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}},
+    "axes": {"train.speed": [30, 45, 60], "unsupported_sleepers": {"A1_both": [{"x": 6.0}]}},
+    "channels": ["rail_acceleration_vertical_left_A"],
+}  # 3 speeds x (defect + baseline) = 6 cases
+
+
+def _env(db: str, broker: str, **extra: str) -> dict[str, str]:
+    return {"TTBI_DATABASE_URL": db, "TTBI_BROKER_URL": broker, "TTBI_EXECUTOR": "celery",
+            "TTBI_HEARTBEAT_SECONDS": "0.3", "TTBI_STALE_AFTER_SECONDS": "3", "TTBI_REAPER_INTERVAL_SECONDS": "0.5",
+            "TTBI_LOST_MESSAGE_AFTER_SECONDS": "3", "OMP_NUM_THREADS": "1", **extra}
+
+
+def _submit(base: str, study: dict = STUDY) -> str:
+    r = httpx.post(f"{base}/api/v1/studies", json=study, timeout=30)
+    assert r.status_code == 202, r.text
+    return r.json()["id"]
+
+
+def _wait(base: str, study_id: str, timeout: float = 180) -> dict:
+    deadline = time.time() + timeout
+    last = None
+    while time.time() < deadline:
+        try:
+            last = httpx.get(f"{base}/api/v1/studies/{study_id}", timeout=5).json()
+            if last["state"] in ("succeeded", "failed", "cancelled"):
+                return last
+        except (httpx.HTTPError, ValueError):
+            pass  # the API may be restarting or its connections may have been cut
+        time.sleep(0.2)
+    raise AssertionError(f"study did not finish: {last}")
+
+
+def _wait_for(url: str, condition, timeout: float = 60) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        with session_scope(url) as session:
+            if condition(session):
+                return
+        time.sleep(0.05)
+    raise AssertionError("condition not reached")
+
+
+def _check_results(url: str, study_id: str, channels: int = 2) -> None:
+    """Every succeeded case owns exactly one complete result: all peaks and every stored channel."""
+    with session_scope(url) as session:
+        cases = session.execute(select(Case).where(Case.study_id == study_id)).scalars().all()
+        metrics = None
+        for case in cases:
+            if case.state != "succeeded":
+                continue
+            assert case.result_case_id == case.id
+            n_peaks = session.execute(select(func.count()).select_from(Peak).where(Peak.case_id == case.id)).scalar()
+            n_series = session.execute(select(func.count()).select_from(Series)
+                                       .where(Series.case_id == case.id)).scalar()
+            metrics = metrics or n_peaks
+            assert n_peaks == metrics > 30 and n_series == channels, (case.id, n_peaks, n_series)
+
+
+def test_sigkill_worker_mid_case_is_redelivered_once(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker)
+    first = processes.worker(env, concurrency=1, name="worker1")
+    base = processes.api(env)
+    study_id = _submit(base)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        victim = session.execute(select(Case.id).where(Case.study_id == study_id, Case.state == "running")).scalar()
+    os.killpg(first.pid, signal.SIGKILL)  # the worker and its pool child, mid-case
+    processes.worker(env, concurrency=2, name="worker2")
+    summary = _wait(base, study_id)
+    assert summary["state"] == "succeeded", summary
+    assert summary["counts"]["succeeded"] == 6 and summary["total"] == 6
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, victim).deliveries == 2  # started twice, stored once
+    _check_results(postgres_url, study_id)
+
+
+def test_redis_restart_loses_queued_messages_and_the_study_still_completes(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, redis_proc = processes.redis()
+    port = int(broker.rsplit(":", 1)[1].split("/")[0])
+    env = _env(postgres_url, broker)
+    processes.worker(env, concurrency=1)
+    base = processes.api(env)
+    study_id = _submit(base)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "succeeded")).first())
+    os.killpg(redis_proc.pid, signal.SIGKILL)  # every queued message is gone
+    redis_proc.wait(timeout=10)
+    processes.redis(port)  # an empty Redis on the same address
+    summary = _wait(base, study_id, timeout=200)
+    assert summary["state"] == "succeeded", summary
+    assert summary["counts"]["succeeded"] == 6
+    _check_results(postgres_url, study_id)
+
+
+def test_api_restart_mid_study_loses_nothing_and_sse_resumes(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker)
+    processes.worker(env, concurrency=1)
+    port = free_port()
+    base = processes.api(env, port=port, name="api1")
+    study_id = _submit(base)
+    events: list[dict] = []
+    last_id = None
+    with httpx.Client(base_url=base, timeout=httpx.Timeout(10, read=30)) as client, \
+            connect_sse(client, "GET", f"/api/v1/studies/{study_id}/events") as source:
+        for event in source.iter_sse():
+            events.append(event.json())
+            last_id = event.id
+            if events[-1]["counts"]["succeeded"] >= 1:
+                break
+    api1 = processes.procs[-1]
+    os.killpg(api1.pid, signal.SIGTERM)
+    api1.wait(timeout=20)
+    processes.api(env, port=port, name="api2")
+    with httpx.Client(base_url=base, timeout=httpx.Timeout(10, read=120)) as client, \
+            connect_sse(client, "GET", f"/api/v1/studies/{study_id}/events",
+                        headers={"Last-Event-ID": last_id}) as source:
+        for event in source.iter_sse():
+            assert event.id != last_id or event.event == "end"  # resumed after the last event seen
+            events.append(event.json())
+            if event.event == "end":
+                break
+    assert events[-1]["state"] == "succeeded" and events[-1]["counts"]["succeeded"] == 6
+    progress = [e["progress"] for e in events]
+    assert progress == sorted(progress)
+    _check_results(postgres_url, study_id)
+
+
+def test_killed_database_connections_while_storing_never_leave_partial_results(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker)
+    processes.worker(env, concurrency=2)
+    base = processes.api(env)
+    study_id = _submit(base)
+    database = postgres_url.rsplit("/", 1)[1]
+    admin = create_engine(postgres_url.rsplit("/", 1)[0] + "/postgres", isolation_level="AUTOCOMMIT")
+    stop = threading.Event()
+    killed = [0]
+
+    def cut_connections() -> None:
+        while not stop.is_set():
+            with admin.connect() as conn:
+                killed[0] += len(conn.execute(text(
+                    "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :db "
+                    "AND pid <> pg_backend_pid()"), {"db": database}).all())
+            time.sleep(0.25)
+
+    cutter = threading.Thread(target=cut_connections, daemon=True)
+    cutter.start()
+    try:
+        time.sleep(4.0)  # cut every connection of the API and the workers four times a second for a while
+    finally:
+        stop.set()
+        cutter.join(timeout=10)
+        admin.dispose()
+    assert killed[0] > 0
+    summary = _wait(base, study_id, timeout=240)
+    assert summary["state"] == "succeeded", (summary, processes.log("worker"))
+    assert summary["counts"]["succeeded"] == 6
+    _check_results(postgres_url, study_id)
+
+
+def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker)
+    processes.worker(env, concurrency=2)
+    base = processes.api(env)
+    study = {**STUDY, "name": "one bad", "axes": {"train.speed": [40, 60]},
+             "base": {**STUDY["base"], "unsupported_sleepers": []}}
+    study["axes"]["train.vehicle.primary_vertical_stiffness"] = [1.2e6, 1e300]  # the second blows up
+    study_id = _submit(base, study)
+    summary = _wait(base, study_id)
+    assert summary["state"] == "failed" and summary["counts"] == {**summary["counts"], "failed": 2, "succeeded": 2}
+    failed = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"]
+    detail = httpx.get(f"{base}/api/v1/cases/{failed[0]['id']}").json()
+    assert detail["error"].startswith("SolverError: non-finite displacement")  # readable, no traceback
+    first_start = detail["started_at"]
+    r = httpx.post(f"{base}/api/v1/studies/{study_id}/retry")
+    assert r.json()["requeued"] == 2
+    summary = _wait(base, study_id)
+    assert summary["counts"]["failed"] == 2 and summary["counts"]["succeeded"] == 2
+    again = httpx.get(f"{base}/api/v1/cases/{failed[0]['id']}").json()
+    assert again["started_at"] != first_start  # it ran again
+    _check_results(postgres_url, study_id)
+
+
+def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_url, processes) -> None:
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    # The hard time limit kills the worker process running the long case, every time it is delivered.
+    env = _env(postgres_url, broker, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
+               TTBI_MAX_DELIVERIES="2")
+    processes.worker(env, concurrency=2)
+    base = processes.api(env)
+    study = {"name": "poison", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}},
+             "axes": {"train.speed": [100.0, 90.0, 5.0], "train.cars": [1, 1, 5]}, "mode": "zip",
+             "baseline": "none"}  # 5 cars at 5 m/s: about 15 s of solver time
+    study_id = _submit(base, study)
+    summary = _wait(base, study_id, timeout=240)
+    assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1
+    bad = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"][0]
+    detail = httpx.get(f"{base}/api/v1/cases/{bad['id']}").json()
+    assert bad["speed"] == 5.0 and "gave up after 2 deliveries" in detail["error"]
+    _check_results(postgres_url, study_id, channels=0)
