@@ -23,6 +23,7 @@ from sqlalchemy.exc import DataError
 from sqlalchemy.orm import Session
 from sse_starlette.sse import EventSourceResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from ..auth import Principal, authenticate, list_tokens
 from ..config import Settings, get_settings
@@ -99,11 +100,18 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app = FastAPI(title="ttbi", version="0.1.0", lifespan=lifespan,
                   description="Train-track-bridge interaction parameter studies")
     app.state.settings = settings
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException):
+    async def _http(request: Request, exc: StarletteHTTPException):
         response = problem(exc.status_code, TITLES.get(exc.status_code, "Error"), str(exc.detail))
         response.headers.update(exc.headers or {})
+        if exc.status_code == 405:  # Starlette names only the first matching route's methods
+            allowed = set()
+            for route in app.router.routes:
+                if route.matches(request.scope)[0] != Match.NONE:
+                    allowed |= set(getattr(route, "methods", None) or ())
+            response.headers["Allow"] = ", ".join(sorted(allowed))
         return response
 
     @app.exception_handler(RequestValidationError)
@@ -401,6 +409,47 @@ def _case_row(case: Case) -> dict:
             "baseline_case_id": case.baseline_case_id, "result_case_id": case.result_case_id,
             "deliveries": case.deliveries, "progress": case.progress, "started_at": case.started_at,
             "finished_at": case.finished_at, "wall_time": case.wall_time, "error": case.error}
+
+
+PROBLEM_SCHEMA = {
+    "type": "object",
+    "description": "RFC 9457 problem details",
+    "properties": {
+        "type": {"type": "string"}, "title": {"type": "string"}, "status": {"type": "integer"},
+        "detail": {"type": "string"},
+        "errors": {"type": "array", "items": {"type": "object", "properties": {
+            "field": {"type": "string"}, "message": {"type": "string"}}}},
+    },
+    "required": ["title", "status", "detail"],
+}
+EXTRA_CONTENT = {  # operations that answer with more than JSON
+    "get_amplification": {"text/csv": {"schema": {"type": "string"}}},
+    "get_case_series": {"text/csv": {"schema": {"type": "string"}}},
+    "study_events": {"text/event-stream": {"schema": {"type": "string"}}},
+}
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's schema with every error documented as problem+json (what the handlers really send)."""
+    if app.openapi_schema is None:
+        from fastapi.openapi.utils import get_openapi
+
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        schema.setdefault("components", {}).setdefault("schemas", {})["Problem"] = PROBLEM_SCHEMA
+        problem_response = {"content": {PROBLEM: {"schema": {"$ref": "#/components/schemas/Problem"}}}}
+        for operations in schema["paths"].values():
+            for operation in operations.values():
+                responses = operation.setdefault("responses", {})
+                responses["422"] = {"description": "Invalid input (names the field and the allowed range)",
+                                    **problem_response}
+                responses["default"] = {"description": "Error", **problem_response}
+                extra = EXTRA_CONTENT.get(operation.get("operationId", ""))
+                if extra:
+                    responses.setdefault("200", {"description": "OK"}).setdefault("content", {}).update(extra)
+        for name in ("HTTPValidationError", "ValidationError"):
+            schema["components"]["schemas"].pop(name, None)
+        app.openapi_schema = schema
+    return app.openapi_schema
 
 
 def _axis_filters(request: Request) -> tuple[dict[str, str], dict[str, tuple[float | None, float | None]]]:
