@@ -253,3 +253,23 @@ def test_delete_needs_confirmation_and_keeps_results_reused_elsewhere(client) ->
     with session_scope(client.url) as session:
         counted = session.execute(select(Peak.case_id).join(Case, Case.id == Peak.case_id)).all()
         assert len(counted) == len(other_peaks) == 6  # only the unrelated study's results remain
+
+
+@pytest.mark.parametrize(
+    ("base", "field", "says"),
+    [
+        ({"train": {"vehicle": {"car_body_mass": 0}}}, "car_body_mass", "greater than 0"),
+        ({"train": {"vehicle": {"wheelset_mass": -10}}}, "wheelset_mass", "greater than 0"),
+        ({"track": {"support": {"vertical_stiffness": -1e7}}}, "vertical_stiffness", "greater than"),
+        ({"unsupported_sleepers": [{"x": 500.0}]}, "unsupported_sleepers", "track"),
+        ({"solver": {"time_step": 0.005}}, "solver.time_step", "≤"),
+        ({"train": {"speed": 0}}, "train.speed", "greater than 0"),
+    ],
+)
+def test_physically_invalid_parameters_are_422_naming_field_and_range(client, base, field, says) -> None:
+    r = client.post("/api/v1/studies", json={"name": "bad", "base": base})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert field in body["errors"][0]["field"] + " " + body["detail"], body
+    assert says in body["detail"], body
