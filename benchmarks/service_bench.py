@@ -10,28 +10,19 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
-import subprocess
 import sys
 import time
 import uuid
 from datetime import UTC, datetime
-from pathlib import Path
 
 import httpx
-import psycopg
+from _harness import deployment, percentile  # noqa: E402 - benchmarks/ is on sys.path when run as a script
 from sqlalchemy import insert, select
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import migrations  # noqa: E402
 from service.db.models import Case, Peak, Study  # noqa: E402
 from service.db.session import make_engine, session_scope  # noqa: E402
 
-PG = os.environ.get("TTBI_BENCH_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
-REDIS = os.environ.get("TTBI_BENCH_REDIS", "redis://127.0.0.1:6379/14")
 # A tiny case (one moving force over a 25 m beam, 0.33 s of travel): its solver time is a few ms, so what is
 # measured is the path submit -> API -> Redis -> worker -> PostgreSQL -> done.
 TINY = {"bridge": {"spans": [25.0], "element_length": 1.0}, "track": None,
@@ -39,17 +30,6 @@ TINY = {"bridge": {"spans": [25.0], "element_length": 1.0}, "track": None,
                                          "axle_loads": [1.0e5]}}}
 # A short real case for the core-usage run: one ICE3 car, short lead-in/out.
 SHORT = {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "output": {"keep_series": False}}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(round(q * (len(ordered) - 1))))]
 
 
 def wait_done(client: httpx.Client, study_id: str, timeout: float) -> dict:
@@ -156,56 +136,18 @@ def query_latency(client: httpx.Client, study_id: str, repeats: int) -> dict:
 def main() -> None:
     quick = "--quick" in sys.argv
     cores = os.cpu_count() or 1
-    name = f"ttbi_bench_{os.getpid()}"
-    admin = PG.replace("postgresql+psycopg", "postgresql") + "/postgres"
-    with psycopg.connect(admin, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    url = f"{PG}/{name}"
-    procs: list[subprocess.Popen] = []
     out: dict = {"cores": cores}
-    try:
-        migrations.upgrade(url)
-        env = {**os.environ, "TTBI_DATABASE_URL": url, "TTBI_BROKER_URL": REDIS, "TTBI_EXECUTOR": "celery",
-               "TTBI_MAX_CASES_PER_STUDY": "1000", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        subprocess.run([sys.executable, "-c", f"import redis; redis.Redis.from_url('{REDIS}').flushdb()"], check=True)
-        logs = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the processes
-        procs.append(subprocess.Popen([sys.executable, "-m", "celery", "-A", "worker.celery_app:app", "worker",
-                                       "-Q", "ttbi", f"--concurrency={cores}", "--loglevel=WARNING"],
-                                      env=env, cwd=ROOT, stdout=logs, stderr=logs))
-        port = free_port()
-        procs.append(subprocess.Popen([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env",
-                                       "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-                                      env=env, cwd=ROOT, stdout=logs, stderr=logs))
-        base = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=base, timeout=60) as client:
-            for _ in range(150):
-                try:
-                    if client.get("/readyz").status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.2)
-            out["scheduling_overhead"] = scheduling_overhead(client, url, 10 if quick else 30)
-            out["core_usage"] = core_usage(client, url, 40 if quick else 200, cores)
-            studies = 20 if quick else 200
-            t0 = time.perf_counter()
-            target = fill_store(url, studies, 500)
-            with session_scope(url) as session:
-                total = session.execute(select(Case.id).limit(1)).all() and session.query(Case).count()
-            out["store"] = {"cases": total, "fill_seconds": round(time.perf_counter() - t0, 1),
-                            "queried_study_cases": 500}
-            out["store"].update(query_latency(client, target, 20 if quick else 50))
-    finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+    with deployment(cores) as (base, url), httpx.Client(base_url=base, timeout=60) as client:
+        out["scheduling_overhead"] = scheduling_overhead(client, url, 10 if quick else 30)
+        out["core_usage"] = core_usage(client, url, 40 if quick else 200, cores)
+        studies = 20 if quick else 200
+        t0 = time.perf_counter()
+        target = fill_store(url, studies, 500)
+        with session_scope(url) as session:
+            total = session.query(Case).count()
+        out["store"] = {"cases": total, "fill_seconds": round(time.perf_counter() - t0, 1), "queried_study_cases": 500}
+        out["store"].update(query_latency(client, target, 20 if quick else 50))
         make_engine(url).dispose()
-        with psycopg.connect(admin, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
     print(json.dumps(out, indent=2))
 
 

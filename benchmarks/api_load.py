@@ -1,0 +1,107 @@
+"""API load: 20 concurrent clients poll status, follow SSE and query amplification while a study runs.
+
+Run: .venv/bin/python benchmarks/api_load.py [--clients 20] [--quick]
+Prints JSON: requests and errors per kind, p50/p99 latency in ms (issue 5: zero errors). Real processes:
+uvicorn (2 processes), a Celery worker, Redis, a throw-away PostgreSQL database.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import time
+
+import httpx
+from _harness import deployment, percentile
+from httpx_sse import aconnect_sse
+
+STUDY = {  # about a minute of solver work on 2 cores while the clients hammer the API
+    "name": "load",
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}},
+    "axes": {"train.speed": [40, 50, 60, 70, 80, 90, 100],
+             "unsupported_sleepers": {"A1": [{"x": 6.0}], "A2": [{"x": 6.0}, {"x": 7.0}], "B1": [{"x": 28.0}]}},
+    "channels": ["rail_acceleration_vertical_left_A"],
+    "force": True,
+}
+
+
+async def poller(client: httpx.AsyncClient, study_id: str, done: asyncio.Event, stats: dict) -> None:
+    kinds = [("status", f"/api/v1/studies/{study_id}", None),
+             ("amplification", f"/api/v1/studies/{study_id}/amplification",
+              {"metric": "rail_acceleration_vertical_left_A"}),
+             ("cases", f"/api/v1/studies/{study_id}/cases", {"state": "succeeded", "limit": 50})]
+    i = 0
+    while not done.is_set():
+        kind, path, params = kinds[i % len(kinds)]
+        i += 1
+        t0 = time.perf_counter()
+        try:
+            r = await client.get(path, params=params)
+            ok = r.status_code == 200
+        except httpx.HTTPError:
+            ok = False
+        entry = stats.setdefault(kind, {"latencies": [], "errors": 0})
+        entry["latencies"].append(time.perf_counter() - t0)
+        entry["errors"] += 0 if ok else 1
+        await asyncio.sleep(0.05)
+
+
+async def follower(client: httpx.AsyncClient, study_id: str, stats: dict) -> None:
+    entry = stats.setdefault("sse", {"latencies": [], "errors": 0, "events": 0})
+    last = time.perf_counter()
+    try:
+        async with aconnect_sse(client, "GET", f"/api/v1/studies/{study_id}/events") as source:
+            async for event in source.aiter_sse():
+                now = time.perf_counter()
+                entry["latencies"].append(now - last)  # time between events, not a request latency
+                entry["events"] += 1
+                last = now
+                if event.event == "end":
+                    return
+    except httpx.HTTPError:
+        entry["errors"] += 1
+
+
+async def run(base: str, clients: int) -> dict:
+    limits = httpx.Limits(max_connections=clients * 2)
+    async with httpx.AsyncClient(base_url=base, timeout=httpx.Timeout(30, read=300), limits=limits) as client:
+        r = await client.post("/api/v1/studies", json=STUDY)
+        r.raise_for_status()
+        study_id = r.json()["id"]
+        stats: dict = {}
+        done = asyncio.Event()
+        started = time.perf_counter()
+        followers = [asyncio.create_task(follower(client, study_id, stats)) for _ in range(clients // 2)]
+        pollers = [asyncio.create_task(poller(client, study_id, done, stats)) for _ in range(clients - clients // 2)]
+        await asyncio.gather(*followers)
+        done.set()
+        await asyncio.gather(*pollers)
+        summary = (await client.get(f"/api/v1/studies/{study_id}")).json()
+    out: dict = {"clients": clients, "study_state": summary["state"], "study_cases": summary["total"],
+                 "seconds": round(time.perf_counter() - started, 1)}
+    for kind, entry in stats.items():
+        lat = entry["latencies"]
+        row = {"samples": len(lat), "errors": entry["errors"]}
+        if kind == "sse":
+            row["events_per_client"] = entry["events"] / max(1, clients // 2)
+        else:
+            row.update(p50_ms=round(1e3 * percentile(lat, 0.5), 1), p99_ms=round(1e3 * percentile(lat, 0.99), 1))
+        out[kind] = row
+    out["total_errors"] = sum(e["errors"] for e in stats.values())
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clients", type=int, default=20)
+    parser.add_argument("--quick", action="store_true", help="a smaller study")
+    args = parser.parse_args()
+    if args.quick:
+        STUDY["axes"]["train.speed"] = [60, 100]
+    with deployment(api_workers=2) as (base, _):
+        print(json.dumps(asyncio.run(run(base, args.clients)), indent=2))
+
+
+if __name__ == "__main__":
+    main()
