@@ -16,8 +16,34 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-app = typer.Typer(help="ttbi: train-track-bridge interaction parameter studies.", no_args_is_help=True,
-                  pretty_exceptions_enable=False)
+from .config import safe_url
+
+
+class _Cli(typer.Typer):
+    """Typer app whose unreachable-server and unreachable-database errors are one line and exit code 2."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        import httpx
+        from sqlalchemy.exc import OperationalError
+
+        try:
+            return super().__call__(*args, **kwargs)
+        except httpx.TransportError as error:
+            try:
+                url = str(error.request.url)
+            except RuntimeError:  # no request attached
+                url = "the server"
+            err.print(f"[bold red]error:[/] cannot reach {url} ({type(error).__name__}); is 'ttbi serve' running "
+                      "there, or is --server / TTBI_SERVER right?", highlight=False)
+            sys.exit(2)
+        except OperationalError as error:
+            err.print(f"[bold red]error:[/] the database is unreachable ({str(error.orig).strip()[:200]})",
+                      highlight=False)
+            sys.exit(2)
+
+
+app = _Cli(help="ttbi: train-track-bridge interaction parameter studies.", no_args_is_help=True,
+           pretty_exceptions_enable=False)
 db_app = typer.Typer(help="Database maintenance.")
 app.add_typer(db_app, name="db")
 console = Console()
@@ -195,7 +221,7 @@ def run(
             if written:
                 console.print(f"figures: {len(written)} PNG files in {plots / definition.name}/ "
                               f"(more: ttbi plot {study_id} speed|sleepers|heatmap|history --metric M)")
-    console.print(f"state: {s['state']}; counts: {s['counts']}; store: {settings.database_url}")
+    console.print(f"state: {s['state']}; counts: {s['counts']}; store: {safe_url(settings.database_url)}")
     if s["counts"]["failed"]:
         raise typer.Exit(1)
 
@@ -321,7 +347,7 @@ def plot(
         with session_scope(url) as session:
             study = session.get(Study, study_id)
             if study is None:
-                fail(f"no study {study_id} in {url}")
+                fail(f"no study {study_id} in {safe_url(url)}")
             try:
                 data = render_plot(session, study, kind, fmt, metric_name, speed, x_axis, y_axis, case_id, channel)
             except PlotError as error:
@@ -353,7 +379,7 @@ def delete(study_id: Annotated[str, typer.Argument(help="Study id")],
         settings = _embedded_settings(database, None)
         with session_scope(settings.database_url) as session:
             if session.get(Study, study_id) is None:
-                fail(f"no study {study_id} in {settings.database_url}")
+                fail(f"no study {study_id} in {safe_url(settings.database_url)}")
         body = delete_study(settings, study_id)
     console.print(f"deleted {study_id}: {body['cases']} cases; {body['results_kept_for_other_studies']} results "
                   "kept for other studies")

@@ -46,3 +46,15 @@ class Settings(BaseSettings):
 @lru_cache
 def get_settings() -> Settings:
     return Settings()
+
+
+def safe_url(url: str) -> str:
+    """A database or broker URL fit for printing and logs: the password replaced by ***."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # not an SQLAlchemy URL (e.g. redis://): hide anything between ':' and '@'
+        import re
+
+        return re.sub(r"(//[^:/@]+:)[^@]*@", r"\1***@", url)

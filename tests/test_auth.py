@@ -115,7 +115,11 @@ def test_serve_on_a_public_address_requires_tokens(tmp_path) -> None:
         else:
             raise AssertionError("server did not start")
         assert r.status_code == 401
+        secret = "ttbi_" + "s3cr3t" * 8
+        assert httpx.get(f"http://127.0.0.1:{port}/api/v1/studies", timeout=5,
+                         headers={"Authorization": f"Bearer {secret}"}).status_code == 401
     finally:
         proc.terminate()
         output = proc.communicate(timeout=15)[0]
     assert "authentication: on" in output
+    assert "GET /api/v1/studies" in output and secret not in output  # requests are logged, secrets never

@@ -64,3 +64,9 @@ def test_case_command_bad_input_is_one_line_and_nonzero() -> None:
     assert done.returncode != 0
     assert "train.speed" in done.stderr and "Traceback" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_unreachable_server_is_one_line_and_nonzero() -> None:
+    done = _ttbi("status", "--server", "http://127.0.0.1:9")
+    assert done.returncode == 2 and "cannot reach http://127.0.0.1:9" in done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) <= 2
