@@ -11,12 +11,14 @@ import logging
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
 from datetime import datetime
+from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 import yaml
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 from sqlalchemy import select, text
 from sqlalchemy.exc import DataError
@@ -37,6 +39,7 @@ from ..study import StudyDefinition, StudyError
 
 log = logging.getLogger("ttbi.api")
 PROBLEM = "application/problem+json"
+WEB = FilePath(__file__).parent / "web"
 
 
 TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
@@ -162,6 +165,21 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         except HTTPException:
             raise HTTPException(404, f"no case with id {case_id}") from None
         return case
+
+    # The dashboard: static pages and one script over the JSON API below (no front-end build step).
+    app.mount("/static", StaticFiles(directory=WEB), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def dashboard_studies() -> FileResponse:
+        return FileResponse(WEB / "index.html")
+
+    @app.get("/studies/{study_id}", include_in_schema=False)
+    def dashboard_study(study_id: str) -> FileResponse:
+        return FileResponse(WEB / "study.html")
+
+    @app.get("/cases/{case_id}", include_in_schema=False)
+    def dashboard_case(case_id: str) -> FileResponse:
+        return FileResponse(WEB / "case.html")
 
     @app.get("/healthz", operation_id="healthz")
     def healthz() -> dict:
