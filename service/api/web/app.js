@@ -131,7 +131,7 @@ async function followEvents(studyId, onEvent) {
             else if (line.startsWith("id:")) id = line.slice(3).trim();
           }
           if (id) lastId = id;
-          if (data) onEvent(kind, JSON.parse(data));
+          if (data) Promise.resolve(onEvent(kind, JSON.parse(data))).catch((error) => say(error.message, true));
           if (kind === "end") return;
         }
       }
@@ -263,8 +263,8 @@ async function studyPage(studyId) {
       renderTable();
     });
   }
-  metricSelect.addEventListener("change", renderResults);
-  document.getElementById("csv").addEventListener("click", async () => {
+  const guarded = (handler) => () => handler().catch((error) => say(error.message, true));
+  document.getElementById("csv").addEventListener("click", guarded(async () => {
     const metric = metricSelect.value;
     const link = el("a", {
       href: await blobUrl(`/studies/${studyId}/amplification?metric=${encodeURIComponent(metric)}&format=csv`),
@@ -273,17 +273,18 @@ async function studyPage(studyId) {
     document.body.append(link);
     link.click();
     link.remove();
-  });
-  document.getElementById("cancel").addEventListener("click", async () => {
+  }));
+  document.getElementById("cancel").addEventListener("click", guarded(async () => {
     if (!window.confirm("Cancel this study? Queued cases are cancelled now, running ones at their next check.")) return;
     await getJson(`/studies/${studyId}/cancel`, { method: "POST" });
     say("cancel requested");
-  });
-  document.getElementById("retry").addEventListener("click", async () => {
+  }));
+  document.getElementById("retry").addEventListener("click", guarded(async () => {
     const body = await getJson(`/studies/${studyId}/retry`, { method: "POST" });
     say(`${body.requeued} failed case(s) queued again`);
     followEvents(studyId, onEvent);
-  });
+  }));
+  metricSelect.addEventListener("change", guarded(renderResults));
 
   async function onEvent(kind, data) {
     if (data.state === "deleted") {
