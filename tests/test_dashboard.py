@@ -163,3 +163,25 @@ def test_phone_width_keeps_everything_reachable(browser, processes, sqlite_url) 
     page.keyboard.press("Enter")
     page.locator("#progress progress").wait_for()
     context.close()
+
+
+def test_live_progress_resumes_after_the_server_restarts(page, processes, sqlite_url) -> None:
+    from .conftest import free_port
+
+    migrations.upgrade(sqlite_url)
+    port = free_port()
+    env = {"TTBI_DATABASE_URL": sqlite_url, "TTBI_EXECUTOR": "local", "TTBI_WORKERS": "2",
+           "TTBI_HEARTBEAT_SECONDS": "0.3", "TTBI_LOST_MESSAGE_AFTER_SECONDS": "1", "TTBI_STALE_AFTER_SECONDS": "3",
+           "TTBI_REAPER_INTERVAL_SECONDS": "0.5"}
+    base = processes.api(env, port=port, name="api1")
+    study = {**SMALL_STUDY, "name": "restart", "axes": {**SMALL_STUDY["axes"], "train.speed": [30, 40, 50, 60]}}
+    study_id = httpx.post(f"{base}/api/v1/studies", json=study).json()["id"]
+    page.goto(f"{base}/studies/{study_id}")
+    page.locator("#state", has_text="running").wait_for(timeout=60_000)
+    first = processes.procs[-1]
+    first.terminate()  # the API (and its local pool) goes away while the page is open
+    first.wait(timeout=30)
+    page.locator("#message", has_text="reconnecting").wait_for(timeout=30_000)
+    processes.api(env, port=port, name="api2")  # the new API re-queues what the old pool had not finished
+    page.locator("#progress progress[value='100']").wait_for(timeout=180_000)
+    assert httpx.get(f"{base}/api/v1/studies/{study_id}").json()["counts"]["succeeded"] == 12
