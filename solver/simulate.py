@@ -111,6 +111,19 @@ class _Coupled:
     def next_active(self, gap: np.ndarray) -> np.ndarray:
         return contact_state(self.t.contacts, gap)
 
+    def settle(self, solve: Callable[[np.ndarray], tuple], active: np.ndarray) -> tuple:
+        """Iterate the contact state to a fixed point (Eq. 4): solve(active) -> (λ, gap, x); returns (λ, active, x)."""
+        for iteration in range(1, self.max_iterations + 1):
+            lam, gap, x = solve(active)
+            new_active = self.next_active(gap)
+            if np.array_equal(new_active, active):
+                break
+            active = new_active
+        else:
+            self.iteration_limit_hits += 1
+        self.iterations_max = max(self.iterations_max, iteration)
+        return lam, active, x
+
 
 def _block_diag(structural: sp.spmatrix, vehicle_blocks: np.ndarray) -> sp.csr_matrix:
     if vehicle_blocks.shape[1] == 0:
@@ -216,29 +229,24 @@ class FastIntegrator(_Coupled):
         lo, hi = inp.on
         if hi > lo:
             H[lo:hi, lo:hi] += self._structure_flexibility(inp)
-        lam = np.zeros(self.m)
-        for iteration in range(1, self.max_iterations + 1):
-            all_active = bool(active.all())
-            act = None if all_active else np.flatnonzero(active)
-            lam[:] = 0.0
-            if all_active or act.size:
-                S = H.copy() if all_active else H[np.ix_(act, act)]
-                S.flat[:: S.shape[0] + 1] += self.compliance if all_active else self.compliance[act]
-                _, lam_act, info = lapack.dposv(S, g0 if all_active else g0[act], overwrite_a=1)
-                if info != 0:
-                    raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
-                if all_active:
-                    lam[:] = lam_act
-                else:
-                    lam[act] = lam_act
-            gap = g0 - H @ lam
-            new_active = self.next_active(gap)
-            if np.array_equal(new_active, active):
-                break
-            active = new_active
-        else:
-            self.iteration_limit_hits += 1
-        self.iterations_max = max(self.iterations_max, iteration)
+        def solve(active: np.ndarray):
+            lam = np.zeros(self.m)
+            if active.all():
+                S = H.copy()
+                S.flat[:: S.shape[0] + 1] += self.compliance
+                _, lam, info = lapack.dposv(S, g0, overwrite_a=1)
+            elif active.any():
+                act = np.flatnonzero(active)
+                S = H[np.ix_(act, act)]
+                S.flat[:: S.shape[0] + 1] += self.compliance[act]
+                _, lam[act], info = lapack.dposv(S, g0[act], overwrite_a=1)
+            else:
+                info = 0
+            if info != 0:
+                raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
+            return lam, g0 - H @ lam, None
+
+        lam, active, _ = self.settle(solve, active)
         rs += np.bincount(inp.dofs.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
         x0v -= self.Gv @ lam
         r[:n_s] = self.lu.solve(rs)
@@ -258,18 +266,14 @@ class ReferenceIntegrator(_Coupled):
     def step(self, inp: StepInput, active: np.ndarray):
         r = self.effective_load(inp.load)
         B = contact_vectors(inp, self.t, self.n_s)
-        for iteration in range(1, self.max_iterations + 1):
+
+        def solve(active: np.ndarray):
             D = sp.diags(np.where(active, self.k, 0.0))
             x = spla.splu((self.A + B @ D @ B.T).tocsc()).solve(r + B @ (D @ inp.irregularity))
             gap = B.T @ x - inp.irregularity
-            lam = np.where(active, self.k * gap, 0.0)
-            new_active = self.next_active(gap)
-            if np.array_equal(new_active, active):
-                break
-            active = new_active
-        else:
-            self.iteration_limit_hits += 1
-        self.iterations_max = max(self.iterations_max, iteration)
+            return np.where(active, self.k * gap, 0.0), gap, x
+
+        lam, active, x = self.settle(solve, active)
         self.advance(x)
         return lam, active
 

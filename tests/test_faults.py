@@ -39,6 +39,15 @@ def _env(db: str, broker: str, **extra: str) -> dict[str, str]:
             "TTBI_LOST_MESSAGE_AFTER_SECONDS": "3", "OMP_NUM_THREADS": "1", **extra}
 
 
+def _deploy(postgres_url: str, processes, concurrency: int = 2, port: int | None = None, **extra: str):
+    """Migrated store, a private Redis, one Celery worker and the API; returns (API base, env, Redis process)."""
+    migrations.upgrade(postgres_url)
+    broker, redis_proc = processes.redis()
+    env = _env(postgres_url, broker, **extra)
+    processes.worker(env, concurrency=concurrency)
+    return processes.api(env, port=port, name="api1"), env, redis_proc
+
+
 def _submit(base: str, study: dict = STUDY) -> str:
     r = httpx.post(f"{base}/api/v1/studies", json=study, timeout=30)
     assert r.status_code == 202, r.text
@@ -86,11 +95,8 @@ def _check_results(url: str, study_id: str, channels: int = 2) -> None:
 
 
 def test_sigkill_worker_mid_case_is_redelivered_once(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, _ = processes.redis()
-    env = _env(postgres_url, broker)
-    first = processes.worker(env, concurrency=1, name="worker1")
-    base = processes.api(env)
+    base, env, _ = _deploy(postgres_url, processes, concurrency=1)
+    first = processes.procs[-2]  # the worker
     study_id = _submit(base)
     _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
                                                                         Case.state == "running")).first())
@@ -107,12 +113,8 @@ def test_sigkill_worker_mid_case_is_redelivered_once(postgres_url, processes) ->
 
 
 def test_redis_restart_loses_queued_messages_and_the_study_still_completes(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, redis_proc = processes.redis()
-    port = int(broker.rsplit(":", 1)[1].split("/")[0])
-    env = _env(postgres_url, broker)
-    processes.worker(env, concurrency=1)
-    base = processes.api(env)
+    base, env, redis_proc = _deploy(postgres_url, processes, concurrency=1)
+    port = int(env["TTBI_BROKER_URL"].rsplit(":", 1)[1].split("/")[0])
     study_id = _submit(base)
     _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
                                                                         Case.state == "succeeded")).first())
@@ -126,12 +128,8 @@ def test_redis_restart_loses_queued_messages_and_the_study_still_completes(postg
 
 
 def test_api_restart_mid_study_loses_nothing_and_sse_resumes(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, _ = processes.redis()
-    env = _env(postgres_url, broker)
-    processes.worker(env, concurrency=1)
     port = free_port()
-    base = processes.api(env, port=port, name="api1")
+    base, env, _ = _deploy(postgres_url, processes, concurrency=1, port=port)
     study_id = _submit(base)
     events: list[dict] = []
     last_id = None
@@ -161,11 +159,7 @@ def test_api_restart_mid_study_loses_nothing_and_sse_resumes(postgres_url, proce
 
 
 def test_killed_database_connections_while_storing_never_leave_partial_results(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, _ = processes.redis()
-    env = _env(postgres_url, broker)
-    processes.worker(env, concurrency=2)
-    base = processes.api(env)
+    base, _, _ = _deploy(postgres_url, processes)
     study_id = _submit(base)
     database = postgres_url.rsplit("/", 1)[1]
     admin = create_engine(postgres_url.rsplit("/", 1)[0] + "/postgres", isolation_level="AUTOCOMMIT")
@@ -196,11 +190,7 @@ def test_killed_database_connections_while_storing_never_leave_partial_results(p
 
 
 def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, _ = processes.redis()
-    env = _env(postgres_url, broker)
-    processes.worker(env, concurrency=2)
-    base = processes.api(env)
+    base, _, _ = _deploy(postgres_url, processes)
     study = {**STUDY, "name": "one bad", "axes": {"train.speed": [40, 60]},
              "base": {**STUDY["base"], "unsupported_sleepers": []}}
     study["axes"]["train.vehicle.primary_vertical_stiffness"] = [1.2e6, 1e300]  # the second blows up
@@ -221,13 +211,9 @@ def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, pr
 
 
 def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_url, processes) -> None:
-    migrations.upgrade(postgres_url)
-    broker, _ = processes.redis()
     # The hard time limit kills the worker process running the long case, every time it is delivered.
-    env = _env(postgres_url, broker, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
-               TTBI_MAX_DELIVERIES="2")
-    processes.worker(env, concurrency=2)
-    base = processes.api(env)
+    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
+                         TTBI_MAX_DELIVERIES="2")
     study = {"name": "poison", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}},
              "axes": {"train.speed": [100.0, 90.0, 5.0], "train.cars": [1, 1, 5]}, "mode": "zip",
              "baseline": "none"}  # 5 cars at 5 m/s: about 15 s of solver time
