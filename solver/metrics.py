@@ -72,6 +72,10 @@ class Recorder:
         self.x = np.zeros((n, m))
         self.car_acc = np.zeros((n, train.cars, 2))
         self.sprung_acc = np.zeros((n, train.cars)) if train.car_dofs == 1 else None
+        # Vehicle DOF numbers of every car body's (lateral, vertical) motion, (cars, 2).
+        body = train.car_body_dofs
+        self.car_body_index = None if body is None else (
+            np.arange(train.cars)[:, None] * train.car_dofs + np.array(body)[None, :])
 
     def record(self, step: int, t: float, state, inp, lam: np.ndarray) -> None:
         """`state` has the arrays u_s, a_s (structure) and a_v (vehicles) of this step."""
@@ -81,10 +85,8 @@ class Recorder:
         if lam.size:
             self.lam[step] = lam
             self.x[step] = inp.x
-        dofs = self.train.car_body_dofs
-        if dofs is not None:
-            a = state.a_v.reshape(self.train.cars, self.train.car_dofs)
-            self.car_acc[step] = a[:, list(dofs)]
+        if self.car_body_index is not None:
+            self.car_acc[step] = state.a_v[self.car_body_index]
         if self.sprung_acc is not None:
             self.sprung_acc[step] = state.a_v
 

@@ -101,10 +101,14 @@ class _Coupled:
         return r
 
     def advance(self, x: np.ndarray) -> None:
-        """Newmark update of velocities and accelerations from the new displacements x."""
+        """Newmark update of velocities and accelerations from the new displacements x (in place)."""
         nm = self.nm
-        a_new = nm.a0 * (x - self.u) - nm.a2 * self.v - nm.a3 * self.a
-        self.v += nm.dt * ((1.0 - nm.gamma) * self.a + nm.gamma * a_new)
+        a_new = x - self.u
+        a_new *= nm.a0
+        a_new -= nm.a2 * self.v
+        a_new -= nm.a3 * self.a
+        self.v += nm.dt * (1.0 - nm.gamma) * self.a
+        self.v += nm.dt * nm.gamma * a_new
         self.a[:] = a_new
         self.u[:] = x
 
