@@ -10,6 +10,7 @@ x-ttbi: &ttbi
     TTBI_BROKER_URL: redis://redis:6379/0
     TTBI_EXECUTOR: celery
     TTBI_AUTH_REQUIRED: "true"
+    OMP_NUM_THREADS: "1"  # one case per worker process: no BLAS threads fighting over the cores
   depends_on:
     postgres: {condition: service_healthy}
     redis: {condition: service_healthy}
