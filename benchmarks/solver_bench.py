@@ -41,6 +41,13 @@ def main() -> None:
             entry.update(reference_seconds=round(ref_time, 3), speedup=round(ref_time / fast_time, 2),
                          max_relative_peak_difference=diff)
         out[f"default_case_{int(speed)}_m_per_s"] = entry
+    fast100, fast20 = out["default_case_100_m_per_s"], out["default_case_20_m_per_s"]
+    out["targets"] = {
+        "100_m_per_s_at_most_1.0_s": fast100["fast_seconds"] <= 1.0,
+        "20_m_per_s_at_most_5_s": fast20["fast_seconds"] <= 5.0,
+        "speedup_at_least_10": fast100["speedup"] >= 10.0,
+        "peaks_equal_to_1e-6": fast100["max_relative_peak_difference"] <= 1e-6,
+    }
     print(json.dumps(out, indent=2))
 
 
