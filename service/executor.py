@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Protocol
 
 from .config import Settings
@@ -33,22 +34,39 @@ class LocalExecutor:
 
     def __init__(self, settings: Settings):
         self.settings = settings
-        # 'spawn' keeps worker processes free of the parent's threads and DB connections.
-        self.pool = ProcessPoolExecutor(settings.workers, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = self._new_pool()
         self.futures: list[Future] = []
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        # 'spawn' keeps worker processes free of the parent's threads and DB connections.
+        return ProcessPoolExecutor(self.settings.workers, mp_context=multiprocessing.get_context("spawn"))
 
     def submit(self, case_ids: list[str]) -> None:
         s = self.settings
         for case_id in case_ids:
-            self.futures.append(self.pool.submit(_run, s.database_url, case_id, s.max_deliveries,
-                                                 s.heartbeat_seconds, s.series_max_points, s.stale_after_seconds))
+            args = (s.database_url, case_id, s.max_deliveries, s.heartbeat_seconds, s.series_max_points,
+                    s.stale_after_seconds)
+            try:
+                self.futures.append(self.pool.submit(_run, *args))
+            except BrokenProcessPool:
+                # A worker process died (a case that crashes its process): the pool is unusable, so start a new
+                # one. The lost case is re-queued by the reaper and stops at the delivery cap if it always crashes.
+                self.pool = self._new_pool()
+                self.futures.append(self.pool.submit(_run, *args))
 
     def backlog(self) -> int:
         self.futures = [f for f in self.futures if not f.done()]
         return len(self.futures)
 
     def close(self) -> None:
+        """Stop at once: queued work is dropped and running cases are stopped (the store re-queues them later)."""
+        workers = dict(getattr(self.pool, "_processes", None) or {})
         self.pool.shutdown(wait=False, cancel_futures=True)
+        # ProcessPoolExecutor has no public terminate before Python 3.14: without this, workers of a stopped API
+        # linger as orphans.
+        for process in workers.values():
+            if process.is_alive():
+                process.terminate()
 
 
 class CeleryExecutor:

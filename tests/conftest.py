@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -143,6 +145,8 @@ class Processes:
                 proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 proc.kill()
+            with contextlib.suppress(ProcessLookupError):  # what it left behind in its group (pool workers)
+                os.killpg(proc.pid, signal.SIGKILL)
 
 
 @pytest.fixture
