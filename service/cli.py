@@ -170,7 +170,7 @@ def run(
 ) -> None:
     """Run a study on this machine (SQLite + local processes), then print its amplification table.
 
-    Interrupt with Ctrl-C and run again: finished cases are reused, not recomputed.
+    Interrupt with Ctrl-C and run again: the same study resumes, finished cases are not recomputed.
     Example: ttbi run examples/paper_section4.yaml
     """
     import migrations
@@ -178,18 +178,23 @@ def run(
     from .db.queries import amplification, study_summary
     from .db.session import session_scope
     from .executor import LocalExecutor
-    from .studies import submit_study
+    from .studies import resume_study, submit_study, unfinished_study
     from .study import StudyError
 
     settings = _embedded_settings(database, workers)
     definition = _load_study(study_file)
     migrations.upgrade(settings.database_url)
     executor = LocalExecutor(settings)
-    try:
-        study_id = submit_study(settings, definition, executor)
-    except StudyError as error:
-        executor.close()
-        fail(f"{study_file}: {error}")
+    study_id = unfinished_study(settings, definition)
+    if study_id is not None:  # an interrupted run of the same study: carry on where it stopped
+        left = resume_study(settings, study_id, executor)
+        console.print(f"resuming study [bold]{definition.name}[/] ({study_id}): {left} case(s) left")
+    else:
+        try:
+            study_id = submit_study(settings, definition, executor)
+        except StudyError as error:
+            executor.close()
+            fail(f"{study_file}: {error}")
     console.print(f"study [bold]{definition.name}[/] ({study_id}) on {settings.workers} worker process(es)")
     try:
         with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),

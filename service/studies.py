@@ -114,3 +114,33 @@ def delete_study(settings: Settings, study_id: str) -> dict[str, int]:
             session.execute(delete(Case).where(Case.id.in_(ids)))
         session.execute(delete(Study).where(Study.id == study_id))
     return counts
+
+
+def unfinished_study(settings: Settings, definition: StudyDefinition) -> str | None:
+    """The newest study with exactly this definition that has not finished (an interrupted `ttbi run`)."""
+    wanted = definition.model_dump(mode="json")
+    with session_scope(settings.database_url) as session:
+        candidates = session.execute(
+            select(Study.id, Study.definition).where(Study.name == definition.name,
+                                                     Study.state.in_(("queued", "running")))
+            .order_by(Study.created_at.desc())
+        ).all()
+    return next((sid for sid, stored in candidates if stored == wanted), None)
+
+
+def resume_study(settings: Settings, study_id: str, executor: Executor) -> int:
+    """Hand the unfinished cases of a study to the executor again (their previous runner is gone); returns how many.
+
+    Only for the embedded store, where the previous runner was this machine's own process pool.
+    """
+    with session_scope(settings.database_url) as session:
+        ids = list(session.execute(
+            select(Case.id).where(Case.study_id == study_id, Case.state.in_(("queued", "running")))
+            .order_by(Case.position)
+        ).scalars())
+        if ids:
+            session.execute(update(Case).where(Case.id.in_(ids))
+                            .values(state="queued", progress=0.0, queued_at=utcnow(), heartbeat_at=None))
+            refresh_study_state(session, study_id)
+    executor.submit(ids)
+    return len(ids)

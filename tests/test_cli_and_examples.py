@@ -70,3 +70,41 @@ def test_unreachable_server_is_one_line_and_nonzero() -> None:
     done = _ttbi("status", "--server", "http://127.0.0.1:9")
     assert done.returncode == 2 and "cannot reach http://127.0.0.1:9" in done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) <= 2
+
+
+@pytest.mark.slow
+def test_interrupted_run_resumes_the_same_study_without_recomputing(tmp_path: Path) -> None:
+    import signal
+    import sqlite3
+    import time
+
+    study = yaml.safe_load((ROOT / "examples" / "paper_section4.yaml").read_text())
+    study["axes"]["train.speed"] = [40, 60, 80, 100]
+    study["axes"]["unsupported_sleepers"] = {k: study["axes"]["unsupported_sleepers"][k] for k in ("intact", "A2_both")}
+    study["base"]["train"] = {"cars": 1}
+    (tmp_path / "study.yaml").write_text(yaml.safe_dump(study))
+    command = [*TTBI, "run", str(tmp_path / "study.yaml"), "--workers", "1", "--plots", ""]
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def finished() -> dict[str, str]:
+        try:
+            with sqlite3.connect(tmp_path / "ttbi.db") as db:
+                return dict(db.execute("SELECT id, finished_at FROM cases WHERE state = 'succeeded'").fetchall())
+        except sqlite3.Error:
+            return {}
+
+    deadline = time.time() + 120
+    while len(finished()) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "run the same command again to resume" in stderr
+    before = finished()
+    assert 2 <= len(before) < 8
+    again = _ttbi("run", str(tmp_path / "study.yaml"), "--workers", "1", "--plots", "", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "resuming study" in again.stdout and "'succeeded': 8" in again.stdout
+    with sqlite3.connect(tmp_path / "ttbi.db") as db:
+        assert db.execute("SELECT count(*) FROM studies").fetchone()[0] == 1  # the same study, carried on
+    after = finished()
+    assert len(after) == 8 and all(after[i] == t for i, t in before.items())  # nothing finished was recomputed
