@@ -31,12 +31,10 @@ class SurfaceMap:
             self.length = np.concatenate([s.length for s in lines])
             self.dof_a = np.concatenate([s.node_dofs[:-1] for s in lines])[None]
             self.dof_b = np.concatenate([s.node_dofs[1:] for s in lines])[None]
-            self.height = structure.deck.height if structure.deck is not None else 0.0
         else:
             self.x_start, self.length = lines[0].x_start, lines[0].length
             self.dof_a = np.stack([s.node_dofs[:-1] for s in lines])
             self.dof_b = np.stack([s.node_dofs[1:] for s in lines])
-            self.height = 0.0
         self.x_end = float(self.x_start[-1] + self.length[-1])
         self.centre_contacts = bool(structure.rails) and bool(np.any(sides == 2))
         per_line = 6 if self.is_deck else 4
@@ -46,21 +44,19 @@ class SurfaceMap:
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
         x = np.asarray(x, float)
         inside = (x >= self.x_start[0] - 1e-9) & (x <= self.x_end + 1e-9)
+        if self.is_deck:
+            # Wheels directly on the deck (no track): the rigid cross-section kinematics of Deck.point.
+            dofs, coefs = np.zeros((x.size, self.width), int), np.zeros((x.size, self.width))
+            for code, plane in ((0, "v"), (1, "w")):
+                sel = direction == code
+                if sel.any():
+                    dofs[sel], coefs[sel] = self.structure.deck.point(x[sel], lateral_position[sel], plane)
+            return dofs, coefs * inside[:, None]
         el = np.clip(np.searchsorted(self.x_start, x, side="right") - 1, 0, self.x_start.size - 1)
         xi = np.clip((x - self.x_start[el]) / self.length[el], 0.0, 1.0)
         shape = beam.hermite(xi, self.length[el]) * inside[:, None]
         comp = np.where(direction == 0, beam.V, beam.W)
         slope = np.where(direction == 0, beam.DV, beam.DW)
-        if self.is_deck:
-            line = np.zeros(x.size, int)
-            a, b = self.dof_a[line, el], self.dof_b[line, el]
-            rows = np.arange(x.size)
-            dofs = np.stack([a[rows, comp], a[rows, slope], b[rows, comp], b[rows, slope],
-                             a[:, beam.TX], b[:, beam.TX]], axis=1)
-            # Rigid cross-section: vertical v + y·θx, lateral w − h_b·θx at the contact point.
-            arm = np.where(direction == 0, lateral_position, -self.height)
-            torsion = beam.linear(xi) * (inside * arm)[:, None]
-            return clean(dofs, np.concatenate([shape, torsion], axis=1))
         rows = np.arange(x.size)
         parts_d, parts_c = [], []
         # One line per contact (its own rail), or both rails at half weight for centre contacts.
