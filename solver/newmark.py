@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Newmark:
@@ -37,12 +39,22 @@ class Newmark:
     def a5(self) -> float:
         return self.dt / 2.0 * (self.gamma / self.beta - 2.0)
 
-    def history(self, u, v, a):
-        """The two vectors that multiply M and C in the effective load: (a0 u + a2 v + a3 a, a1 u + a4 v + a5 a)."""
-        return self.a0 * u + self.a2 * v + self.a3 * a, self.a1 * u + self.a4 * v + self.a5 * a
+    def history(self, u, v, a, p, q) -> None:
+        """Into p and q, the vectors that multiply M and C in the effective load: a0 u + a2 v + a3 a, a1 u + a4 v + a5 a."""
+        np.multiply(u, self.a0, out=p)
+        p += self.a2 * v
+        p += self.a3 * a
+        np.multiply(u, self.a1, out=q)
+        q += self.a4 * v
+        q += self.a5 * a
 
-    def update(self, u_new, u, v, a):
-        """Velocity and acceleration at t_{n+1} from the new displacement."""
-        a_new = self.a0 * (u_new - u) - self.a2 * v - self.a3 * a
-        v_new = v + self.dt * ((1.0 - self.gamma) * a + self.gamma * a_new)
-        return v_new, a_new
+    def update(self, u_new, u, v, a) -> None:
+        """Move the state (u, v, a) to t_{n+1} in place, given the new displacement."""
+        a_new = u_new - u
+        a_new *= self.a0
+        a_new -= self.a2 * v
+        a_new -= self.a3 * a
+        v += self.dt * (1.0 - self.gamma) * a
+        v += self.dt * self.gamma * a_new
+        a[:] = a_new
+        u[:] = u_new

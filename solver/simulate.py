@@ -55,14 +55,12 @@ class _Coupled:
     """Newmark state of structure and vehicles (one vector [u; v; a]) and the contact logic of both paths."""
 
     def __init__(self, structure: Structure, train: TrainModel, newmark: Newmark, max_iterations: int):
-        self.s, self.t, self.nm = structure, train, newmark
+        self.t, self.nm = train, newmark
         self.max_iterations = max_iterations
         c = train.contacts
         self.k = c.stiffness
         self.m = c.size
         self.is_vertical = c.direction == 0
-        # Vehicle part of every contact's kinematic vector, in global vehicle DOF numbers.
-        self.v_dofs, self.v_coefs = c.vehicle_dofs, c.vehicle_coefs
         self.iterations_max = 0
         self.iteration_limit_hits = 0
         self.n_s, self.n_v = structure.n, train.n
@@ -84,14 +82,7 @@ class _Coupled:
 
     def history_vectors(self) -> np.ndarray:
         """[p; q] of the current state (in a reused buffer)."""
-        nm, n = self.nm, self.n
-        p, q = self.pq[:n], self.pq[n:]
-        np.multiply(self.u, nm.a0, out=p)
-        p += nm.a2 * self.v
-        p += nm.a3 * self.a
-        np.multiply(self.u, nm.a1, out=q)
-        q += nm.a4 * self.v
-        q += nm.a5 * self.a
+        self.nm.history(self.u, self.v, self.a, self.pq[: self.n], self.pq[self.n :])
         return self.pq
 
     def effective_load(self, structural_load: np.ndarray) -> np.ndarray:
@@ -102,15 +93,7 @@ class _Coupled:
 
     def advance(self, x: np.ndarray) -> None:
         """Newmark update of velocities and accelerations from the new displacements x (in place)."""
-        nm = self.nm
-        a_new = x - self.u
-        a_new *= nm.a0
-        a_new -= nm.a2 * self.v
-        a_new -= nm.a3 * self.a
-        self.v += nm.dt * (1.0 - nm.gamma) * self.a
-        self.v += nm.dt * nm.gamma * a_new
-        self.a[:] = a_new
-        self.u[:] = x
+        self.nm.update(x, self.u, self.v, self.a)
 
     def next_active(self, gap: np.ndarray) -> np.ndarray:
         return contact_state(self.t.contacts, gap)
@@ -174,7 +157,8 @@ class FastIntegrator(_Coupled):
         if train.car_dofs:
             Av_inv = sp.block_diag(list(np.linalg.inv(_vehicle_block(train, nm.a0, nm.a1))), format="csr")
             Bv = np.zeros((self.n_v, m))
-            np.add.at(Bv, (self.v_dofs, np.arange(m)[:, None]), self.v_coefs)
+            # Vehicle part of every contact's kinematic vector, in global vehicle DOF numbers.
+            np.add.at(Bv, (train.contacts.vehicle_dofs, np.arange(m)[:, None]), train.contacts.vehicle_coefs)
             self.Gv = np.ascontiguousarray(Av_inv @ Bv)
             self.Hv = Bv.T @ self.Gv
             self.Bv_T = np.ascontiguousarray(Bv.T)
