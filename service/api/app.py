@@ -260,8 +260,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                    speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None,
                    cursor: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)) -> dict:
         get_study(study_id, session, principal)
-        params, ranges = _axis_filters(request)
-        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
+        filters = _case_filters(request, state, speed_min, speed_max, defect)
         stmt = (select(Case).where(Case.study_id == study_id, Case.position >= cursor, *filters)
                 .order_by(Case.position).limit(limit + 1))
         rows = session.execute(stmt).scalars().all()
@@ -294,8 +293,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                           speed_min: float | None = None, speed_max: float | None = None, defect: str | None = None):
         """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
         get_study(study_id, session, principal)
-        params, ranges = _axis_filters(request)
-        filters = case_filters(params, None, speed_min, speed_max, defect.split(",") if defect else None, ranges)
+        filters = _case_filters(request, None, speed_min, speed_max, defect)
         rows = amplification(session, study_id, metric, filters)
         if format == "csv":
             return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
@@ -325,8 +323,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                      study_id: str | None = None, cursor: str | None = None,
                      limit: int = Query(1000, ge=1, le=10000)) -> dict:
         """Peaks across studies, with the case filters of /studies/{id}/cases (param.PATH=label,...)."""
-        params, ranges = _axis_filters(request)
-        filters = case_filters(params, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
+        filters = _case_filters(request, state, speed_min, speed_max, defect)
         stmt = (select(Case.id, Case.study_id, Case.speed, Case.defect, Case.params, Peak.metric, Peak.value)
                 .join(Peak, Peak.case_id == Case.result_case_id).where(*filters)
                 .order_by(Case.id, Peak.metric))
@@ -468,6 +465,13 @@ def _openapi(app: FastAPI) -> dict:
             schema["components"]["schemas"].pop(name, None)
         app.openapi_schema = schema
     return app.openapi_schema
+
+
+def _case_filters(request: Request, state: str | None, speed_min: float | None, speed_max: float | None,
+                  defect: str | None) -> list:
+    """The WHERE clauses of the case filters shared by cases, amplification and results."""
+    labels, ranges = _axis_filters(request)
+    return case_filters(labels, state, speed_min, speed_max, defect.split(",") if defect else None, ranges)
 
 
 def _axis_filters(request: Request) -> tuple[dict[str, str], dict[str, tuple[float | None, float | None]]]:
