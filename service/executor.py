@@ -78,6 +78,7 @@ class CeleryExecutor:
         self.app = Celery("ttbi-client", broker=settings.broker_url)
         self.app.conf.broker_connection_retry_on_startup = True
         self.broker_url = settings.broker_url
+        self._redis = None
 
     def submit(self, case_ids: list[str]) -> None:
         for case_id in case_ids:
@@ -88,7 +89,9 @@ class CeleryExecutor:
         import redis
 
         try:
-            client = redis.Redis.from_url(self.broker_url, socket_timeout=2)
+            if self._redis is None:  # one client (and connection pool) for every reaper tick
+                self._redis = redis.Redis.from_url(self.broker_url, socket_timeout=2)
+            client = self._redis
             keys = [QUEUE] + [f"{QUEUE}\x06\x16{p}" for p in range(1, 10)]
             return int(sum(client.llen(k) for k in keys))
         except redis.RedisError:
