@@ -39,6 +39,7 @@ class SurfaceMap:
         self.centre_contacts = bool(structure.rails) and bool(np.any(sides == 2))
         per_line = 6 if self.is_deck else 4
         self.width = per_line * (2 if self.centre_contacts else 1)
+        self._touchable = [beam.V, beam.DV, beam.W, beam.DW] + ([beam.TX] if self.is_deck else [])
 
     def vectors(self, x: np.ndarray, side: np.ndarray, direction: np.ndarray, lateral_position: np.ndarray):
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
@@ -68,11 +69,21 @@ class SurfaceMap:
             parts_c.append(shape * weight[:, None])
         return clean(np.concatenate(parts_d, axis=1), np.concatenate(parts_c, axis=1))
 
+    def entry_dofs(self) -> np.ndarray:
+        """The DOFs wheels can touch at the first node of every line (where trains enter the structure)."""
+        dofs = np.concatenate([self.dof_a[:, 0, self._touchable].ravel(), self.dof_b[:, 0, self._touchable].ravel()])
+        return np.unique(dofs[dofs >= 0])
+
     def contact_dofs(self) -> np.ndarray:
-        """Every structural DOF that any contact can touch (the support of the contact flexibility)."""
-        cols = [beam.V, beam.DV, beam.W, beam.DW] + ([beam.TX] if self.is_deck else [])
-        allowed = np.unique(np.concatenate([self.dof_a[:, :, cols].ravel(), self.dof_b[:, :, cols].ravel()]))
-        return allowed[allowed >= 0]
+        """Every structural DOF that any contact can touch (the support of the contact flexibility), ordered
+        by line, plane and node: the DOFs of one contact lie close together (memory locality of the
+        flexibility gathers)."""
+        planes = [[beam.V, beam.DV], [beam.W, beam.DW]] + ([[beam.TX]] if self.is_deck else [])
+        nodes = np.concatenate([self.dof_a, self.dof_b[:, -1:]], axis=1)  # (lines, nodes, NODE_DOFS)
+        dofs = np.concatenate([nodes[line][:, comps].ravel() for line in range(nodes.shape[0]) for comps in planes])
+        dofs = dofs[dofs >= 0]
+        _, first = np.unique(dofs, return_index=True)
+        return dofs[np.sort(first)]
 
 
 def point_probe(structure: Structure, x: float, side: str | None, plane: str):

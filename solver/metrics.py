@@ -52,7 +52,9 @@ def _probe_list(model: Model, structure: Structure):
 class Recorder:
     """Collects the histories during the run and turns them into a Result."""
 
-    def __init__(self, model: Model, structure: Structure, train: TrainModel, n_steps: int):
+    def __init__(self, model: Model, structure: Structure, train: TrainModel, n_steps: int,
+                 storage: np.ndarray | None = None):
+        """`storage[d]`: where the state vectors hold structural DOF d (the DOF itself by default)."""
         self.model, self.train = model, train
         probes = _probe_list(model, structure)
         self.names = [name for name, _, _ in probes]
@@ -63,6 +65,7 @@ class Recorder:
         # Record only the few DOFs the probes read; interpolate after the run.
         self.probe_dofs = np.unique(cols).astype(int)
         self.P = P[:, self.probe_dofs].toarray()
+        self.probe_index = self.probe_dofs if storage is None else storage[self.probe_dofs]
         n = n_steps + 1
         self.time = np.zeros(n)
         self.u_probe = np.zeros((n, self.probe_dofs.size))
@@ -80,8 +83,8 @@ class Recorder:
     def record(self, step: int, t: float, state, inp, lam: np.ndarray) -> None:
         """`state` has the arrays u_s, a_s (structure) and a_v (vehicles) of this step."""
         self.time[step] = t
-        self.u_probe[step] = state.u_s[self.probe_dofs]
-        self.a_probe[step] = state.a_s[self.probe_dofs]
+        self.u_probe[step] = state.u_s[self.probe_index]
+        self.a_probe[step] = state.a_s[self.probe_index]
         if lam.size:
             self.lam[step] = lam
             self.x[step] = inp.x

@@ -39,22 +39,14 @@ class Newmark:
     def a5(self) -> float:
         return self.dt / 2.0 * (self.gamma / self.beta - 2.0)
 
-    def history(self, u, v, a, p, q) -> None:
-        """Into p and q, the vectors that multiply M and C in the effective load: a0 u + a2 v + a3 a, a1 u + a4 v + a5 a."""
-        np.multiply(u, self.a0, out=p)
-        p += self.a2 * v
-        p += self.a3 * a
-        np.multiply(u, self.a1, out=q)
-        q += self.a4 * v
-        q += self.a5 * a
+    def history_weights(self) -> np.ndarray:
+        """W (2 × 3): [p; q] = W [u; v; a], the vectors that multiply M and C in the effective load
+        (p = a0 u + a2 v + a3 a, q = a1 u + a4 v + a5 a)."""
+        return np.array([[self.a0, self.a2, self.a3], [self.a1, self.a4, self.a5]])
 
-    def update(self, u_new, u, v, a) -> None:
-        """Move the state (u, v, a) to t_{n+1} in place, given the new displacement."""
-        a_new = u_new - u
-        a_new *= self.a0
-        a_new -= self.a2 * v
-        a_new -= self.a3 * a
-        v += self.dt * (1.0 - self.gamma) * a
-        v += self.dt * self.gamma * a_new
-        a[:] = a_new
-        u[:] = u_new
+    def update_weights(self) -> np.ndarray:
+        """Q (3 × 4): [u; v; a] at t_{n+1} = Q [u; v; a; u_new] (the Newmark update as one small product)."""
+        c1, c2 = self.dt * (1.0 - self.gamma), self.dt * self.gamma
+        a_row = np.array([-self.a0, -self.a2, -self.a3, self.a0])  # a_new = a0 (u_new - u) - a2 v - a3 a
+        v_row = np.array([0.0, 1.0, c1, 0.0]) + c2 * a_row  # v_new = v + c1 a + c2 a_new
+        return np.array([[0.0, 0.0, 0.0, 1.0], v_row, a_row])

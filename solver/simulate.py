@@ -52,9 +52,14 @@ class StepInput:
 
 
 class _Coupled:
-    """Newmark state of structure and vehicles (one vector [u; v; a]) and the contact logic of both paths."""
+    """Newmark state of structure and vehicles (one vector [u; v; a]) and the contact logic of both paths.
 
-    def __init__(self, structure: Structure, train: TrainModel, newmark: Newmark, max_iterations: int):
+    The structural DOFs are stored in the order `order` (storage index -> structural DOF; the fast path
+    keeps them in its band order so that its solves need no gathers); `storage` maps a DOF to its index.
+    """
+
+    def __init__(self, structure: Structure, train: TrainModel, newmark: Newmark, max_iterations: int,
+                 order: np.ndarray | None = None):
         self.t, self.nm = train, newmark
         self.max_iterations = max_iterations
         c = train.contacts
@@ -65,35 +70,49 @@ class _Coupled:
         self.iteration_limit_hits = 0
         self.n_s, self.n_v = structure.n, train.n
         n = self.n = self.n_s + self.n_v
-        self.z = np.zeros(3 * n)  # [u; v; a] of the structure, then the vehicles
-        self.u, self.v, self.a = self.z[:n], self.z[n : 2 * n], self.z[2 * n :]
+        self.order = np.arange(self.n_s) if order is None else order
+        self.storage = np.empty_like(self.order)
+        self.storage[self.order] = np.arange(self.n_s)
+        # Rows u, v, a (the state z) and a scratch row for the new displacement: the Newmark history and
+        # update are then one small dense product each.
+        self._state = np.zeros((4, n))
+        self.z = self._state[:3].reshape(-1)
+        self.u, self.v, self.a = self._state[0], self._state[1], self._state[2]
         self.u_s, self.a_s = self.u[: self.n_s], self.a[: self.n_s]
         self.u_v, self.a_v = self.u[self.n_s :], self.a[self.n_s :]
+        self._history_weights = newmark.history_weights()
+        self._update_weights = newmark.update_weights()
+        self._next = np.zeros((3, n))
         # Effective load of the total Newmark formulation: f + M p + C q with p = a0 u + a2 v + a3 a and
         # q = a1 u + a4 v + a5 a, one sparse product [M C] [p; q] per step.
-        self.MC = sp.hstack([_block_diag(structure.M, train.M), _block_diag(structure.C, train.C)]).tocsr()
+        M_s, C_s = structure.M, structure.C
+        if order is not None:
+            M_s, C_s = M_s[order][:, order], C_s[order][:, order]
+        self.MC = sp.hstack([_block_diag(M_s, train.M), _block_diag(C_s, train.C)]).tocsr()
         self.pq = np.zeros(2 * n)
         self.gravity = np.concatenate([np.zeros(self.n_s), train.gravity])
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray) -> None:
-        """Static equilibrium: displacements given, velocities and accelerations zero."""
+        """Static equilibrium: displacements given (structure in DOF order), velocities and accelerations zero."""
         self.z[:] = 0.0
-        self.u_s[:], self.u_v[:] = u_s, u_v
+        self.u_s[:], self.u_v[:] = u_s[self.order], u_v
 
     def history_vectors(self) -> np.ndarray:
         """[p; q] of the current state (in a reused buffer)."""
-        self.nm.history(self.u, self.v, self.a, self.pq[: self.n], self.pq[self.n :])
+        np.dot(self._history_weights, self._state[:3], out=self.pq.reshape(2, self.n))
         return self.pq
 
     def effective_load(self, structural_load: np.ndarray) -> np.ndarray:
         r = self.MC @ self.history_vectors()
         r += self.gravity
-        r[: self.n_s] += structural_load
+        r[: self.n_s] += structural_load[self.order]
         return r
 
     def advance(self, x: np.ndarray) -> None:
-        """Newmark update of velocities and accelerations from the new displacements x (in place)."""
-        self.nm.update(x, self.u, self.v, self.a)
+        """Newmark update of the state to the new displacements x (in storage order)."""
+        self._state[3] = x
+        np.dot(self._update_weights, self._state, out=self._next)
+        self._state[:3] = self._next
 
     def next_active(self, gap: np.ndarray) -> np.ndarray:
         return contact_state(self.t.contacts, gap)
@@ -140,18 +159,29 @@ def _vehicle_block(train: TrainModel, a0: float, a1: float) -> np.ndarray:
 
 
 class FastIntegrator(_Coupled):
-    """Factorize the structure once; contacts enter as a small dense correction each step."""
+    """Factorize the structure once; contacts enter as a small dense correction each step.
+
+    The structural state is kept in the band order of the factor. Per step: one forward pass of the
+    contact-free load; a backward pass of only the trailing rows that hold the contacts' DOFs (the
+    band order puts the track start last, so the rows of the train are trailing ones) gives the free
+    displacement under the wheels; the contact forces from the Woodbury system; a forward pass of the
+    contact forces, again on the trailing rows only; one full backward pass.
+    """
 
     def __init__(self, structure: Structure, train: TrainModel, newmark: Newmark, max_iterations: int,
                  surface: SurfaceMap):
-        super().__init__(structure, train, newmark, max_iterations)
         nm = newmark
-        self.lu = BandedCholesky(structure.K + nm.a0 * structure.M + nm.a1 * structure.C)
         cdofs = surface.contact_dofs()
-        self.local = np.zeros(structure.n, int)
-        self.local[cdofs] = np.arange(cdofs.size)
-        # Flexibility of the effective structural matrix on the DOFs wheels can touch (n_c × n_c).
-        self.F = self.lu.inverse_block(cdofs)
+        lu = BandedCholesky(structure.K + nm.a0 * structure.M + nm.a1 * structure.C, last=surface.entry_dofs())
+        super().__init__(structure, train, newmark, max_iterations, order=lu.perm)
+        self.lu = lu
+        self.moving_loads = train.moving_loads.size > 0
+        # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
+        k = cdofs.size
+        self._F = lu.inverse_block(cdofs).ravel()
+        self.local = np.zeros(structure.n, np.intp)  # DOF -> index among cdofs
+        self.local[cdofs] = np.arange(k)
+        self.row_offset = self.local * k
         # Vehicles: dense inverse per car, then the constant vehicle part of Bᵀ A⁻¹ B and A_v⁻¹ B_v.
         n_s, m = self.n_s, self.m
         if train.car_dofs:
@@ -160,84 +190,91 @@ class FastIntegrator(_Coupled):
             # Vehicle part of every contact's kinematic vector, in global vehicle DOF numbers.
             np.add.at(Bv, (train.contacts.vehicle_dofs, np.arange(m)[:, None]), train.contacts.vehicle_coefs)
             self.Gv = np.ascontiguousarray(Av_inv @ Bv)
-            self.Hv = Bv.T @ self.Gv
+            Hv = Bv.T @ self.Gv
             self.Bv_T = np.ascontiguousarray(Bv.T)
         else:
             Av_inv = sp.csr_matrix((0, 0))
-            self.Gv, self.Hv, self.Bv_T = np.zeros((0, m)), np.zeros((m, m)), np.zeros((m, 0))
+            self.Gv, Hv, self.Bv_T = np.zeros((0, m)), np.zeros((m, m)), np.zeros((m, 0))
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # displacements A_v⁻¹ r_v together.
         self.fast_history = sp.vstack([self.MC[:n_s], Av_inv @ self.MC[n_s:]]).tocsr()
         self.fast_constant = np.concatenate([np.zeros(n_s), Av_inv @ train.gravity])
         self.compliance = 1.0 / self.k
-        # F gathered on the current contact DOFs: R[i, a, j, b] = F[dof a of contact i, dof b of contact j].
-        # Only the rows of contacts that moved to another element are renewed (stamped with the step), so
-        # R[i, :, j] is current when i was renewed no earlier than j, and H_ij is read from R[i, j] or R[j, i].
-        # Only contacts lo:hi (on the flexible structure; contacts are ordered along the train) take part:
-        # the others have zero coefficients.
+        # The contact system without its structural part: vehicle flexibility plus the spring compliance.
+        self.S0 = Hv + np.diag(self.compliance)
+        self._x0 = np.zeros(n_s)
+        # The structural flexibility gathered on the current contact DOFs: R[i, a, j, b] = A_s⁻¹[dof a of
+        # contact i, dof b of contact j]. The row and column of a contact are renewed only when it moves
+        # onto other DOFs (about one step in ten); only contacts lo:hi (on the flexible structure,
+        # contacts being ordered along the train) take part, the others have zero coefficients.
         w = surface.width
         self._R = np.zeros((m, w, m, w))
-        self._stamp = np.zeros(m, int)
-        self._steps = 0
 
-    def _structure_flexibility(self, inp: StepInput) -> np.ndarray:
+    def _structure_flexibility(self, inp: StepInput, lo: int, hi: int) -> np.ndarray:
         """B_sᵀ A_s⁻¹ B_s between the contacts lo:hi (the rest is zero)."""
-        lo, hi = inp.on
-        self._steps += 1
         changed = lo + np.flatnonzero(inp.moved[lo:hi])
-        w = inp.dofs.shape[1]
         if changed.size:
             # A DOF with a zero coefficient may map anywhere: it is multiplied by zero.
-            rows, cols = self.local[inp.dofs[changed]].ravel(), self.local[inp.dofs[lo:hi]].ravel()
-            self._R[changed, :, lo:hi, :] = self.F[rows][:, cols].reshape(changed.size, w, hi - lo, w)
-            self._stamp[changed] = self._steps
+            w = inp.dofs.shape[1]
+            index = self.row_offset[inp.dofs[changed]].reshape(-1, 1) + self.local[inp.dofs[lo:hi]].reshape(1, -1)
+            block = self._F.take(index).reshape(changed.size, w, hi - lo, w)
+            self._R[changed, :, lo:hi, :] = block
+            self._R[lo:hi, :, changed, :] = block.transpose(2, 3, 0, 1)
         c = inp.coefs[lo:hi]
         half = np.einsum("ia,iajb->ijb", c, self._R[lo:hi, :, lo:hi, :])
-        by_row = np.matmul(half.transpose(1, 0, 2), c[:, :, None])[:, :, 0].T  # Σ_b half[i, j, b] c[j, b]
-        stamp = self._stamp[lo:hi]
-        newer = stamp[:, None] < stamp[None, :]
-        by_row[newer] = by_row.T[newer]
-        return by_row
+        return np.matmul(half.transpose(1, 0, 2), c[:, :, None])[:, :, 0].T  # Σ_b half[i, j, b] c[j, b]
 
     def step(self, inp: StepInput, active: np.ndarray):
         """Advance one step; returns the contact forces λ and the new contact state."""
-        n_s = self.n_s
+        n_s, lu = self.n_s, self.lu
         r = self.fast_history @ self.history_vectors()
         r += self.fast_constant
-        rs, x0v = r[:n_s], r[n_s:]
-        rs += inp.load
-        x0s = self.lu.solve(rs)
+        y, x0v = r[:n_s], r[n_s:]  # the structural load (solved in place below), the vehicles' free motion
+        if self.moving_loads:
+            y += inp.load[self.order]
+        lu.forward(y)
         if self.m == 0:
-            self.advance(x0s)
+            lu.backward(y)
+            self.advance(r)
             return np.zeros(0), active
-        g0 = self.Bv_T @ x0v
-        g0 -= (inp.coefs * x0s[inp.dofs]).sum(1)
-        g0 -= inp.irregularity
-        H = self.Hv.copy()
         lo, hi = inp.on
+        positions = self.storage[inp.dofs]
+        # The lowest band row a contact acts on (DOFs with a zero coefficient, e.g. restrained ones, do not count).
+        first = int(np.where(inp.coefs[lo:hi] != 0.0, positions[lo:hi], n_s).min()) if hi > lo else n_s
+        # Free structural displacement, needed at the contacts only: rows first: suffice. The rows before
+        # `first` keep stale (finite) values that only meet zero coefficients.
+        x0 = self._x0
+        x0[first:] = y[first:]
+        lu.backward(x0, first)
+        g0 = self.Bv_T @ x0v
+        g0 -= (inp.coefs * x0[positions]).sum(1)
+        g0 -= inp.irregularity
+        S = self.S0.copy()
         if hi > lo:
-            H[lo:hi, lo:hi] += self._structure_flexibility(inp)
+            S[lo:hi, lo:hi] += self._structure_flexibility(inp, lo, hi)
+
         def solve(active: np.ndarray):
             lam = np.zeros(self.m)
             if active.all():
-                S = H.copy()
-                S.flat[:: S.shape[0] + 1] += self.compliance
-                _, lam, info = lapack.dposv(S, g0, overwrite_a=1)
+                _, lam, info = lapack.dposv(S.copy(), g0, overwrite_a=1)
             elif active.any():
                 act = np.flatnonzero(active)
-                S = H[np.ix_(act, act)]
-                S.flat[:: S.shape[0] + 1] += self.compliance[act]
-                _, lam[act], info = lapack.dposv(S, g0[act], overwrite_a=1)
+                _, lam[act], info = lapack.dposv(S[np.ix_(act, act)], g0[act], overwrite_a=1)
             else:
                 info = 0
             if info != 0:
                 raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
-            return lam, g0 - H @ lam, None
+            gap = g0 - S @ lam
+            gap += self.compliance * lam  # gap = g0 − Bᵀ A⁻¹ B λ
+            return lam, gap, None
 
         lam, active, _ = self.settle(solve, active)
-        rs += np.bincount(inp.dofs.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
+        # Add the contact forces' response: their load is zero before row `first`.
+        load = np.bincount(positions.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
+        lu.forward(load, first)
+        y[first:] += load[first:]
+        lu.backward(y)
         x0v -= self.Gv @ lam
-        r[:n_s] = self.lu.solve(rs)
         self.advance(r)
         return lam, active
 
@@ -377,7 +414,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
 
     n_steps = model.step_count()
     dt = settings.time_step
-    recorder = Recorder(model, structure, train, n_steps)
+    recorder = Recorder(model, structure, train, n_steps, integrator.storage)
     inp = loads.at(0.0)
     u_s, u_v, lam, active = static_state(structure, train, inp)
     integrator.start(u_s, u_v)
