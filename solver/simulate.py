@@ -10,6 +10,7 @@ within every step in both paths.
 
 from __future__ import annotations
 
+import math
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,6 +50,8 @@ class StepInput:
     load: np.ndarray  # (n_s,) prescribed structural load (moving forces), N
     on: tuple[int, int]  # contacts lo:hi include every contact on the flexible structure
     moved: np.ndarray  # (m,) bool: the contact's DOFs (or which of them it touches) differ from the last step
+    rows: np.ndarray  # (m, w) where the integrator's state vectors hold those DOFs (_Loads.storage[dofs])
+    first_row: int  # the lowest of rows over the DOFs with a nonzero coefficient (n_s if none)
 
 
 class _Coupled:
@@ -66,6 +69,8 @@ class _Coupled:
         self.k = c.stiffness
         self.m = c.size
         self.is_vertical = c.direction == 0
+        self._may_lift = np.flatnonzero(self.is_vertical & ~c.bonded)  # the contacts whose gap decides the state
+        self._all_closed = np.ones(c.size, bool)
         self.iterations_max = 0
         self.iteration_limit_hits = 0
         self.n_s, self.n_v = structure.n, train.n
@@ -115,14 +120,17 @@ class _Coupled:
         self._state[:3] = self._next
 
     def next_active(self, gap: np.ndarray) -> np.ndarray:
+        if np.all(gap[self._may_lift] < 0.0):  # the usual case: every wheel compressed
+            return self._all_closed
         return contact_state(self.t.contacts, gap)
 
     def settle(self, solve: Callable[[np.ndarray], tuple], active: np.ndarray) -> tuple:
-        """Iterate the contact state to a fixed point (Eq. 4): solve(active) -> (λ, gap, x); returns (λ, active, x)."""
+        """Iterate the contact state to a fixed point (Eq. 4): solve(active) -> (λ, gap, x); returns (λ, active, x).
+        The state returned is the `active` given (the same object) when it did not change."""
         for iteration in range(1, self.max_iterations + 1):
             lam, gap, x = solve(active)
             new_active = self.next_active(gap)
-            if np.array_equal(new_active, active):
+            if new_active is active or np.array_equal(new_active, active):
                 break
             active = new_active
         else:
@@ -238,9 +246,7 @@ class FastIntegrator(_Coupled):
             self.advance(r)
             return np.zeros(0), active
         lo, hi = inp.on
-        positions = self.storage[inp.dofs]
-        # The lowest band row a contact acts on (DOFs with a zero coefficient, e.g. restrained ones, do not count).
-        first = int(np.where(inp.coefs[lo:hi] != 0.0, positions[lo:hi], n_s).min()) if hi > lo else n_s
+        positions, first = inp.rows, inp.first_row  # band rows of the contacts' DOFs; the lowest one they act on
         # Free structural displacement, needed at the contacts only: rows first: suffice. The rows before
         # `first` keep stale (finite) values that only meet zero coefficients.
         x0 = self._x0
@@ -257,13 +263,12 @@ class FastIntegrator(_Coupled):
             lam = np.zeros(self.m)
             if active.all():
                 _, lam, info = lapack.dposv(S.copy(), g0, overwrite_a=1)
-            elif active.any():
+                _solved(info)
+                return lam, self.compliance * lam, None  # g0 − Bᵀ A⁻¹ B λ = D⁻¹ λ when all are closed
+            if active.any():
                 act = np.flatnonzero(active)
                 _, lam[act], info = lapack.dposv(S[np.ix_(act, act)], g0[act], overwrite_a=1)
-            else:
-                info = 0
-            if info != 0:
-                raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
+                _solved(info)
             gap = g0 - S @ lam
             gap += self.compliance * lam  # gap = g0 − Bᵀ A⁻¹ B λ
             return lam, gap, None
@@ -277,6 +282,11 @@ class FastIntegrator(_Coupled):
         x0v -= self.Gv @ lam
         self.advance(r)
         return lam, active
+
+
+def _solved(info: int) -> None:
+    if info != 0:
+        raise SolverError(f"contact system not positive definite (LAPACK dposv info = {info})")
 
 
 class ReferenceIntegrator(_Coupled):
@@ -340,6 +350,7 @@ class _Loads:
         self.force_side = np.tile([0, 1], n_axles)
         self.force_y = np.tile([half, -half], n_axles)
         self.force_value = np.repeat(train.moving_loads / 2.0, 2)
+        self.storage = np.arange(structure.n)  # the integrator's storage index of every structural DOF
 
     def at(self, t: float) -> StepInput:
         return next(self.chunks(np.array([t])))
@@ -387,9 +398,11 @@ class _Loads:
                 step_of = np.repeat(np.arange(k), nf)[:, None]
                 flat = (step_of * self.structure.n + f_dofs).ravel()
                 loads = np.bincount(flat, weights.ravel(), minlength=k * self.structure.n).reshape(k, -1)
+            rows = self.storage[dofs]
+            first = np.where(coefs != 0.0, rows, self.structure.n).min(axis=(1, 2), initial=self.structure.n)
             for j in range(k):
                 yield StepInput(x[j], dofs[j], coefs[j], irr[j], zero_load if loads is None else loads[j],
-                                (int(lo[j]), int(hi[j])), moved[j])
+                                (int(lo[j]), int(hi[j])), moved[j], rows[j], int(first[j]))
 
 
 def simulate(model: Model, progress: Callable[[float], bool | None] | None = None,
@@ -412,6 +425,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     else:
         integrator = ReferenceIntegrator(structure, train, newmark, settings.max_contact_iterations)
 
+    loads.storage = integrator.storage
     n_steps = model.step_count()
     dt = settings.time_step
     recorder = Recorder(model, structure, train, n_steps, integrator.storage)
@@ -425,10 +439,11 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     for step, inp in enumerate(loads.chunks(times), start=1):
         t = step * dt
         lam, new_active = integrator.step(inp, active)
-        if not np.isfinite(integrator.u.sum()):
+        if not math.isfinite(integrator.u.sum()):
             raise SolverError(f"non-finite displacement at t = {t:.4f} s (step {step}): the integration is unstable")
-        lift_offs += int(np.count_nonzero(active & ~new_active & integrator.is_vertical))
-        active = new_active
+        if new_active is not active:
+            lift_offs += int(np.count_nonzero(active & ~new_active & integrator.is_vertical))
+            active = new_active
         recorder.record(step, t, integrator, inp, lam)
         if progress is not None and step % report_every == 0 and progress(step / n_steps) is False:
             raise SimulationCancelled(f"cancelled at step {step} of {n_steps}")
