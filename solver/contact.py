@@ -40,6 +40,11 @@ class SurfaceMap:
         per_line = 6 if self.is_deck else 4
         self.width = per_line * (2 if self.centre_contacts else 1)
         self._touchable = [beam.V, beam.DV, beam.W, beam.DW] + ([beam.TX] if self.is_deck else [])
+        if not self.is_deck:
+            # DOFs of a contact in element e of a line, by plane (vertical, lateral): (v1, v1', v2, v2').
+            planes = [[beam.V, beam.DV], [beam.W, beam.DW]]
+            self._plane_dofs = np.stack(
+                [np.concatenate([self.dof_a[:, :, cols], self.dof_b[:, :, cols]], axis=2) for cols in planes], axis=1)
 
     def vectors(self, x: np.ndarray, side: np.ndarray, direction: np.ndarray, lateral_position: np.ndarray):
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
@@ -56,16 +61,14 @@ class SurfaceMap:
         el = np.clip(np.searchsorted(self.x_start, x, side="right") - 1, 0, self.x_start.size - 1)
         xi = np.clip((x - self.x_start[el]) / self.length[el], 0.0, 1.0)
         shape = beam.hermite(xi, self.length[el]) * inside[:, None]
-        comp = np.where(direction == 0, beam.V, beam.W)
-        slope = np.where(direction == 0, beam.DV, beam.DW)
-        rows = np.arange(x.size)
+        plane = np.minimum(direction, 1)
+        if not self.centre_contacts:  # one line per contact: its own rail
+            return clean(self._plane_dofs[np.minimum(side, 1), plane, el], shape)
         parts_d, parts_c = [], []
-        # One line per contact (its own rail), or both rails at half weight for centre contacts.
-        for fixed_line in ((0, 1) if self.centre_contacts else (None,)):
-            line = np.minimum(side, 1) if fixed_line is None else np.full(x.size, fixed_line)
-            weight = np.ones(x.size) if fixed_line is None else np.where(side == 2, 0.5, (side == fixed_line) * 1.0)
-            a, b = self.dof_a[line, el], self.dof_b[line, el]
-            parts_d.append(np.stack([a[rows, comp], a[rows, slope], b[rows, comp], b[rows, slope]], axis=1))
+        # Centre contacts: both rails at half weight (others on their own rail only).
+        for line in (0, 1):
+            weight = np.where(side == 2, 0.5, (side == line) * 1.0)
+            parts_d.append(self._plane_dofs[line, plane, el])
             parts_c.append(shape * weight[:, None])
         return clean(np.concatenate(parts_d, axis=1), np.concatenate(parts_c, axis=1))
 

@@ -253,7 +253,7 @@ class FastIntegrator(_Coupled):
         x0[first:] = y[first:]
         lu.backward(x0, first)
         g0 = self.Bv_T @ x0v
-        g0 -= (inp.coefs * x0[positions]).sum(1)
+        g0 -= np.einsum("ij,ij->i", inp.coefs, x0[positions])
         g0 -= inp.irregularity
         S = self.S0.copy()
         if hi > lo:
