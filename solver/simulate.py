@@ -255,9 +255,37 @@ class FastIntegrator(_Coupled):
         g0 = self.Bv_T @ x0v
         g0 -= np.einsum("ij,ij->i", inp.coefs, x0[positions])
         g0 -= inp.irregularity
+        flexibility = self._structure_flexibility(inp, lo, hi) if hi > lo else None
+        lam = self._all_closed_forces(self._contact_matrix(flexibility, lo, hi), g0) if active.all() else None
+        if lam is None:  # some wheel lifts off (or was lifted): iterate the contact state
+            lam, active = self._settle_contacts(self._contact_matrix(flexibility, lo, hi), g0, active)
+        # Add the contact forces' response: their load is zero before row `first`.
+        load = np.bincount(positions.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
+        lu.forward(load, first)
+        y[first:] += load[first:]
+        lu.backward(y)
+        x0v -= self.Gv @ lam
+        self.advance(r)
+        return lam, active
+
+    def _contact_matrix(self, flexibility: np.ndarray | None, lo: int, hi: int) -> np.ndarray:
+        """D⁻¹ + Bᵀ A⁻¹ B of all contacts (a new array)."""
         S = self.S0.copy()
-        if hi > lo:
-            S[lo:hi, lo:hi] += self._structure_flexibility(inp, lo, hi)
+        if flexibility is not None:
+            S[lo:hi, lo:hi] += flexibility
+        return S
+
+    def _all_closed_forces(self, S: np.ndarray, g0: np.ndarray) -> np.ndarray | None:
+        """The usual step: λ with every contact closed, or None when that λ puts some wheel in tension.
+        S is overwritten."""
+        _, lam, info = lapack.dposv(S, g0, overwrite_a=1)
+        _solved(info)
+        self.iterations_max = max(self.iterations_max, 1)
+        # With all closed, the gaps are D⁻¹ λ: compressed exactly where λ < 0.
+        return lam if np.all(lam[self._may_lift] < 0.0) else None
+
+    def _settle_contacts(self, S: np.ndarray, g0: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The contact state iteration of the general case (Eq. 4), with S = D⁻¹ + Bᵀ A⁻¹ B."""
 
         def solve(active: np.ndarray):
             lam = np.zeros(self.m)
@@ -274,13 +302,6 @@ class FastIntegrator(_Coupled):
             return lam, gap, None
 
         lam, active, _ = self.settle(solve, active)
-        # Add the contact forces' response: their load is zero before row `first`.
-        load = np.bincount(positions.ravel(), (inp.coefs * lam[:, None]).ravel(), minlength=n_s)
-        lu.forward(load, first)
-        y[first:] += load[first:]
-        lu.backward(y)
-        x0v -= self.Gv @ lam
-        self.advance(r)
         return lam, active
 
 
