@@ -35,7 +35,8 @@ def main() -> None:
         entry = {"steps": fast.meta["steps"], "dofs": fast.meta["dofs"], "fast_seconds": round(fast_time, 3),
                  "fast_ms_per_step": round(1e3 * fast_time / fast.meta["steps"], 4)}
         if speed == 100.0:
-            ref_time, ref = timed(model, "reference", 1)
+            # Best of several for both paths: single runs on this machine vary by ±15 % (and up to 30 %).
+            ref_time, ref = timed(model, "reference", 1 if quick else 3)
             diff = max(abs(fast.peaks[k] - ref.peaks[k]) / abs(ref.peaks[k])
                        for k in ref.peaks if abs(ref.peaks[k]) > 1e-9)
             entry.update(reference_seconds=round(ref_time, 3), speedup=round(ref_time / fast_time, 2),
