@@ -73,6 +73,7 @@ class _Coupled:
         self._all_closed = np.ones(c.size, bool)
         self.iterations_max = 0
         self.iteration_limit_hits = 0
+        self.grazing_resolutions = 0
         self.n_s, self.n_v = structure.n, train.n
         n = self.n = self.n_s + self.n_v
         self.order = np.arange(self.n_s) if order is None else order
@@ -126,16 +127,45 @@ class _Coupled:
 
     def settle(self, solve: Callable[[np.ndarray], tuple], active: np.ndarray) -> tuple:
         """Iterate the contact state to a fixed point (Eq. 4): solve(active) -> (λ, gap, x); returns (λ, active, x).
-        The state returned is the `active` given (the same object) when it did not change."""
+        The state returned is the `active` given (the same object) when it did not change.
+
+        A wheel on the verge of lift-off can have no consistent state: open, it penetrates; closed, its lateral
+        spring rolls it into tension. The plain iteration then flips it for ever. Once a state repeats, such
+        wheels are taken as grazing: vertical contact closed, no lateral force (a wheel that barely touches
+        carries next to no lateral force), opened only if even then in tension.
+        """
+        seen: list[np.ndarray] = []
         for iteration in range(1, self.max_iterations + 1):
             lam, gap, x = solve(active)
             new_active = self.next_active(gap)
             if new_active is active or np.array_equal(new_active, active):
                 break
+            seen.append(active)
+            repeat = next((k for k, earlier in enumerate(seen) if np.array_equal(new_active, earlier)), None)
+            if repeat is not None:
+                lam, active, x = self._grazing(solve, seen[repeat:])
+                self.grazing_resolutions += 1
+                break
             active = new_active
         else:
             self.iteration_limit_hits += 1
         self.iterations_max = max(self.iterations_max, iteration)
+        return lam, active, x
+
+    def _grazing(self, solve: Callable[[np.ndarray], tuple], cycle: list[np.ndarray]) -> tuple:
+        """Resolve a cycle of contact states: the wheels that flip in it graze (see settle)."""
+        states = np.array(cycle)
+        flipping = np.flatnonzero((states != states[0]).any(axis=0))
+        wheels = np.unique(self.t.contacts.vertical_of[flipping])  # vertical contacts of the flipping wheels
+        active = states.all(axis=0)  # closed in every state of the cycle
+        active[wheels] = True
+        grazing_lateral = np.isin(self.t.contacts.vertical_of, wheels) & ~self.is_vertical
+        active[grazing_lateral] = False
+        lam, gap, x = solve(active)
+        tension = wheels[gap[wheels] >= 0.0]
+        if tension.size:
+            active[tension] = False
+            lam, gap, x = solve(active)
         return lam, active, x
 
 
@@ -482,6 +512,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
         "lift_off_events": lift_offs,
         "max_contact_iterations_used": integrator.iterations_max,
         "contact_iteration_limit_hits": integrator.iteration_limit_hits,
+        "contact_grazing_resolutions": integrator.grazing_resolutions,
         "rayleigh_alpha": float(structure.rayleigh[0]),
         "rayleigh_beta": float(structure.rayleigh[1]),
         "rayleigh_fit_frequencies_hz": [float(f) for f in structure.rayleigh_frequencies],

@@ -52,7 +52,13 @@ def test_fast_path_equals_reference_path() -> None:
     assert fast.peaks.keys() == reference.peaks.keys()
     for name, value in reference.peaks.items():
         assert fast.peaks[name] == pytest.approx(value, rel=1e-6, abs=1e-9 * max(1e-3, abs(value))), name
-    assert fast.meta["lift_off_events"] == reference.meta["lift_off_events"]
+    assert fast.meta["lift_off_events"] == reference.meta["lift_off_events"] > 0
+    # Wheels on the verge of lift-off, which the plain state iteration flips for ever, are resolved as grazing
+    # (the same in both paths), so the iteration always ends.
+    for result in (fast, reference):
+        assert result.meta["contact_grazing_resolutions"] > 0
+        assert result.meta["contact_iteration_limit_hits"] == 0
+    assert fast.meta["contact_grazing_resolutions"] == reference.meta["contact_grazing_resolutions"]
 
 
 def test_train_starts_in_static_equilibrium() -> None:
