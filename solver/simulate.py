@@ -241,6 +241,7 @@ class FastIntegrator(_Coupled):
         # The contact system without its structural part: vehicle flexibility plus the spring compliance.
         self.S0 = Hv + np.diag(self.compliance)
         self._x0 = np.zeros(n_s)
+        self._ones_w = np.ones(surface.width)
         # The structural flexibility gathered on the current contact DOFs: R[i, a, j, b] = A_s⁻¹[dof a of
         # contact i, dof b of contact j]. The row and column of a contact are renewed only when it moves
         # onto other DOFs (about one step in ten); only contacts lo:hi (on the flexible structure,
@@ -283,7 +284,7 @@ class FastIntegrator(_Coupled):
         x0[first:] = y[first:]
         lu.backward(x0, first)
         g0 = self.Bv_T @ x0v
-        g0 -= np.einsum("ij,ij->i", inp.coefs, x0[positions])
+        g0 -= (inp.coefs * x0[positions]) @ self._ones_w  # Σ_a c_ia x0[dof a of i]
         g0 -= inp.irregularity
         flexibility = self._structure_flexibility(inp, lo, hi) if hi > lo else None
         lam = self._all_closed_forces(self._contact_matrix(flexibility, lo, hi), g0) if active.all() else None
@@ -312,7 +313,7 @@ class FastIntegrator(_Coupled):
         _solved(info)
         self.iterations_max = max(self.iterations_max, 1)
         # With all closed, the gaps are D⁻¹ λ: compressed exactly where λ < 0.
-        return lam if np.all(lam[self._may_lift] < 0.0) else None
+        return lam if lam[self._may_lift].max(initial=-1.0) < 0.0 else None
 
     def _settle_contacts(self, S: np.ndarray, g0: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The contact state iteration of the general case (Eq. 4), with S = D⁻¹ + Bᵀ A⁻¹ B."""
