@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import yaml
 from pydantic import ValidationError
 
 from solver import Model, simulate
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SHORT = {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "output": {"keep_series": False}}
 
 
@@ -59,6 +63,15 @@ def test_fast_path_equals_reference_path() -> None:
         assert result.meta["contact_grazing_resolutions"] > 0
         assert result.meta["contact_iteration_limit_hits"] == 0
     assert fast.meta["contact_grazing_resolutions"] == reference.meta["contact_grazing_resolutions"]
+
+
+@pytest.mark.parametrize("example", ["example1_sprung_mass.yaml", "moving_force.yaml"])
+def test_fast_path_equals_reference_path_without_track(example: str) -> None:
+    # Wheels on the bridge deck (contact width 6, torsion DOFs) and moving forces (no contacts at all).
+    model = Model.model_validate(yaml.safe_load((EXAMPLES / example).read_text()))
+    fast, reference = simulate(model, method="fast"), simulate(model, method="reference")
+    for name, value in reference.peaks.items():
+        assert fast.peaks[name] == pytest.approx(value, rel=1e-6, abs=1e-12), name
 
 
 def test_train_starts_in_static_equilibrium() -> None:
