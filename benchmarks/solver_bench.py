@@ -33,7 +33,8 @@ def main() -> None:
         model = Model.model_validate({"train": {"speed": speed}, "output": {"keep_series": False}})
         fast_time, fast = timed(model, "fast", 1 if quick else 3)
         entry = {"steps": fast.meta["steps"], "dofs": fast.meta["dofs"], "fast_seconds": round(fast_time, 3),
-                 "fast_ms_per_step": round(1e3 * fast_time / fast.meta["steps"], 4)}
+                 "fast_setup_seconds": round(fast.meta["setup_time"], 3),
+                 "fast_ms_per_step": round(1e3 * (fast_time - fast.meta["setup_time"]) / fast.meta["steps"], 4)}
         if speed == 100.0:
             # Best of several for both paths: single runs on this machine vary by ±15 % (and up to 30 %).
             ref_time, ref = timed(model, "reference", 1 if quick else 3)

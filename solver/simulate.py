@@ -485,6 +485,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     u_s, u_v, lam, active = static_state(structure, train, inp)
     integrator.start(u_s, u_v)
     recorder.record(0, 0.0, integrator, inp, lam)
+    setup_time = _time.perf_counter() - wall_start
     lift_offs = 0
     report_every = max(1, n_steps // 50)
     times = np.arange(1, n_steps + 1) * dt
@@ -522,4 +523,5 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     }
     result = recorder.result(meta)
     result.meta["wall_time"] = _time.perf_counter() - wall_start
+    result.meta["setup_time"] = setup_time  # model assembly, factorization, flexibility, static start
     return result
