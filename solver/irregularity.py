@@ -112,7 +112,7 @@ def build_profile(model: Model, half_gauge: float) -> Profile | None:
     rng = np.random.default_rng(irr.seed)
     # Smooth entry and exit: the profile ramps up over the first half of the lead-in (and down at the end).
     window = _taper(x, track.x_min, track.x_max, 0.5 * min(track.lead_in, track.lead_out))
-    args = (x, irr.wavelength_min, irr.wavelength_max, irr.bands, rng)
+    args = (x, *irr.band(), irr.bands, rng)
     if irr.kind == "fra":
         profile = sample(lambda w: fra_vertical(w, irr.fra_class), *args) * window
         zeros = np.zeros_like(x)

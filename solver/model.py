@@ -277,8 +277,10 @@ class Irregularity(_Schema):
     )
     fra_class: int = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
     seed: int = Field(0, ge=0, description="Random seed of the sample, -")
-    wavelength_min: float = Field(1.0, gt=0, description="Shortest wavelength sampled, m")
-    wavelength_max: float = Field(120.0, gt=0, description="Longest wavelength sampled, m")
+    wavelength_min: float | None = Field(
+        None, gt=0, description="Shortest wavelength sampled, m; default the spectrum's usual band: German 1 m, FRA 1.524 m")
+    wavelength_max: float | None = Field(
+        None, gt=0, description="Longest wavelength sampled, m; default German 120 m, FRA 304.8 m")
     bands: int = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
     x: list[float] = Field(default_factory=list, description="kind 'profile': positions, m (increasing)")
     vertical_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, vertical, m")
@@ -286,10 +288,17 @@ class Irregularity(_Schema):
     lateral_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, lateral, m")
     lateral_right: list[float] = Field(default_factory=list, description="kind 'profile': right rail, lateral, m")
 
+    def band(self) -> tuple[float, float]:
+        """(shortest, longest) wavelength sampled, m: the given ones, else the spectrum's usual band."""
+        usual = (1.524, 304.8) if self.kind == "fra" else (1.0, 120.0)
+        return (self.wavelength_min if self.wavelength_min is not None else usual[0],
+                self.wavelength_max if self.wavelength_max is not None else usual[1])
+
     @model_validator(mode="after")
     def _check(self) -> Irregularity:
-        if self.wavelength_min >= self.wavelength_max:
-            raise ValueError("wavelength_min must be smaller than wavelength_max")
+        shortest, longest = self.band()
+        if shortest >= longest:
+            raise ValueError(f"wavelength_min ({shortest} m) must be smaller than wavelength_max ({longest} m)")
         if self.kind == "profile":
             n = len(self.x)
             if n < 2:

@@ -112,6 +112,10 @@ def test_irregularity_sample_rms_matches_spectrum_integral(level: str) -> None:
 
 
 def test_fra_spectrum_sample_rms() -> None:
+    # Kind 'fra' samples the FRA's own band by default (1.524–304.8 m). The rms check runs up to 120 m: the FRA
+    # variance sits at the longest wavelengths, and a 4 km sample holds only ~13 independent 300 m waves, so its rms
+    # scatters by ~20 % around the ensemble value whatever the sampler.
+    assert Model.model_validate({"irregularity": {"kind": "fra"}}).irregularity.band() == (1.524, 304.8)
     x = np.arange(0.0, 4000.0, 0.25)
     profile = sample(lambda w: fra_vertical(w, 5), x, 1.524, 120.0, 1500, np.random.default_rng(1))
     expected = np.sqrt(quad(lambda w: fra_vertical(np.array(w), 5), 2 * np.pi / 120, 2 * np.pi / 1.524, limit=200)[0])
