@@ -50,7 +50,7 @@ class StepInput:
     load: np.ndarray  # (n_s,) prescribed structural load (moving forces), N
     on: tuple[int, int]  # contacts lo:hi include every contact on the flexible structure
     moved: np.ndarray  # (m,) bool: the contact's DOFs (or which of them it touches) differ from the last step
-    rows: np.ndarray  # (m, w) where the integrator's state vectors hold those DOFs (_Loads.storage[dofs])
+    rows: np.ndarray  # (m, w) where the integrator's state vectors hold those DOFs (storage[dofs], see chunks)
     first_row: int  # the lowest of rows over the DOFs with a nonzero coefficient (n_s if none)
 
 
@@ -402,13 +402,14 @@ class _Loads:
         self.force_side = np.tile([0, 1], n_axles)
         self.force_y = np.tile([half, -half], n_axles)
         self.force_value = np.repeat(train.moving_loads / 2.0, 2)
-        self.storage = np.arange(structure.n)  # the integrator's storage index of every structural DOF
 
     def at(self, t: float) -> StepInput:
         return next(self.chunks(np.array([t])))
 
-    def chunks(self, times: np.ndarray, size: int = 256):
-        """StepInputs for a sequence of times, computed vectorized over blocks of `size` steps."""
+    def chunks(self, times: np.ndarray, storage: np.ndarray | None = None, size: int = 256):
+        """StepInputs for a sequence of times, computed vectorized over blocks of `size` steps; `storage` is the
+        integrator's storage index of every structural DOF (its `storage`; the DOF itself if None)."""
+        storage = np.arange(self.structure.n) if storage is None else storage
         c = self.train.contacts
         m = c.size
         zero_load = np.zeros(self.structure.n)
@@ -450,7 +451,7 @@ class _Loads:
                 step_of = np.repeat(np.arange(k), nf)[:, None]
                 flat = (step_of * self.structure.n + f_dofs).ravel()
                 loads = np.bincount(flat, weights.ravel(), minlength=k * self.structure.n).reshape(k, -1)
-            rows = self.storage[dofs]
+            rows = storage[dofs]
             first = np.where(coefs != 0.0, rows, self.structure.n).min(axis=(1, 2), initial=self.structure.n)
             for j in range(k):
                 yield StepInput(x[j], dofs[j], coefs[j], irr[j], zero_load if loads is None else loads[j],
@@ -477,7 +478,6 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     else:
         integrator = ReferenceIntegrator(structure, train, newmark, settings.max_contact_iterations)
 
-    loads.storage = integrator.storage
     n_steps = model.step_count()
     dt = settings.time_step
     recorder = Recorder(model, structure, train, n_steps, integrator.storage)
@@ -489,7 +489,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
     lift_offs = 0
     report_every = max(1, n_steps // 50)
     times = np.arange(1, n_steps + 1) * dt
-    for step, inp in enumerate(loads.chunks(times), start=1):
+    for step, inp in enumerate(loads.chunks(times, integrator.storage), start=1):
         t = step * dt
         lam, new_active = integrator.step(inp, active)
         if not math.isfinite(integrator.u.sum()):
