@@ -39,12 +39,13 @@ class SurfaceMap:
         self.centre_contacts = bool(structure.rails) and bool(np.any(sides == 2))
         per_line = 6 if self.is_deck else 4
         self.width = per_line * (2 if self.centre_contacts else 1)
-        self._touchable = [beam.V, beam.DV, beam.W, beam.DW] + ([beam.TX] if self.is_deck else [])
+        # The node DOFs wheels can touch, by plane: vertical (v, v'), lateral (w, w'), and the deck's torsion.
+        self._planes = [[beam.V, beam.DV], [beam.W, beam.DW]] + ([[beam.TX]] if self.is_deck else [])
+        self._touchable = [dof for plane in self._planes for dof in plane]
         if not self.is_deck:
             # DOFs of a contact in element e of a line, by plane (vertical, lateral): (v1, v1', v2, v2').
-            planes = [[beam.V, beam.DV], [beam.W, beam.DW]]
-            self._plane_dofs = np.stack(
-                [np.concatenate([self.dof_a[:, :, cols], self.dof_b[:, :, cols]], axis=2) for cols in planes], axis=1)
+            self._plane_dofs = np.stack([np.concatenate([self.dof_a[:, :, cols], self.dof_b[:, :, cols]], axis=2)
+                                         for cols in self._planes], axis=1)
 
     def vectors(self, x: np.ndarray, side: np.ndarray, direction: np.ndarray, lateral_position: np.ndarray):
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
@@ -81,9 +82,9 @@ class SurfaceMap:
         """Every structural DOF that any contact can touch (the support of the contact flexibility), ordered
         by line, plane and node: the DOFs of one contact lie close together (memory locality of the
         flexibility gathers)."""
-        planes = [[beam.V, beam.DV], [beam.W, beam.DW]] + ([[beam.TX]] if self.is_deck else [])
         nodes = np.concatenate([self.dof_a, self.dof_b[:, -1:]], axis=1)  # (lines, nodes, NODE_DOFS)
-        dofs = np.concatenate([nodes[line][:, comps].ravel() for line in range(nodes.shape[0]) for comps in planes])
+        dofs = np.concatenate([nodes[line][:, comps].ravel() for line in range(nodes.shape[0])
+                               for comps in self._planes])
         dofs = dofs[dofs >= 0]
         _, first = np.unique(dofs, return_index=True)
         return dofs[np.sort(first)]

@@ -108,20 +108,18 @@ class _Coupled:
         np.dot(self._history_weights, self._state[:3], out=self.pq.reshape(2, self.n))
         return self.pq
 
-    def effective_load(self, structural_load: np.ndarray) -> np.ndarray:
-        r = self.MC @ self.history_vectors()
-        r += self.gravity
-        r[: self.n_s] += structural_load[self.order]
-        return r
-
     def advance(self, x: np.ndarray) -> None:
         """Newmark update of the state to the new displacements x (in storage order)."""
         self._state[3] = x
         np.dot(self._update_weights, self._state, out=self._next)
         self._state[:3] = self._next
 
+    def all_compressed(self, values: np.ndarray) -> bool:
+        """Every wheel that may lift is compressed: its gap (or, all being closed, its force λ = k gap) < 0."""
+        return bool(values[self._may_lift].max(initial=-1.0) < 0.0)
+
     def next_active(self, gap: np.ndarray) -> np.ndarray:
-        if np.all(gap[self._may_lift] < 0.0):  # the usual case: every wheel compressed
+        if self.all_compressed(gap):  # the usual case
             return self._all_closed
         return contact_state(self.t.contacts, gap)
 
@@ -313,7 +311,7 @@ class FastIntegrator(_Coupled):
         _solved(info)
         self.iterations_max = max(self.iterations_max, 1)
         # With all closed, the gaps are D⁻¹ λ: compressed exactly where λ < 0.
-        return lam if lam[self._may_lift].max(initial=-1.0) < 0.0 else None
+        return lam if self.all_compressed(lam) else None
 
     def _settle_contacts(self, S: np.ndarray, g0: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The contact state iteration of the general case (Eq. 4), with S = D⁻¹ + Bᵀ A⁻¹ B."""
@@ -351,7 +349,10 @@ class ReferenceIntegrator(_Coupled):
         self.A = _block_diag(A_s, _vehicle_block(train, nm.a0, nm.a1)).tocsc()
 
     def step(self, inp: StepInput, active: np.ndarray):
-        r = self.effective_load(inp.load)
+        # Effective load in DOF order (this path keeps the structure unpermuted).
+        r = self.MC @ self.history_vectors()
+        r += self.gravity
+        r[: self.n_s] += inp.load
         B = contact_vectors(inp, self.t, self.n_s)
 
         def solve(active: np.ndarray):
