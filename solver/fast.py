@@ -39,12 +39,9 @@ class FastIntegrator:
         self.n_s, self.n_v = structure.n, train.n
         c = train.contacts
         m = self.m = c.size
-        # Band factor rows for the kernel's passes: lower_rows[j, d] = L[j, j − d], upper_rows[i, d] = U[i, i + d].
-        kd, n_s = lu.bandwidth, structure.n
-        self.upper_rows = np.ascontiguousarray(lu.lower.T)  # lower[d, i] = L[i + d, i] = U[i, i + d]
-        self.lower_rows = np.zeros((n_s, kd + 1))
-        for d in range(kd + 1):
-            self.lower_rows[d:, d] = lu.lower[d, : n_s - d]
+        # Band factor rows in the layouts of the kernel's passes.
+        n_s = structure.n
+        self.lower_left, self.upper_right = kernel.band_rows(lu.lower)
         self.inv_diag = 1.0 / lu.lower[0]
         # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
         k = cdofs.size
@@ -66,10 +63,8 @@ class FastIntegrator:
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # displacements A_v⁻¹ r_v together.
         history = sp.vstack([self.state.MC[:n_s], Av_inv @ self.state.MC[n_s:]]).tocsr()
-        history.sort_indices()
-        self.h_indptr = history.indptr.astype(np.int64)
-        self.h_indices = history.indices.astype(np.int64)
-        self.h_data = history.data
+        self.h_indptr, self.h_indices, self.h_data = _fold_history(history, self.state.history_weights,
+                                                                   self.state.n)
         self.c = nm.carry
         # Gravity is constant: f_{n+1} + c f_n = (1 + c) f (generalized-α; c = 0 for Newmark).
         self.r_const = (1.0 + self.c) * np.concatenate([np.zeros(n_s), Av_inv @ train.gravity])
@@ -99,7 +94,7 @@ class FastIntegrator:
         self.compile_seconds = 0.0  # spent compiling (or loading from numba's cache) the kernel in this run
         n = self.state.n
         self._x0, self._load = np.zeros(n_s), np.zeros(n_s)
-        self._pq, self._r = np.zeros(self.state.history_weights.shape[0] * n), np.zeros(n)
+        self._r = np.zeros(n)
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray, active: np.ndarray, inp, lam: np.ndarray) -> None:
         """Start from the static state; `inp` and `lam` (its contact forces) at t = 0 for generalized-α's carry."""
@@ -126,13 +121,13 @@ class FastIntegrator:
         done = kernel.run_chunk(
             chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
             chunk.force_weights,
-            self.storage, self.lower_rows, self.upper_rows, self.inv_diag,
+            self.storage, self.lower_left, self.upper_right, self.inv_diag,
             self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.history_weights,
             self.state.update_weights, self.c, self.carry,
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, self.Gv,
             self.vehicle_dofs,
             self.vehicle_coefs, self.may_lift, self.bonded, self.is_vertical, self.vertical_of, self.max_iterations,
-            self.state.array, self.active, self.R, self.stamp, self._x0, self._load, self._pq, self._r,
+            self.state.array, self.active, self.R, self.stamp, self._x0, self._load, self._r,
             first_step, rec.probe_index, rec.u_probe, rec.a_probe, rec.lam,
             rec.car_body_index_array, rec.car_acc, rec.sprung_acc_array, self.counters,
         )
@@ -153,3 +148,20 @@ class FastIntegrator:
                 "max_contact_iterations_used": int(c[kernel.ITERATIONS_MAX]),
                 "contact_iteration_limit_hits": int(c[kernel.LIMIT_HITS]),
                 "contact_grazing_resolutions": int(c[kernel.GRAZING])}
+
+
+def _fold_history(history: sp.csr_matrix, weights: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """history · (W ⊗ I) as one CSR pattern with three value columns: r = history · [W[0]·x; W[1]·x; …] with
+    x = (u, v, a) is Σ_c H_c x_c, H_c = Σ_row W[row, c] history[:, row block]. The kernel then reads u, v and a
+    at each column once instead of building the history vectors first."""
+    coo = history.tocoo()
+    block, col = np.divmod(coo.col.astype(np.int64), n)
+    key = coo.row.astype(np.int64) * n + col
+    order = np.argsort(key, kind="stable")
+    key, block, values = key[order], block[order], coo.data[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    data = np.stack([np.add.reduceat(values * weights[block, c], starts) for c in range(3)], axis=1)
+    rows, cols = np.divmod(key[starts], n)
+    indptr = np.zeros(history.shape[0] + 1, np.int64)
+    np.add.at(indptr, rows + 1, 1)
+    return np.cumsum(indptr), np.ascontiguousarray(cols), np.ascontiguousarray(data)

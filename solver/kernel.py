@@ -24,28 +24,61 @@ OK, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2
 FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
 
 
+# The band passes run the dot product of each row over contiguous slices with indices that cannot be negative:
+# with `b[j - d]` numba adds a wraparound check per element, which keeps LLVM from vectorizing (measured 3× slower).
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def forward(lower_rows, inv_diag, b, start):
-    """b[start:] ← L⁻¹ b[start:] for b zero before `start`; lower_rows[j, d] = L[j, j − d] (d = 1..kd)."""
-    n, width = lower_rows.shape
-    for j in range(start, n):
-        s = b[j]
-        top = min(width - 1, j - start)
-        for d in range(1, top + 1):
-            s -= lower_rows[j, d] * b[j - d]
-        b[j] = s * inv_diag[j]
+def forward(lower_left, inv_diag, b, start):
+    """b[start:] ← L⁻¹ b[start:]; b before `start` is treated as zero (not read).
+    lower_left[j, k] = L[j, j − kd + k] (k = 0..kd−1): the row's band left of the diagonal, in column order."""
+    n, kd = lower_left.shape
+    head = min(n, start + kd)
+    for j in range(start, head):  # rows whose band reaches before `start`
+        s = 0.0
+        row = lower_left[j]
+        for k in range(kd - (j - start), kd):
+            s += row[k] * b[j - kd + k]
+        b[j] = (b[j] - s) * inv_diag[j]
+    for j in range(head, n):
+        seg = b[j - kd : j]
+        row = lower_left[j]
+        s = 0.0
+        for k in range(kd):
+            s += row[k] * seg[k]
+        b[j] = (b[j] - s) * inv_diag[j]
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def backward(upper_rows, inv_diag, y, start):
-    """y[start:] ← (U⁻¹ y)[start:] in place; upper_rows[i, d] = U[i, i + d] (d = 1..kd)."""
-    n, width = upper_rows.shape
-    for i in range(n - 1, start - 1, -1):
-        s = y[i]
-        top = min(width - 1, n - 1 - i)
-        for d in range(1, top + 1):
-            s -= upper_rows[i, d] * y[i + d]
-        y[i] = s * inv_diag[i]
+def backward(upper_right, inv_diag, y, start):
+    """y[start:] ← (U⁻¹ y)[start:] in place (U = Lᵀ; y before `start` not read).
+    upper_right[i, k] = U[i, i + 1 + k] (k = 0..kd−1): the row's band right of the diagonal."""
+    n, kd = upper_right.shape
+    tail = max(start, n - kd)
+    for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end
+        s = 0.0
+        row = upper_right[i]
+        for k in range(n - 1 - i):
+            s += row[k] * y[i + 1 + k]
+        y[i] = (y[i] - s) * inv_diag[i]
+    for i in range(tail - 1, start - 1, -1):
+        seg = y[i + 1 : i + 1 + kd]
+        row = upper_right[i]
+        s = 0.0
+        for k in range(kd):
+            s += row[k] * seg[k]
+        y[i] = (y[i] - s) * inv_diag[i]
+
+
+def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The passes' layouts (lower_left, upper_right) of a band Cholesky factor in LAPACK lower storage
+    (lower[d, i] = L[i + d, i], d = 0..kd)."""
+    kd = lower.shape[0] - 1
+    n = lower.shape[1]
+    lower_left = np.zeros((n, kd))
+    upper_right = np.zeros((n, kd))
+    for d in range(1, kd + 1):
+        lower_left[d:, kd - d] = lower[d, : n - d]  # L[j, j − d] at k = kd − d
+        upper_right[: n - d, d - 1] = lower[d, : n - d]  # U[i, i + d] = L[i + d, i]
+    return lower_left, upper_right
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -269,16 +302,17 @@ def _contract(R, c, stamp, S, lo, hi):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _dashpot_offsets(g0, damping_share, coefs, rows, q):
+def _dashpot_offsets(g0, damping_share, coefs, rows, q_weights, u, v, a):
     """g0[i] += (c/(k + a1 c))_i · coefs_i·q for contacts with a dashpot on their structural side (gap supports):
     with v_{n+1} = a1 u_{n+1} − q_n, spring and dashpot act as one stiffness k + a1 c whose gap offset holds the
-    dashpot's history part (contact.ContactSet.effective). `q` is the history vector in band order."""
+    dashpot's history part (contact.ContactSet.effective). q = q_weights·[u; v; a] in band order."""
     for i in range(g0.size):
         share = damping_share[i]
         if share != 0.0:
             s = 0.0
             for b in range(rows.shape[1]):
-                s += coefs[i, b] * q[rows[i, b]]
+                j = rows[i, b]
+                s += coefs[i, b] * (q_weights[0] * u[j] + q_weights[1] * v[j] + q_weights[2] * a[j])
             g0[i] += share * s
 
 
@@ -287,14 +321,14 @@ def run_chunk(
     # per-step inputs of the chunk (k steps)
     dofs, coefs, irregularity, lo, hi, moved, force_dofs, force_weights,
     # the structure in band order
-    storage, lower_rows, upper_rows, inv_diag,
-    # effective load: r = H [p; q] + r_const, with [p; q] = W_hist [u; v; a]
+    storage, lower_left, upper_right, inv_diag,
+    # effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; W_hist's q row for the gap dashpots
     h_indptr, h_indices, h_data, r_const, w_hist, w_update, carry_weight, carry,
     # contacts
     flex, row_offset, local, S0, compliance, damping_share, Gv, vehicle_dofs, vehicle_coefs,
     may_lift, bonded, is_vertical, vertical_of, max_iterations,
     # state, updated in place
-    state, active, R, stamp, scratch_x0, scratch_load, scratch_pq, scratch_r,
+    state, active, R, stamp, scratch_x0, scratch_load, scratch_r,
     # recording: rows of the chunk's steps in the recorder's arrays
     record_from, probe_rows, u_probe, a_probe, lam_out, car_body_index, car_acc, sprung_acc,
     counters,
@@ -311,23 +345,24 @@ def run_chunk(
     g0 = np.empty(m)
     S = np.empty((m, m))
     for step in range(k):
-        # Effective load of the total Newmark formulation (one sparse product) and the vehicles' free motion.
-        for row in range(w_hist.shape[0]):  # [p; q] (Newmark) or [p'; q'; −c u] (generalized-α)
-            offset = row * n
-            for i in range(n):
-                scratch_pq[offset + i] = w_hist[row, 0] * u[i] + w_hist[row, 1] * v[i] + w_hist[row, 2] * a[i]
+        # Effective load of the total Newmark formulation and the vehicles' free motion: one sparse product
+        # r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c, h_data[p, c]).
         r = scratch_r
         for i in range(n):
             s = r_const[i] + carry[i]
-            for p in range(h_indptr[i], h_indptr[i + 1]):
-                s += h_data[p] * scratch_pq[h_indices[p]]
+            begin, end = h_indptr[i], h_indptr[i + 1]
+            cols = h_indices[begin:end]
+            data = h_data[begin:end]
+            for p in range(cols.size):
+                j = cols[p]
+                s += data[p, 0] * u[j] + data[p, 1] * v[j] + data[p, 2] * a[j]
             r[i] = s
         for f in range(force_dofs.shape[1]):
             for b in range(force_dofs.shape[2]):
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]
         y = r[:n_s]
         x0v = r[n_s:]
-        forward(lower_rows, inv_diag, y, 0)
+        forward(lower_left, inv_diag, y, 0)
         if m > 0:
             # Band rows under the wheels; the lowest one a contact acts on.
             first = n_s
@@ -339,7 +374,7 @@ def run_chunk(
             # Free displacement under the wheels: the backward pass of rows first: only.
             x0 = scratch_x0
             x0[first:] = y[first:]
-            backward(upper_rows, inv_diag, x0, first)
+            backward(upper_right, inv_diag, x0, first)
             for i in range(m):
                 s = -irregularity[step, i]
                 for b in range(vehicle_dofs.shape[1]):
@@ -347,7 +382,7 @@ def run_chunk(
                 for b in range(w):
                     s -= coefs[step, i, b] * x0[rows[i, b]]
                 g0[i] = s
-            _dashpot_offsets(g0, damping_share, coefs[step], rows, scratch_pq[n:])
+            _dashpot_offsets(g0, damping_share, coefs[step], rows, w_hist[1], u, v, a)
             # Structural flexibility between the contacts lo:hi: renew the rows of contacts that moved onto other
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
@@ -385,7 +420,7 @@ def run_chunk(
             for i in range(m):
                 for b in range(w):
                     load[rows[i, b]] += coefs[step, i, b] * lam[i]
-            forward(lower_rows, inv_diag, load, first)
+            forward(lower_left, inv_diag, load, first)
             for i in range(first, n_s):
                 y[i] += load[i]
             for i in range(x0v.size):
@@ -393,7 +428,7 @@ def run_chunk(
                 for j in range(m):
                     s += Gv[i, j] * lam[j]
                 x0v[i] -= s
-        backward(upper_rows, inv_diag, y, 0)
+        backward(upper_right, inv_diag, y, 0)
         if carry_weight != 0.0:
             # Generalized-α: c (f − B λ) of this step enters the next step's load (structure rows, vehicles A_v⁻¹).
             carry[:] = 0.0

@@ -110,19 +110,21 @@ def test_band_passes_equal_dense_triangular_solves(start: int) -> None:
     for d in range(kd + 1):
         A += np.diag(rng.uniform(-1, 1, n - d), -d)
     L = np.tril(A) + np.diag(np.full(n, kd + 2.0))  # lower band, well conditioned
-    lower_rows = np.zeros((n, kd + 1))
-    upper_rows = np.zeros((n, kd + 1))
-    for d in range(1, kd + 1):
-        lower_rows[d:, d] = np.diag(L, -d)
-        upper_rows[: n - d, d] = np.diag(L, -d)  # U = Lᵀ: U[i, i + d] = L[i + d, i]
+    lower = np.zeros((kd + 1, n))  # LAPACK lower band storage: lower[d, i] = L[i + d, i]
+    for d in range(kd + 1):
+        lower[d, : n - d] = np.diag(L, -d)
+    lower_left, upper_right = kernel.band_rows(lower)
     inv_diag = 1.0 / np.diag(L)
     b = rng.normal(size=n)
     b[:start] = 0.0
     x = b.copy()
-    kernel.forward(lower_rows, inv_diag, x, start)
+    x[:start] = np.nan  # the pass treats the part before `start` as zero without reading it
+    kernel.forward(lower_left, inv_diag, x, start)
+    x[:start] = 0.0
     np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
     y = rng.normal(size=n)
     z = y.copy()
-    kernel.backward(upper_rows, inv_diag, z, start)
+    z[:start] = np.nan  # not read either
+    kernel.backward(upper_right, inv_diag, z, start)
     np.testing.assert_allclose(z[start:], np.linalg.solve(L.T, y)[start:] if start == 0 else
                                np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
