@@ -111,6 +111,12 @@ def defect_styles(session: Session, study: Study) -> dict[str, dict]:
             for i, label in enumerate(labels)}
 
 
+def sleeper_group_style(i: int) -> dict:
+    """Line of the i-th location/side group of the sleeper plot: neutral grey (the colours belong to the defects on
+    it), told apart by line style."""
+    return {"color": "0.45", "ls": _LINES[i % len(_LINES)], "lw": 1.2, "marker": "none"}
+
+
 def _representative_model(session: Session, study: Study) -> dict:
     return session.scalars(select(Case.model).where(Case.study_id == study.id).order_by(Case.position).limit(1)
                            ).first() or {}
@@ -203,31 +209,39 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
     if not chosen:
         raise PlotError("speed", f"no cases at {speed:g} m/s; the study has {', '.join(f'{s:g}' for s in speeds)}")
     label, factor = _y_label(metric)
+    styles = defect_styles(session, study)
     baselines = {_other_axes(r, DEFECT_AXIS, SPEED_AXIS): r.peak * factor for r in chosen if r.is_baseline}
     lines: dict[str, list[tuple[int, float]]] = defaultdict(list)
+    points: dict[str, list[tuple[int, float]]] = defaultdict(list)  # defect label -> its (sleepers, peak)
     for r in chosen:
         if r.is_baseline or not r.sleepers:
             continue
         other = _other_axes(r, DEFECT_AXIS, SPEED_AXIS)
         line = lines[_sleeper_group(r.sleepers, r.sleeper_spacing) + (f" [{other}]" if other else "")]
         line.append((len(r.sleepers), r.peak * factor))
+        points[r.defect].append((len(r.sleepers), r.peak * factor))
         if other in baselines:  # every line starts at the intact baseline, 0 sleepers
             line.append((0, baselines[other]))
     fig = _new_figure()
     ax = fig.axes[0]
     for other, value in baselines.items():
-        ax.axhline(value, color="black", lw=3, alpha=0.35, zorder=1,
-                   label=f"{INTACT} (baseline)" + (f" [{other}]" if other else ""))
-    for i, (name, points) in enumerate(sorted(lines.items())):
-        x, y = zip(*sorted(set(points)), strict=True)
-        ax.plot(x, y, label=name, zorder=3, color=_PALETTE[i % len(_PALETTE)], marker=_MARKERS[i % len(_MARKERS)],
-                ls=_LINES[i % len(_LINES)], mfc="none", mew=1.4, lw=1.4, ms=5 + (i % 3) * 1.5)
+        ax.axhline(value, label=f"{INTACT} (baseline)" + (f" [{other}]" if other else ""), zorder=1,
+                   **{k: v for k, v in BASELINE_STYLE.items() if k not in ("marker", "ms")})
+    # A line per location and side (thin, its own line style) through its defects; each defect is drawn on it in
+    # the colour and marker it has in every other figure of the study (defect_styles).
+    for i, (name, line) in enumerate(sorted(lines.items())):
+        x, y = zip(*sorted(set(line)), strict=True)
+        ax.plot(x, y, label=name, zorder=2, **sleeper_group_style(i))
+    for defect, marks in sorted(points.items()):
+        x, y = zip(*sorted(set(marks)), strict=True)
+        style = {**styles.get(defect, {}), "ls": "none", "ms": styles.get(defect, {}).get("ms", 5) + 3}
+        ax.plot(x, y, label=defect, zorder=3, **style)
     ax.set_xlabel("Number of unsupported sleepers (-)")
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel(label)
     _title(ax, study, metric, f"peak at {speed:g} m/s against unsupported sleepers", _representative_model(session, study))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, ncol=2)
     return fig
 
 

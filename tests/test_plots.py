@@ -7,6 +7,7 @@ import sys
 
 import pytest
 from fastapi.testclient import TestClient
+from matplotlib.colors import to_hex
 from sqlalchemy import select
 
 import migrations
@@ -118,18 +119,41 @@ def test_speed_plot_shows_every_curve_even_on_the_baseline(finished) -> None:
 
 
 def test_one_colour_per_defect_in_every_figure(finished) -> None:
-    from service.plots import plot_history, plot_speed
+    # Each defect's curve or points carry the same colour (and marker where there are markers) in the speed plots
+    # of every metric, the sleeper plots and the history plot: read from the matplotlib artists before saving.
+    from service.plots import plot_history, plot_sleepers, plot_speed
 
     _, study_id, url = finished
-    colours = [{label.split(" ")[0]: line.get_color() for label, line in _curves(fig).items()}
-               for fig in (_figure(url, study_id, plot_speed, "rail_acceleration_vertical_left_A"),
-                           _figure(url, study_id, plot_speed, "rail_acceleration_vertical_left_B"),
-                           _figure(url, study_id, plot_speed, "bridge_acceleration_vertical_span1"))]
-    assert colours[0] == colours[1] == colours[2]
-    assert len({colours[0][d] for d in ("A1_both", "A2_both", "B1_left")}) == 3
+    defects = ("A1_both", "A2_both", "B1_left")
+
+    def styles(fig) -> dict[str, tuple[str, str]]:
+        found = {}
+        for label, line in _curves(fig).items():
+            name = label.split(" ")[0]
+            if name in defects:
+                assert name not in found, f"{name} drawn twice in one legend"
+                found[name] = (to_hex(line.get_color()), line.get_marker())
+        return found
+
+    figures = [_figure(url, study_id, plot_speed, m) for m in ("rail_acceleration_vertical_left_A",
+                                                                "rail_acceleration_vertical_left_B",
+                                                                "bridge_acceleration_vertical_span1")]
+    figures += [_figure(url, study_id, plot_sleepers, m, speed) for m in ("rail_acceleration_vertical_left_A",
+                                                                          "wheel_rail_force_vertical_left_A")
+                for speed in (80.0, None)]
+    seen = [styles(fig) for fig in figures]
+    assert all(set(s) == set(defects) for s in seen), seen
+    assert all(s == seen[0] for s in seen), seen
+    assert len({colour for colour, _ in seen[0].values()}) == 3 and len({m for _, m in seen[0].values()}) == 3
+    # The sleeper plot's lines per location and side are neutral: no defect colour on a line of another defect.
+    sleepers = _curves(figures[3])
+    groups = {label: line for label, line in sleepers.items() if label.startswith("from x =")}
+    assert set(groups) == {"from x = 6 m, both", "from x = 28 m, left"}
+    assert not {to_hex(line.get_color()) for line in groups.values()} & {c for c, _ in seen[0].values()}
+    assert groups["from x = 6 m, both"].get_xdata().tolist() == [0, 1, 2]  # from the intact baseline at 0
     history = _curves(_figure(url, study_id, plot_history, "rail_acceleration_vertical_left_A", None, None))
     (defect,) = [label for label in history if not label.startswith("intact")]
-    assert history[defect].get_color() == colours[0][defect]
+    assert to_hex(history[defect].get_color()) == seen[0][defect][0]
 
 
 def test_history_draws_the_baseline_visibly_over_the_defect(finished) -> None:
