@@ -1055,7 +1055,7 @@ def en1991_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print the whole summary as JSON (SI units)")] = False,
 ) -> None:
     """EN 1991-2 check of a study with HSLM-A trains: maximum deck acceleration per train against the limit of
-    bridge.deck_type, the governing train and speed, and φ'_dyn.
+    bridge.deck_type, the governing train and speed, and φ'_dyn of the deflection and of the bending moment (stress).
 
     Example: ttbi run examples/en1991_hslm.yaml && ttbi en1991 STUDY_ID --envelope
     """
@@ -1079,29 +1079,33 @@ def en1991_cmd(
         err.print(f"[yellow]warning:[/] {warning}", highlight=False)
     for variant in summary["variants"]:
         where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
-        table = Table("train", "max deck acc. (m/s²)", "at speed (km/h)", "utilisation (-)", "max φ'_dyn (-)",
+        table = Table("train", "max deck acc. (m/s²)", "at speed (km/h)", "utilisation (-)",
+                      "max φ'_dyn deflection (-)", "at speed (km/h)", "max φ'_dyn moment/stress (-)",
                       "at speed (km/h)", "check", title=f"EN 1991-2 deck acceleration, {summary['name']}"
                       + (f" [{where}]" if where else "") + f": limit {variant['limit']:g} m/s² ({variant['deck_type']})")
         for t in variant["trains"]:
-            factor = t["max_dynamic_factor"]
+            factors = []
+            for key in ("max_dynamic_factor", "max_dynamic_factor_moment"):
+                factor = t[key]
+                factors += ["-", "-"] if factor is None else [f"{factor:.3f}", f"{t[key + '_speed'] * 3.6:.0f}"]
             table.add_row(t["train"], f"{t['max_acceleration']:.3f}", f"{t['speed_kmh']:.0f}", f"{t['utilisation']:.2f}",
-                          "-" if factor is None else f"{factor:.3f}",
-                          "-" if factor is None else f"{t['max_dynamic_factor_speed'] * 3.6:.0f}",
-                          "pass" if t["ok"] else "[bold red]FAIL[/]")
+                          *factors, "pass" if t["ok"] else "[bold red]FAIL[/]")
         console.print(table)
         g = variant["governing"]
         console.print(f"governing: {g['train']} at {g['speed_kmh']:.0f} km/h ({g['speed']:.2f} m/s): "
                       f"{g['acceleration']:.3f} m/s² = {g['utilisation']:.2f} × the limit -> "
                       + ("[bold green]pass[/]" if variant["ok"] else "[bold red]FAIL[/]"))
-        if variant["max_dynamic_factor"] is not None:
-            m = variant["max_dynamic_factor"]
-            console.print(f"max φ'_dyn: {m['value']:.3f} ({m['train']} at {m['speed_kmh']:.0f} km/h)")
+        for key, what in (("max_dynamic_factor", "deflection"), ("max_dynamic_factor_moment", "moment/stress")):
+            if variant[key] is not None:
+                m = variant[key]
+                console.print(f"max φ'_dyn ({what}): {m['value']:.3f} (-) ({m['train']} at {m['speed_kmh']:.0f} km/h)")
         if envelope:
-            curve = Table("speed (km/h)", "speed (m/s)", "max deck acc. (m/s²)", "train", "φ'_dyn (-)",
-                          title="envelope over all trains")
+            curve = Table("speed (km/h)", "speed (m/s)", "max deck acc. (m/s²)", "train", "φ'_dyn deflection (-)",
+                          "φ'_dyn moment/stress (-)", title="envelope over all trains")
             for p in variant["envelope"]:
                 curve.add_row(f"{p['speed_kmh']:.1f}", f"{p['speed']:.3f}", f"{p['acceleration']:.3f}", p["train"],
-                              "-" if p["dynamic_factor"] is None else f"{p['dynamic_factor']:.3f}")
+                              *("-" if p[k] is None else f"{p[k]:.3f}"
+                                for k in ("dynamic_factor", "dynamic_factor_moment")))
             console.print(curve)
 
 

@@ -1,10 +1,11 @@
 """EN 1991-2 dynamic assessment of a study: deck-acceleration envelopes of HSLM-A trains against speed.
 
 For a study whose cases run HSLM-A trains (vehicle kind hslm_a) over a speed axis, this gathers per train the
-EN-filtered deck acceleration (bridge_deck_acceleration_en_span{i}, the largest over spans) and φ'_dyn
-(bridge_dynamic_factor_span{i}) at every speed, the envelope over all trains, and the check against the EN 1990
-A2.4.4.2.1 limit of bridge.deck_type: pass/fail, the governing train and speed. Cases that differ in axes other
-than the train and its speed (another bridge, a defect) form separate variants, each with its own envelope.
+EN-filtered deck acceleration (bridge_deck_acceleration_en_span{i}, the largest over spans) and φ'_dyn of the
+deflection (bridge_dynamic_factor_span{i}) and of the bending moment, i.e. the stress
+(bridge_moment_dynamic_factor_span{i}), at every speed, the envelope over all trains, and the check against the
+EN 1990 A2.4.4.2.1 limit of bridge.deck_type: pass/fail, the governing train and speed. Cases that differ in axes
+other than the train and its speed (another bridge, a defect) form separate variants, each with its own envelope.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from .db.models import Case, Peak, Study
 RESULT_STATES = ("succeeded", "reused")
 DECK_PREFIX = "bridge_deck_acceleration_en_span"
 FACTOR_PREFIX = "bridge_dynamic_factor_span"
+MOMENT_FACTOR_PREFIX = "bridge_moment_dynamic_factor_span"
 KMH = 3.6  # km/h per m/s
 
 
@@ -40,7 +42,7 @@ def _train_order(name: str) -> int:
 
 def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
     """The EN 1991-2 summary of a study (see the module docstring). Speeds in m/s (and km/h), accelerations in
-    m/s², φ'_dyn dimensionless."""
+    m/s², φ'_dyn (deflection and moment) dimensionless."""
     result_case = aliased(Case)
     rows = session.execute(
         select(Case.id, Case.params, Case.speed, Case.model, Case.state, Case.result_case_id, result_case.meta)
@@ -73,7 +75,8 @@ def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
         for case_id, metric, value in session.execute(
             select(Peak.case_id, Peak.metric, Peak.value)
             .where(Peak.case_id.in_(ids[chunk : chunk + 500]),
-                   Peak.metric.like("bridge_deck_acceleration_en_span%") | Peak.metric.like("bridge_dynamic_factor_span%"))
+                   Peak.metric.like(f"{DECK_PREFIX}%") | Peak.metric.like(f"{FACTOR_PREFIX}%")
+                   | Peak.metric.like(f"{MOMENT_FACTOR_PREFIX}%"))
         ):
             peaks[case_id][metric] = value
     coarse = sum(1 for r in finished if any(w.get("code") == "time_step_coarser_than_recommended"
@@ -93,12 +96,15 @@ def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
         values = peaks.get(r.result_case_id, {})
         accelerations = [v for k, v in values.items() if k.startswith(DECK_PREFIX)]
         factors = [v for k, v in values.items() if k.startswith(FACTOR_PREFIX)]
+        moment_factors = [v for k, v in values.items() if k.startswith(MOMENT_FACTOR_PREFIX)]
         if not accelerations:
             continue
         name = _train_name(r.model)
         train = variant["trains"].setdefault(name, {"train": name, "points": [], "resonance_speeds": []})
         train["points"].append({"speed": r.speed, "speed_kmh": r.speed * KMH, "acceleration": max(accelerations),
-                                "dynamic_factor": max(factors) if factors else None, "case_id": r.id})
+                                "dynamic_factor": max(factors) if factors else None,
+                                "dynamic_factor_moment": max(moment_factors) if moment_factors else None,
+                                "case_id": r.id})
         if not train["resonance_speeds"]:
             train["resonance_speeds"] = (r.meta or {}).get("resonance_speeds", [])
     if not any(v["trains"] for v in variants.values()):
@@ -106,6 +112,12 @@ def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
                           f"{study.state})")
     return {"study_id": study.id, "name": study.name, "state": study.state, "warnings": warnings,
             "variants": [_variant(v) for v in variants.values() if v["trains"]]}
+
+
+def _largest(points: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
+    """The point with the largest non-null `key`, or None."""
+    known = [p for p in points if p[key] is not None]
+    return max(known, key=lambda p: p[key]) if known else None
 
 
 def _variant(variant: dict[str, Any]) -> dict[str, Any]:
@@ -116,14 +128,15 @@ def _variant(variant: dict[str, Any]) -> dict[str, Any]:
         train = variant["trains"][name]
         points = sorted(train["points"], key=lambda p: p["speed"])
         worst = max(points, key=lambda p: p["acceleration"])
-        with_factor = [p for p in points if p["dynamic_factor"] is not None]
-        top = max(with_factor, key=lambda p: p["dynamic_factor"]) if with_factor else None
+        top, top_moment = _largest(points, "dynamic_factor"), _largest(points, "dynamic_factor_moment")
         trains.append({"train": name, "points": points, "max_acceleration": worst["acceleration"],
                        "speed": worst["speed"], "speed_kmh": worst["speed_kmh"],
                        "utilisation": worst["acceleration"] / limit,
                        "ok": worst["acceleration"] <= limit,
                        "max_dynamic_factor": top["dynamic_factor"] if top else None,
                        "max_dynamic_factor_speed": top["speed"] if top else None,
+                       "max_dynamic_factor_moment": top_moment["dynamic_factor_moment"] if top_moment else None,
+                       "max_dynamic_factor_moment_speed": top_moment["speed"] if top_moment else None,
                        "resonance_speeds": train["resonance_speeds"]})
         for p in points:
             key = round(p["speed"], 9)
@@ -132,15 +145,18 @@ def _variant(variant: dict[str, Any]) -> dict[str, Any]:
                 envelope[key] = {**p, "train": name}
     curve = [envelope[k] for k in sorted(envelope)]
     governing = max(trains, key=lambda t: t["max_acceleration"])
-    factor_trains = [t for t in trains if t["max_dynamic_factor"] is not None]
-    top = max(factor_trains, key=lambda t: t["max_dynamic_factor"]) if factor_trains else None
+
+    def overall(key: str) -> dict[str, Any] | None:
+        top = _largest(trains, f"max_{key}")
+        return None if top is None else {"train": top["train"], "speed": top[f"max_{key}_speed"],
+                                         "speed_kmh": top[f"max_{key}_speed"] * KMH, "value": top[f"max_{key}"]}
+
     return {
         "params": variant["params"], "deck_type": variant["deck_type"], "limit": limit,
         "ok": all(t["ok"] for t in trains),
         "governing": {"train": governing["train"], "speed": governing["speed"], "speed_kmh": governing["speed_kmh"],
                       "acceleration": governing["max_acceleration"], "utilisation": governing["utilisation"]},
-        "max_dynamic_factor": None if top is None else {"train": top["train"], "speed": top["max_dynamic_factor_speed"],
-                                                        "speed_kmh": top["max_dynamic_factor_speed"] * KMH,
-                                                        "value": top["max_dynamic_factor"]},
+        "max_dynamic_factor": overall("dynamic_factor"),
+        "max_dynamic_factor_moment": overall("dynamic_factor_moment"),
         "trains": trains, "envelope": curve,
     }

@@ -82,3 +82,11 @@ def linear(xi: np.ndarray) -> np.ndarray:
     """Linear shape functions (n, 2) at local coordinates xi in [0, 1]."""
     xi = np.asarray(xi, float)
     return np.stack([1 - xi, xi], axis=-1)
+
+
+def hermite_curvature(xi: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Second x-derivatives (n, 4) of the Hermite shape functions at xi in [0, 1]: v''(x) = Σ coef·(v1, v1', v2, v2').
+    Linear in xi (Euler–Bernoulli elements carry a linear bending moment M = EI·v'')."""
+    xi = np.asarray(xi, float)
+    L = np.asarray(length, float)
+    return np.stack([-6 + 12 * xi, L * (-4 + 6 * xi), 6 - 12 * xi, L * (6 * xi - 2)], axis=-1) / (L * L)[..., None]

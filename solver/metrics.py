@@ -9,6 +9,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.signal import butter, sosfiltfilt
 
+from . import beam
 from .contact import SurfaceMap, point_probe
 from .model import HslmTrain, Model, RailCar
 from .registry import (  # noqa: F401  (metric_label: old import path)
@@ -20,7 +21,7 @@ from .registry import (  # noqa: F401  (metric_label: old import path)
     void_metric_name,
     void_seats,
 )
-from .structure import Structure
+from .structure import BeamLine, Structure, clean
 from .vehicle import TrainModel
 
 DECK_ACCELERATION_LIMIT = {"ballasted": 3.5, "direct_fastening": 5.0}  # m/s², EN 1990 Annex A2 (A2.4.4.2.1)
@@ -58,6 +59,49 @@ def _probe_list(model: Model, structure: Structure):
                     dofs, coefs = point_probe(structure, x, side, plane)
                     probes.append((f"rail_{{q}}_{word}_{side}_{point}", dofs[0], coefs[0]))
     return probes
+
+
+def _node_moment(span: BeamLine, node: int, bending_stiffness: float) -> tuple[np.ndarray, np.ndarray]:
+    """DOFs and coefficients of the vertical bending moment M = EI·v'' at an interior node of a span: the mean of
+    the curvatures of the two elements that meet there (each element's v'' is linear; at a node under a point load
+    both are exact, in between their mean halves the error of the one carrying the load)."""
+    parts = []
+    for element, xi in ((node - 1, 1.0), (node, 0.0)):
+        a, b = span.node_dofs[element], span.node_dofs[element + 1]
+        dofs = np.array([a[beam.V], a[beam.DV], b[beam.V], b[beam.DV]])
+        coefs = 0.5 * bending_stiffness * beam.hermite_curvature(np.array([xi]), span.length[element : element + 1])[0]
+        parts.append(clean(dofs, coefs))
+    return np.concatenate([d for d, _ in parts]), np.concatenate([c for _, c in parts])
+
+
+def midspan_moment_probes(structure: Structure, bending_stiffness: float) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Per span, the probes (DOFs, coefficients) of the vertical bending moment at mid-span, N·m per unit DOF: the
+    mid-span node (an even number of elements), or the two nodes of the middle element (odd), or the single
+    element's curvature at its middle (one element)."""
+    out = []
+    for span in structure.spans:
+        if span.length.size == 1:
+            a, b = span.node_dofs[0], span.node_dofs[1]
+            dofs = np.array([a[beam.V], a[beam.DV], b[beam.V], b[beam.DV]])
+            coefs = bending_stiffness * beam.hermite_curvature(np.array([0.5]), span.length[:1])[0]
+            out.append([clean(dofs, coefs)])
+            continue
+        out.append([_node_moment(span, node, bending_stiffness) for node in _moment_nodes(span)])
+    return out
+
+
+def _moment_nodes(span: BeamLine) -> list[int]:
+    """The node(s) nearest mid-span where the moment is read (none for a single element: its middle)."""
+    n_el = span.length.size
+    if n_el == 1:
+        return []
+    return [n_el // 2] if n_el % 2 == 0 else [n_el // 2, n_el // 2 + 1]
+
+
+def moment_positions(structure: Structure) -> list[list[float]]:
+    """x of the moment probes of midspan_moment_probes, per span, m."""
+    return [[float(span.node_x[n]) for n in _moment_nodes(span)] or [0.5 * (span.x_start[0] + span.x_end)]
+            for span in structure.spans]
 
 
 @dataclass
@@ -132,6 +176,16 @@ class Recorder:
         self.wheels = getattr(train.contacts, "wheels", train.contacts.size)  # wheel contacts first, then gap supports
         self.gap_supports = structure.gap_supports
         self.void_metrics, extra = _void_metrics(model, structure, self.wheels)
+        # Mid-span bending moments (columns after the void metrics' probes), per span.
+        bridge = model.bridge
+        moments = [] if bridge is None else midspan_moment_probes(
+            structure, bridge.youngs_modulus * bridge.inertia_vertical)
+        first = len(probes) + len(extra)
+        self.moment_columns = []
+        for span_probes in moments:
+            self.moment_columns.append(list(range(first, first + len(span_probes))))
+            first += len(span_probes)
+            extra = extra + span_probes
         probes = probes + [(None, d, c) for d, c in extra]
         rows = np.repeat(np.arange(len(probes)), [len(d) for _, d, _ in probes])
         cols = np.concatenate([d for _, d, _ in probes]) if probes else np.zeros(0, int)
@@ -292,6 +346,14 @@ class Recorder:
             if keep:
                 series[name] = filtered
             filters.append({"span": i, "f0": f0, "f3": f3, "f_max": f_max})
+        for i, columns in enumerate(self.moment_columns, start=1):
+            name = f"bridge_bending_moment_vertical_span{i}"
+            values = self.disp[:, columns]
+            # Two nodes (odd element count): at every instant the one with the larger |M|.
+            moment = values[np.arange(values.shape[0]), np.argmax(np.abs(values), axis=1)]
+            peaks[name] = float(np.max(np.abs(moment)))
+            if keep:
+                series[name] = moment
         limit = DECK_ACCELERATION_LIMIT[bridge.deck_type]
         worst = max(peaks[f"bridge_deck_acceleration_en_span{i}"] for i in range(1, len(bridge.spans) + 1))
         peaks["bridge_deck_acceleration_utilisation"] = worst / limit
@@ -300,11 +362,17 @@ class Recorder:
         for i, value in enumerate(static, start=1):
             dynamic = peaks[f"bridge_displacement_vertical_span{i}"]
             peaks[f"bridge_dynamic_factor_span{i}"] = dynamic / value if value > 0 else 0.0
+        # The same for the bending moment (the stress factor: σ = M·z/I), from the same quasi-static pass.
+        static_moment = static_midspan_moments(self.model, self.structure, self.train)
+        for i, value in enumerate(static_moment, start=1):
+            dynamic = peaks[f"bridge_bending_moment_vertical_span{i}"]
+            peaks[f"bridge_moment_dynamic_factor_span{i}"] = dynamic / value if value > 0 else 0.0
         meta["deck_type"] = bridge.deck_type
         meta["deck_acceleration_limit"] = limit
         meta["deck_acceleration_ok"] = bool(worst <= limit)
         meta["deck_acceleration_filter_hz"] = filters
         meta["bridge_static_deflection"] = static
+        meta["bridge_static_moment"] = static_moment
         meta["damping_ratio"] = bridge.zeta
         meta["resonance_speeds"] = resonance_speeds(self.model, [f["f0"] for f in filters])
 
@@ -376,29 +444,58 @@ def static_midspan_deflections(model: Model, structure: Structure, train: TrainM
     element; the influence line is a cubic within an element, so the sampled maximum is within ~1e-4 of the true
     one.
     """
+    middles = [0.5 * (span.x_start[0] + span.x_end) for span in structure.spans]
+    probes = [[point_probe(structure, x, None, "v")] for x in middles]
+    return _static_maxima(model, structure, train, [[(d[0], c[0]) for d, c in span] for span in probes], middles)
+
+
+def static_midspan_moments(model: Model, structure: Structure, train: TrainModel) -> list[float]:
+    """Largest static mid-span bending moment of each span while the train's static axle loads pass, N·m (positive):
+    the quasi-static reference of the moment (stress) φ'_dyn, read at the probes of bridge_bending_moment_vertical
+    (midspan_moment_probes) and found as static_midspan_deflections finds the deflection (Maxwell–Betti: the
+    moment at the probe under a unit load at x is the deflection at x under the probe's load vector)."""
+    bridge = model.bridge
+    if bridge is None:
+        return []
+    return _static_maxima(model, structure, train,
+                          midspan_moment_probes(structure, bridge.youngs_modulus * bridge.inertia_vertical),
+                          [x for span in moment_positions(structure) for x in span])
+
+
+def _static_maxima(model: Model, structure: Structure, train: TrainModel,
+                   probes: list[list[tuple[np.ndarray, np.ndarray]]], at: list[float]) -> list[float]:
+    """Per span, the largest |b·u| over its probes b (DOFs, coefficients) and over every position of the train's
+    static axle loads, from one influence line per probe (one sparse solve K g = b each). The train positions
+    include those with an axle exactly over a probe position in `at` (m), where a moment's influence line has
+    its kink."""
     if not structure.spans:
         return []
-    probes = [point_probe(structure, 0.5 * (span.x_start[0] + span.x_end), None, "v") for span in structure.spans]
-    P = np.zeros((structure.n, len(probes)))
-    for j, (dofs, coefs) in enumerate(probes):
-        np.add.at(P[:, j], dofs[0], coefs[0])
+    flat = [probe for span in probes for probe in span]
+    P = np.zeros((structure.n, len(flat)))
+    for j, (dofs, coefs) in enumerate(flat):
+        np.add.at(P[:, j], dofs, coefs)
     g = spla.splu(structure.K.tocsc()).solve(P)
     surface = SurfaceMap(structure, np.array([0, 1]))
     h = min(model.element_lengths()) / STATIC_POSITIONS_PER_ELEMENT
     x = np.arange(surface.x_start[0], surface.x_end + h, h)
     half = model.train.vehicle.contact_half_distance if isinstance(model.train.vehicle, RailCar) else 0.7465
-    influence = np.zeros((x.size, len(probes)))
+    influence = np.zeros((x.size, len(flat)))
     for side, y in ((0, half), (1, -half)):  # each axle load split equally between its two wheels
         dofs, coefs = surface.vectors(x, np.full(x.size, side), np.zeros(x.size, int), np.full(x.size, y))
-        influence -= 0.5 * np.einsum("xw,xwj->xj", coefs, g[dofs])  # a downward unit load deflects negatively
+        influence -= 0.5 * np.einsum("xw,xwj->xj", coefs, g[dofs])  # the response to a downward unit load
     offsets, loads = static_axle_loads(model, train)
     leads = np.arange(x[0], x[-1] + offsets.max() + h, h)
-    out = []
-    for j in range(len(probes)):
+    leads = np.union1d(leads, (np.asarray(at, float)[:, None] + offsets[None, :]).ravel())
+    maxima = []
+    for j in range(len(flat)):
         total = np.zeros(leads.size)
         for offset, load in zip(offsets, loads, strict=True):
             total += load * np.interp(leads - offset, x, influence[:, j], left=0.0, right=0.0)
-        out.append(float(np.max(np.abs(total))))
+        maxima.append(float(np.max(np.abs(total))))
+    out, k = [], 0
+    for span in probes:
+        out.append(max(maxima[k : k + len(span)]))
+        k += len(span)
     return out
 
 
@@ -435,7 +532,8 @@ def apply_floors(peaks: dict[str, float], static_wheel_load: float) -> None:
     units = {name: describe(name).unit for name in peaks}
     displacement_scale = max((v for n, v in peaks.items() if units[n] == "m"), default=0.0)
     floor = {"N": LOAD_FLOOR * static_wheel_load, "m": RELATIVE_FLOOR * displacement_scale,
-             "m/s²": ACCELERATION_FLOOR, "-": RELATIVE_FLOOR, "Pa": LOAD_FLOOR * static_wheel_load}  # Pa: per m²
+             "m/s²": ACCELERATION_FLOOR, "-": RELATIVE_FLOOR, "Pa": LOAD_FLOOR * static_wheel_load,  # Pa: per m²
+             "N·m": LOAD_FLOOR * static_wheel_load}  # N·m: per m of lever arm
     for name, value in peaks.items():
         if abs(value) < floor[units[name]]:
             peaks[name] = 0.0

@@ -73,12 +73,30 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
         "1 = at the limit.", "as bridge_deck_acceleration_en_span{i}", "whole run", "EN 1990 A2.4.4.2.1",
         DEFAULT_STEP, "-", 1.0, series=False),
     MetricSpec(
-        "bridge_dynamic_factor_span{i}", "-", "Dynamic factor φ'_dyn, span {i}",
+        "bridge_dynamic_factor_span{i}", "-", "Dynamic factor φ'_dyn of the deflection, span {i}",
         "bridge_displacement_vertical_span{i} divided by the largest static mid-span deflection of span i under the "
         "same axle loads (`meta.bridge_static_deflection`, m): the moving forces, or the train's weight shared "
         "equally by its axles. The static pass is quasi-static (no time stepping): the mid-span influence line from "
         "one solve by Maxwell–Betti, with the train moved in steps of 1/20 of the shortest element. 1 = no dynamic "
         "amplification.", "none", "whole run (dynamic); every train position (static)",
+        "EN 1991-2 6.4.6.5 (φ'_dyn = max dynamic / max static response)", DEFAULT_STEP, "-", 1.0, series=False),
+    MetricSpec(
+        "bridge_bending_moment_vertical_span{i}", "N·m", "Bridge vertical bending moment, span {i}",
+        "Vertical bending moment M = EI·v'' of the girder at mid-span of span i from the train (measured from the "
+        "bridge's dead-load equilibrium; positive sagging): the mean of the curvatures of the two Hermite elements "
+        "at the mid-span node (each element's v'' is linear); with an odd number of span elements, the larger |M| "
+        "of the middle element's two nodes at every instant (an offset of half an element from mid-span: PL/4 "
+        "becomes PL/4·(1 − (l_e/L)²) for a point force at mid-span). The extreme-fibre bending stress is "
+        "σ = M·z/I (z the fibre's distance from the neutral axis, which the model does not need), so ratios of M "
+        "are ratios of stress.", "none", "whole run", "", DEFAULT_STEP, "kN·m", 1e-3),
+    MetricSpec(
+        "bridge_moment_dynamic_factor_span{i}", "-", "Dynamic factor φ'_dyn of the bending moment (stress), span {i}",
+        "bridge_bending_moment_vertical_span{i} divided by the largest static moment at the same node(s) under the "
+        "same axle loads (`meta.bridge_static_moment`, N·m), from the same quasi-static pass as "
+        "bridge_dynamic_factor_span{i}: the moment's influence line from one solve per node by Maxwell–Betti, "
+        "the train moved in steps of 1/20 of the shortest element and with each axle over the node. Equal to the "
+        "factor of the extreme-fibre stress. 1 = no dynamic amplification.", "none",
+        "whole run (dynamic); every train position (static)",
         "EN 1991-2 6.4.6.5 (φ'_dyn = max dynamic / max static response)", DEFAULT_STEP, "-", 1.0, series=False),
     MetricSpec(
         "rail_displacement_{direction}_{side}_{point}", "m", "Rail {direction} displacement, {side} rail at {point}",
@@ -247,9 +265,11 @@ def _names(model: Model, series: bool) -> list[str]:
                     names += [f"rail_displacement_{direction}_{side}_{point}",
                               f"rail_acceleration_{direction}_{side}_{point}"]
     names += [f"bridge_deck_acceleration_en_span{i}" for i in range(1, spans + 1)]
+    names += [f"bridge_bending_moment_vertical_span{i}" for i in range(1, spans + 1)]
     if spans and not series:
         names.append("bridge_deck_acceleration_utilisation")
         names += [f"bridge_dynamic_factor_span{i}" for i in range(1, spans + 1)]
+        names += [f"bridge_moment_dynamic_factor_span{i}" for i in range(1, spans + 1)]
     vehicle = model.train.vehicle
     if isinstance(vehicle, RailCar):
         axles = 4 * model.train.cars
@@ -383,7 +403,8 @@ def render_markdown() -> str:
         "often the gaps of voided sleepers closed and opened again, all seats; not counted in `lift_off_events`), "
         "`gap_closures_per_seat` (per rail seat with a gap: void number, side, x in m, closures, time closed in s), "
         "`bridge_static_deflection` (per span, m: "
-        "the static reference of φ'_dyn), `damping_ratio` (the bridge's ζ used, -: EN 1991-2 Table 6.6 with "
+        "the static reference of φ'_dyn), `bridge_static_moment` (per span, N·m: the static reference of the "
+        "moment φ'_dyn), `damping_ratio` (the bridge's ζ used, -: EN 1991-2 Table 6.6 with "
         "`bridge.damping_ratio: en1991`), `resonance_speeds` (per span: f0 in Hz, the regular spacing D in m — "
         "the coach length of an HSLM-A train, else the car length of a train of two or more cars — and "
         "v_i = f0·D/i for i = 1..4 in m/s, EN 1991-2 6.4.6.2).",

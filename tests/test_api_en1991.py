@@ -75,6 +75,8 @@ def test_summary_of_a_run_study_is_the_cli_summary_and_the_stored_peaks(api) -> 
     for train, expected in zip(variant["trains"], direct["variants"][0]["trains"], strict=True):
         assert train["max_acceleration"] == expected["max_acceleration"]
         assert train["max_dynamic_factor"] == expected["max_dynamic_factor"]
+        assert train["max_dynamic_factor_moment"] == expected["max_dynamic_factor_moment"] is not None
+    assert variant["max_dynamic_factor_moment"] == direct["variants"][0]["max_dynamic_factor_moment"]
 
 
 def test_no_hslm_cases_or_no_result_yet_is_a_422_problem(api) -> None:

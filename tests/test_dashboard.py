@@ -274,5 +274,7 @@ def test_en1991_panel_shows_the_envelope_of_the_api(page, processes, sqlite_url)
     governing = page.locator("#en1991 .governing").inner_text()
     assert governing.startswith(f"governing: {variant['governing']['train']} at ")
     assert f"{variant['governing']['acceleration']:.3f} m/s²" in governing
+    for key, what in (("max_dynamic_factor", "deflection"), ("max_dynamic_factor_moment", "moment/stress")):
+        assert f"max φ'_dyn ({what}) {variant[key]['value']:.3f} (-) ({variant[key]['train']} at " in governing
     assert page.locator("#en1991 h3").inner_text().endswith("pass" if variant["ok"] else "FAIL")
     assert "limit 3.5 m/s² (ballasted)" in page.locator("#en1991 h3").inner_text()

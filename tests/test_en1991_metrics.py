@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from solver import Model, simulate
-from solver.metrics import static_midspan_deflections
+from solver.metrics import static_midspan_deflections, static_midspan_moments
 from solver.registry import metric_names
 from solver.structure import build_structure
 from solver.vehicle import build_train
@@ -42,11 +42,70 @@ def test_static_deflection_of_two_spans_and_on_the_rails() -> None:
     assert value == pytest.approx(expected[:1], rel=5e-3)
 
 
-def test_dynamic_factor_of_a_crawling_force_is_one() -> None:
-    # 2 m/s over 20 m (f0 = 11.6 Hz): the loading is ~100× slower than the bridge; φ'_dyn = 1 within 1 %.
-    result = simulate(_model(train={"speed": 2.0, "cars": 1, "vehicle": ONE_FORCE}, solver={"time_step": 1e-3}))
+@pytest.mark.parametrize("span, elements", [(20.0, 20), (21.0, 21), (20.0, 8)])
+def test_static_moment_of_one_force_at_mid_span_is_pl_over_4(span: float, elements: int) -> None:
+    # The moment pass against M = PL/4 of a simply supported beam under P at mid-span. An even element count has a
+    # node at mid-span, where the mean of the two elements' curvatures is exact (1e-9); an odd one reads the
+    # middle element's nodes, l_e/2 from mid-span: PL/4·(1 − (l_e/L)²), 0.23 % low for 21 elements on 21 m.
+    model = _model(bridge={"start": 0.0, "spans": [span], "element_length": span / elements},
+                   train={"cars": 1, "vehicle": ONE_FORCE})
+    structure = build_structure(model)
+    assert [s.length.size for s in structure.spans] == [elements]
+    exact = 1.0e5 * span / 4
+    (moment,) = static_midspan_moments(model, structure, build_train(model))
+    offset = (1.0 - (1.0 / elements) ** 2) if elements % 2 else 1.0
+    assert moment == pytest.approx(exact * offset, rel=1e-9)
+    assert moment == pytest.approx(exact, rel=3e-3)
+
+
+def test_static_moment_of_two_spans_and_on_the_rails() -> None:
+    # Each span its own PL/4. On the track the girder carries the pad forces instead of the point force: its
+    # mid-span moment read from the curvatures equals the statics of those forces, Σ F_j·min(x_j, L − x_j)/2
+    # (pads at nodes: exact), and the spreading over the pads makes it 3 % less than PL/4.
+    import scipy.sparse.linalg as spla
+
+    from solver.contact import SurfaceMap
+    from solver.metrics import midspan_moment_probes
+
+    two = _model(bridge={"start": 0.0, "spans": [20.0, 30.0]}, train={"cars": 1, "vehicle": ONE_FORCE})
+    assert static_midspan_moments(two, build_structure(two), build_train(two)) == pytest.approx(
+        [1.0e5 * 20.0 / 4, 1.0e5 * 30.0 / 4], rel=1e-9)
+    on_rails = Model.model_validate({"bridge": SPAN, "track": {"length": 20.0, "lead_in": 10.0, "lead_out": 10.0},
+                                     "output": {"points": {"A": 10.0}}, "train": {"cars": 1, "vehicle": ONE_FORCE}})
+    structure = build_structure(on_rails)
+    (value,) = static_midspan_moments(on_rails, structure, build_train(on_rails))
+    load = np.zeros(structure.n)  # 100 kN at mid-span, half on each rail
+    for side in (0, 1):
+        dofs, coefs = SurfaceMap(structure, np.array([0, 1])).vectors(np.array([10.0]), np.array([side]),
+                                                                       np.array([0]), np.array([0.0]))
+        np.add.at(load, dofs[0], -0.5e5 * coefs[0])
+    u = spla.spsolve(structure.K.tocsc(), load)
+    ((dofs, coefs),) = midspan_moment_probes(structure, on_rails.bridge.youngs_modulus * on_rails.bridge.inertia_vertical)[0]
+    seats = structure.springs["rail_seat"]
+    x = np.concatenate([structure.sleeper_x, structure.sleeper_x])
+    pad = -seats.stiffness * np.einsum("rw,rw->r", seats.coefs, u[seats.dofs])  # onto the deck, downward positive
+    on = (x >= 0.0) & (x <= 20.0)
+    statics = float(np.sum(pad[on] * np.minimum(x[on], 20.0 - x[on]) / 2))
+    assert coefs @ u[dofs] == pytest.approx(statics, rel=1e-9)
+    assert value == pytest.approx(statics, rel=1e-6)  # the largest static moment: the force over mid-span
+    assert 0.95 * 1.0e5 * 20.0 / 4 < value < 0.99 * 1.0e5 * 20.0 / 4
+
+
+@pytest.mark.parametrize("span", [20.0, 21.0])
+def test_dynamic_factor_of_a_crawling_force_is_one(span: float) -> None:
+    # 2 m/s over 20 m (f0 = 11.6 Hz): the loading is ~100× slower than the bridge; φ'_dyn = 1 within 1 %, of the
+    # deflection and of the bending moment (stress), with the mid-span node (20 elements) or without (21).
+    model = _model(bridge={"start": 0.0, "spans": [span]}, train={"speed": 2.0, "cars": 1, "vehicle": ONE_FORCE},
+                   solver={"time_step": 1e-3}, output={"keep_series": True})
+    result = simulate(model)
     assert result.peaks["bridge_dynamic_factor_span1"] == pytest.approx(1.0, abs=0.01)
+    assert result.peaks["bridge_moment_dynamic_factor_span1"] == pytest.approx(1.0, abs=0.01)
     assert result.meta["bridge_static_deflection"][0] > 0
+    # The moment is sagging-positive and its peak is the static PL/4 (to the same 1 %).
+    moment = result.series["bridge_bending_moment_vertical_span1"]
+    assert moment.max() == result.peaks["bridge_bending_moment_vertical_span1"]
+    assert result.meta["bridge_static_moment"][0] == pytest.approx(1.0e5 * span / 4, rel=3e-3)
+    assert moment.max() == pytest.approx(1.0e5 * span / 4, rel=0.01)
 
 
 def test_dynamic_factor_and_resonance_speeds_of_an_hslm_train() -> None:
@@ -57,6 +116,10 @@ def test_dynamic_factor_and_resonance_speeds_of_an_hslm_train() -> None:
     assert phi == pytest.approx(result.peaks["bridge_displacement_vertical_span1"]
                                 / result.meta["bridge_static_deflection"][0], rel=1e-12)
     assert phi > 1.2  # at the second-order resonance of A1 (D = 18 m): a clearly dynamic response
+    phi_moment = result.peaks["bridge_moment_dynamic_factor_span1"]
+    assert phi_moment == pytest.approx(result.peaks["bridge_bending_moment_vertical_span1"]
+                                       / result.meta["bridge_static_moment"][0], rel=1e-12)
+    assert phi_moment > 1.2
     (entry,) = result.meta["resonance_speeds"]
     f0 = result.meta["deck_acceleration_filter_hz"][0]["f0"]
     assert entry["spacing"] == 18.0 and entry["speeds"] == pytest.approx([f0 * 18.0 / i for i in (1, 2, 3, 4)])

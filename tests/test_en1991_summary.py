@@ -55,8 +55,9 @@ def test_ttbi_en1991_envelope_governing_train_and_pass_fail(tmp_path: Path) -> N
         cases = session.query(Case).filter(Case.study_id == study_id).all()
         stored = {(c.model["train"]["vehicle"]["number"], round(c.speed * 3.6)): session.get(
             Peak, (c.result_case_id, "bridge_deck_acceleration_en_span1")).value for c in cases}
-        factors = {(c.model["train"]["vehicle"]["number"], round(c.speed * 3.6)): session.get(
-            Peak, (c.result_case_id, "bridge_dynamic_factor_span1")).value for c in cases}
+        factors, moments = ({(c.model["train"]["vehicle"]["number"], round(c.speed * 3.6)): session.get(
+            Peak, (c.result_case_id, name)).value for c in cases}
+            for name in ("bridge_dynamic_factor_span1", "bridge_moment_dynamic_factor_span1"))
     assert len(stored) == 6
     trains = {t["train"]: t for t in variant["trains"]}
     assert list(trains) == ["HSLM-A1", "HSLM-A9"]
@@ -67,6 +68,9 @@ def test_ttbi_en1991_envelope_governing_train_and_pass_fail(tmp_path: Path) -> N
         assert t["max_acceleration"] == max(stored[(number, v)] for v in (200, 250, 300))
         assert t["ok"] == (t["max_acceleration"] <= 3.5)
         assert t["max_dynamic_factor"] == max(factors[(number, v)] for v in (200, 250, 300))
+        assert [p["dynamic_factor_moment"] for p in t["points"]] == [moments[(number, v)] for v in (200, 250, 300)]
+        assert t["max_dynamic_factor_moment"] == max(moments[(number, v)] for v in (200, 250, 300))
+        assert moments[(number, round(t["max_dynamic_factor_moment_speed"] * 3.6))] == t["max_dynamic_factor_moment"]
         assert t["resonance_speeds"][0]["spacing"] == {1: 18.0, 9: 26.0}[number]
     for point in variant["envelope"]:
         v = round(point["speed_kmh"])
@@ -76,12 +80,17 @@ def test_ttbi_en1991_envelope_governing_train_and_pass_fail(tmp_path: Path) -> N
     assert variant["governing"]["train"] == f"HSLM-A{worst[0]}"
     assert round(variant["governing"]["speed_kmh"]) == worst[1]
     assert variant["ok"] == (max(stored.values()) <= 3.5)
+    top = max(moments, key=moments.get)
+    assert variant["max_dynamic_factor_moment"]["value"] == moments[top] > 1.0
+    assert (variant["max_dynamic_factor_moment"]["train"], round(variant["max_dynamic_factor_moment"]["speed_kmh"])) \
+        == (f"HSLM-A{top[0]}", top[1])
     # The coarse step of this test is reported, naming the field.
     assert any("solver.time_step" in w for w in summary["warnings"])
     table = _ttbi("en1991", study_id, "--envelope", cwd=tmp_path)
     assert table.returncode == 0, table.stderr
     assert f"governing: HSLM-A{worst[0]} at {worst[1]} km/h" in table.stdout
     assert "limit 3.5 m/s² (ballasted)" in table.stdout and "envelope over all trains" in table.stdout
+    assert f"max φ'_dyn (moment/stress): {moments[top]:.3f} (-) (HSLM-A{top[0]} at {top[1]} km/h)" in table.stdout
 
 
 def test_summary_errors_name_the_reason(tmp_path: Path) -> None:

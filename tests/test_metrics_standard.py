@@ -234,13 +234,14 @@ def test_metric_names_equal_the_peaks_and_series_of_a_run(case: str) -> None:
 def test_registry_units_and_display_factors() -> None:
     specs = catalogue()
     assert len({s.pattern for s in specs}) == len(specs)
-    display = {"m": ("mm", 1e3), "N": ("kN", 1e-3), "m/s²": ("m/s²", 1.0), "-": ("-", 1.0), "Pa": ("kPa", 1e-3)}
+    display = {"m": ("mm", 1e3), "N": ("kN", 1e-3), "m/s²": ("m/s²", 1.0), "-": ("-", 1.0), "Pa": ("kPa", 1e-3),
+               "N·m": ("kN·m", 1e-3)}
     for s in specs:
         assert s.unit in display, s.pattern
         assert (s.display_unit, s.display_factor) == display[s.unit], s.pattern
         assert s.quantity and s.description and s.filter and s.window and s.converged_for, s.pattern
         word_unit = {"displacement": "m", "acceleration": "m/s²", "force": "N", "ratio": "-", "utilisation": "-",
-                     "coefficient": "-", "pressure": "Pa", "factor": "-"}
+                     "coefficient": "-", "pressure": "Pa", "factor": "-", "moment": "N·m"}
         words = [w for w in s.pattern.split("_") if w in word_unit]
         assert words and word_unit[words[-1]] == s.unit, s.pattern
     assert describe("bridge_deck_acceleration_en_span2").standard.startswith("EN 1991-2 6.4.6.5")

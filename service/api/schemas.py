@@ -204,7 +204,11 @@ class En1991Point(BaseModel):
     speed: float = Field(description="Train speed, m/s")
     speed_kmh: float = Field(description="Train speed, km/h")
     acceleration: float = Field(description="Largest EN 1991-2 filtered deck acceleration over the spans, m/s²")
-    dynamic_factor: float | None = Field(description="Largest φ'_dyn over the spans (dimensionless; null if not computed)")
+    dynamic_factor: float | None = Field(description="Largest φ'_dyn of the mid-span deflection over the spans "
+                                         "(dimensionless; null if not computed)")
+    dynamic_factor_moment: float | None = Field(description="Largest φ'_dyn of the mid-span bending moment, i.e. of "
+                                                "the bending stress, over the spans (dimensionless; null if not "
+                                                "computed)")
     case_id: str
 
 
@@ -220,8 +224,12 @@ class En1991Train(BaseModel):
     speed_kmh: float = Field(description="Speed of that maximum, km/h")
     utilisation: float = Field(description="max_acceleration / limit (dimensionless; above 1 fails)")
     ok: bool = Field(description="max_acceleration <= limit")
-    max_dynamic_factor: float | None = Field(description="Largest φ'_dyn over all speeds (dimensionless)")
+    max_dynamic_factor: float | None = Field(description="Largest φ'_dyn of the deflection over all speeds "
+                                             "(dimensionless)")
     max_dynamic_factor_speed: float | None = Field(description="Speed of that φ'_dyn, m/s")
+    max_dynamic_factor_moment: float | None = Field(description="Largest φ'_dyn of the bending moment (stress) over "
+                                                    "all speeds (dimensionless)")
+    max_dynamic_factor_moment_speed: float | None = Field(description="Speed of that φ'_dyn, m/s")
     resonance_speeds: list[dict[str, Any]] = Field(description="Resonance speeds of the train on the bridge "
                                                    "(case meta: speeds in m/s, spacing in m)")
 
@@ -249,7 +257,10 @@ class En1991Variant(BaseModel):
     limit: float = Field(description="EN 1990 A2.4.4.2.1 deck acceleration limit, m/s²")
     ok: bool = Field(description="Every train within the limit")
     governing: En1991Governing = Field(description="The train and speed of the largest deck acceleration")
-    max_dynamic_factor: En1991DynamicFactor | None
+    max_dynamic_factor: En1991DynamicFactor | None = Field(description="Largest φ'_dyn of the deflection over "
+                                                           "all trains and speeds")
+    max_dynamic_factor_moment: En1991DynamicFactor | None = Field(description="Largest φ'_dyn of the bending moment "
+                                                                  "(stress) over all trains and speeds")
     trains: list[En1991Train]
     envelope: list[En1991EnvelopePoint] = Field(description="Largest deck acceleration over all trains, speed by speed")
 

@@ -479,9 +479,11 @@ async function studyPage(studyId) {
         el("h3", {}, `${where ? where + ": " : ""}limit ${v.limit} m/s² (${v.deck_type}) — `,
           el("span", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL")),
         el("p", { class: "governing" }, `governing: ${g.train} at ${kmh(g.speed)}: ${accel(g.acceleration)} = ` +
-          `${g.utilisation.toFixed(2)} × the limit` + (v.max_dynamic_factor
-          ? ` · max φ'_dyn ${v.max_dynamic_factor.value.toFixed(3)} (${v.max_dynamic_factor.train} at ` +
-            `${kmh(v.max_dynamic_factor.speed)})` : "")),
+          `${g.utilisation.toFixed(2)} × the limit` +
+          [["max_dynamic_factor", "deflection"], ["max_dynamic_factor_moment", "moment/stress"]]
+            .filter(([key]) => v[key])
+            .map(([key, what]) => ` · max φ'_dyn (${what}) ${v[key].value.toFixed(3)} (-) (${v[key].train} at ` +
+              `${kmh(v[key].speed)})`).join("")),
         el("div", { class: "scroll" }, el("table", { class: "en1991" },
           el("caption", { class: "muted" }, "Largest EN-filtered deck acceleration over the spans, per train and " +
             "over all trains (envelope), speed by speed"),
