@@ -1,7 +1,7 @@
 # EN 1991-2 dynamic check (6.4.6, Annex E): the ten HSLM-A universal trains over 140-420 km/h in 10 km/h steps
 # (290 cases) as moving forces on a 20 m simply supported prestressed concrete span, the EN practice (track: null).
 # Run:   ttbi run examples/en1991_hslm.yaml --plots ''     (a few minutes on 2 cores)
-# Then:  ttbi en1991 STUDY_ID --envelope                    (max deck acceleration per train, pass/fail, φ'_dyn of deflection and moment)
+# Then:  ttbi en1991 STUDY_ID --envelope                    (max deck acceleration per train, pass/fail, both φ'_dyn)
 name: en1991-hslm-20m
 description: >
   HSLM-A1..A10, 140-420 km/h, 20 m prestressed concrete span (m = 20 t/m, EI = 8.6e10 N·m², f0 = 8.2 Hz),
