@@ -6,10 +6,12 @@ One core (BLAS threads 1). Figures:
 - default case at 100 m/s and 20 m/s, and the 0.6 m sleeper case at 100 m/s, each with its default step:
   ms/step (after warm-up, set-up excluded), total seconds, set-up seconds;
 - the reference path on the default case at 100 m/s in the same run, and the ratio;
+- the ballasted track (issue 16) against direct fastening, default case at the same Δt = 0.2 ms: ms/step of each
+  (CPU time of this process, best of the repeats, so that other load on the machine counts less) and the ratio;
 - compile time of the kernel with a cold numba cache, and the time a new process with a warm cache takes to
   import the solver, load the kernel and finish a first (small) case.
 Targets: default 100 m/s ≤ 0.10 ms/step and ≥ 25× the reference; 0.6 m case ≤ 0.15 ms/step; cold compile ≤ 20 s;
-first case of a new process with a warm cache ≤ 1 s.
+first case of a new process with a warm cache ≤ 1 s; ballasted ≤ 1.5× direct fastening per step.
 """
 
 from __future__ import annotations
@@ -90,6 +92,18 @@ def main() -> None:
             entry.update(reference_seconds=round(ref_seconds, 3), speedup=round(ref_seconds / entry["fast_seconds"], 1),
                          max_relative_peak_difference=diff, max_difference_metric=where)
         out[name] = entry
+    per_step = {}
+    for kind in ("direct_fastening", "ballasted"):
+        model = Model.model_validate({"track": {"kind": kind}, "solver": {"time_step": 2e-4},
+                                      "output": {"keep_series": False}})
+        best = float("inf")
+        for _ in range(max(2, repeats)):
+            t0 = time.process_time()
+            result = simulate(model)
+            best = min(best, (time.process_time() - t0 - result.meta["setup_time"]) / result.meta["steps"])
+        per_step[kind] = {"dofs": result.meta["dofs"], "cpu_ms_per_step": round(1e3 * best, 4)}
+    out["ballasted_vs_direct_fastening"] = {**per_step, "ratio": round(
+        per_step["ballasted"]["cpu_ms_per_step"] / per_step["direct_fastening"]["cpu_ms_per_step"], 2)}
     default, spacing = out["default_100_m_per_s"], out["sleepers_0.6_m_100_m_per_s"]
     out["targets"] = {
         "default_100_m_per_s_at_most_0.10_ms_per_step": default["ms_per_step"] <= 0.10,
@@ -98,6 +112,7 @@ def main() -> None:
         "cold_compile_at_most_20_s": out["compile"]["cold_compile_seconds"] <= 20.0,
         "warm_new_process_first_case_at_most_1_s": out["compile"]["new_process_first_case_seconds_warm_cache"] <= 1.0,
         "peaks_equal_to_1e-7": default["max_relative_peak_difference"] <= 1e-7,
+        "ballasted_at_most_1.5x_direct_fastening": out["ballasted_vs_direct_fastening"]["ratio"] <= 1.5,
     }
     print(json.dumps(out, indent=2))
 
