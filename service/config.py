@@ -131,11 +131,15 @@ class Settings(BaseSettings):
         "20 m/s needs about 1.4 million)")
     max_request_bytes: int = Field(1_000_000, ge=1024, description="Limit on a request body, bytes")
     max_deliveries: int = Field(3, ge=1, description="A case is failed after this many starts without a result")
-    heartbeat_seconds: float = Field(5.0, gt=0, description="How often a running case reports progress, s")
-    stale_after_seconds: float = Field(120.0, gt=0, description="A running case without heartbeat this long is re-queued")
+    # 2 s / 10 s / 1 s (reaper): a case whose worker vanished (SIGKILL, lost machine) is re-queued within about 11 s.
+    heartbeat_seconds: float = Field(
+        2.0, gt=0, description="How often a running case writes its heartbeat and progress, s")
+    stale_after_seconds: float = Field(
+        10.0, gt=0, description="A running case without heartbeat this long is re-queued by the reaper, s (at least "
+        "twice TTBI_HEARTBEAT_SECONDS)")
     lost_message_after_seconds: float = Field(
         30.0, gt=0, description="A queued case is handed over again after this long if the broker holds no message, s")
-    reaper_interval_seconds: float = Field(5.0, gt=0, description="How often the API's reaper looks for lost cases, s")
+    reaper_interval_seconds: float = Field(1.0, gt=0, description="How often the API's reaper looks for lost cases, s")
     task_soft_time_limit: int = Field(1800, ge=0, description="Celery soft time limit per case (0: none), s")
     task_time_limit: int = Field(1900, ge=1, description="Celery hard time limit per case, s")
     series_max_points: int = Field(20_000, ge=100, description="Cap on stored points per time-history channel")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import threading
 import time
 import traceback
 from datetime import UTC, datetime, timedelta
@@ -124,8 +125,66 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> d
         return {"model": case.model, "channels": channels, "study_id": case.study_id}
 
 
-def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 5.0,
-             series_max_points: int = 20000, stale_after_seconds: float = 120.0,
+class _Heartbeat:
+    """Writes the case's heartbeat (and its latest progress) every `interval` seconds, in a thread of its own, from the
+    claim until the outcome is stored.
+
+    The reaper re-queues a running case whose heartbeat is older than the stale-after time (10 s by default), so the
+    heartbeat must mean "the process is alive", not "the solver just reported": setting a model up and storing its
+    result report no progress. The solver's progress callback only records its fraction and reads the cancel flag;
+    all I/O happens here.
+    """
+
+    def __init__(self, url: str, case_id: str, study_id: str, interval: float):
+        self.url, self.case_id, self.study_id, self.interval = url, case_id, study_id, interval
+        self.me = claimant()
+        self.fraction: float | None = None  # latest progress not yet written
+        self.cancelled = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"heartbeat-{case_id}", daemon=True)
+
+    def __enter__(self) -> _Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)  # a beat stuck on the store writes nothing once the case is finished
+
+    def progress(self, fraction: float) -> bool:
+        """The solver's progress callback: False stops the run (its study was cancelled)."""
+        self.fraction = fraction
+        return not self.cancelled
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.beat()
+
+    def beat(self) -> None:
+        fraction, self.fraction = self.fraction, None
+        values: dict = {"heartbeat_at": utcnow()}
+        if fraction is not None:
+            values["progress"] = fraction
+        try:
+            with session_scope(self.url) as session:
+                # Only this delivery's claim: a case re-queued and claimed by another process is not kept alive here.
+                session.execute(update(Case).where(Case.id == self.case_id, Case.state == "running",
+                                                   Case.claimed_by == self.me).values(**values))
+                cancelled = session.execute(
+                    select(Study.cancel_requested).where(Study.id == self.study_id)).scalar_one_or_none()
+                if fraction is not None:  # followers of the study see the new progress
+                    session.execute(update(Study).where(Study.id == self.study_id)
+                                    .values(event_seq=Study.event_seq + 1))
+        except Exception as error:  # e.g. the store is briefly unreachable: skip this beat; the thread must live on
+            log.warning("case %s: heartbeat not stored (%s)", self.case_id, type(error).__name__)
+            if fraction is not None and self.fraction is None:
+                self.fraction = fraction  # written with the next beat
+            return
+        self.cancelled = bool(cancelled)
+
+
+def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 2.0,
+             series_max_points: int = 20000, stale_after_seconds: float = 10.0,
              time_limit_errors: tuple[type[BaseException], ...] = (), time_limit: float | None = None) -> str:
     """Run one stored case and store its result; returns the case's final state (or 'skipped').
 
@@ -135,31 +194,16 @@ def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_secon
     claim = _claim(url, case_id, max_deliveries, stale_after_seconds)
     if claim is None:
         return "skipped"
-    last_beat = [time.monotonic()]
+    with _Heartbeat(url, case_id, claim["study_id"], heartbeat_seconds) as heartbeat:
+        return _run_claimed(url, case_id, claim, heartbeat, series_max_points, time_limit_errors, time_limit)
 
-    def progress(fraction: float) -> bool:
-        now = time.monotonic()
-        if now - last_beat[0] < heartbeat_seconds:
-            return True
-        last_beat[0] = now
-        try:
-            with session_scope(url) as session:
-                session.execute(update(Case).where(Case.id == case_id, Case.state == "running")
-                                .values(progress=fraction, heartbeat_at=utcnow()))
-                cancelled = session.execute(
-                    select(Study.cancel_requested).join(Case, Case.study_id == Study.id).where(Case.id == case_id)
-                ).scalar_one_or_none()
-                session.execute(update(Study).where(Study.id == claim["study_id"])
-                                .values(event_seq=Study.event_seq + 1))
-        except DBAPIError as error:  # the store is briefly unreachable: skip this heartbeat, keep computing
-            log.warning("case %s: heartbeat not stored (%s)", case_id, type(error).__name__)
-            return True
-        return not cancelled
 
+def _run_claimed(url: str, case_id: str, claim: dict, heartbeat: _Heartbeat, series_max_points: int,
+                 time_limit_errors: tuple[type[BaseException], ...], time_limit: float | None) -> str:
     started = time.perf_counter()
     try:
         model = Model.model_validate(claim["model"])
-        result = simulate(model, progress=progress)
+        result = simulate(model, progress=heartbeat.progress)
         peaks = result.peaks
         bad = [name for name, value in peaks.items() if not np.isfinite(value)]
         if bad:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 
 from sqlalchemy import Connection, select, text, update
 
@@ -80,17 +81,17 @@ def retry_study(settings: Settings, study_id: str, executor: Executor | None) ->
     return len(ids)
 
 
-def reap(settings: Settings, executor: Executor | None) -> list[str]:
+def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True) -> list[str]:
     """Hand cases to the executor again when their message is gone; returns their ids.
 
-    - running cases whose heartbeat is stale (their worker died): back to queued;
+    - running cases whose heartbeat is stale (their worker died): back to queued (unless `judge_stale` is False);
     - queued cases never handed over (the broker was down when they were submitted), once the broker answers;
     - queued cases handed over long ago while the executor holds no message at all (Redis restarted and lost its
       queue, or the API that owned the local pool stopped). A message that still exists somewhere only leads to a
       duplicate delivery, which run_case skips.
     """
     with session_scope(settings.database_url) as session:
-        ids = stale_running(session, settings.stale_after_seconds)
+        ids = stale_running(session, settings.stale_after_seconds) if judge_stale else []
         requeue(session, ids)
         for study_id in {session.get(Case, i).study_id for i in ids}:
             refresh_study_state(session, study_id)
@@ -110,6 +111,10 @@ class Reaper:
     On PostgreSQL the process holding a session-level advisory lock reaps; the others try to take the lock at each
     tick, so another takes over within one interval when the holder stops (its connection closes and the lock goes
     with it). The embedded SQLite store has one API process, which always reaps.
+
+    Stale heartbeats are judged only once this reaper has reached the store for a whole stale-after period: after an
+    outage of the store (or a start) the running cases' heartbeats are old because nobody could write them, not
+    because their workers are gone, and they get that long to beat again.
     """
 
     LOCK_KEY = 0x7474_6269_7265_6170  # "ttbireap"; any constant shared by every process of the deployment
@@ -119,9 +124,15 @@ class Reaper:
         self.executor = executor
         self.connection: Connection | None = None
         self.elected = not settings.database_url.startswith("postgres")
+        self.reachable_since: float | None = None  # time.monotonic() of the first tick since the store answered
+
+    def _store_answered(self) -> None:
+        if self.reachable_since is None:
+            self.reachable_since = time.monotonic()
 
     def _hold_lock(self) -> bool:
         if not self.settings.database_url.startswith("postgres"):
+            self._store_answered()  # not asked yet: reap() below tells, and forgets it if the store does not answer
             return True
         engine = session_factory(self.settings.database_url).kw["bind"]
         try:
@@ -132,6 +143,7 @@ class Reaper:
                 if not got.scalar():
                     connection.rollback()
                     connection.close()
+                    self._store_answered()
                     return False
                 connection.commit()
                 self.connection = connection
@@ -139,9 +151,11 @@ class Reaper:
             else:
                 self.connection.execute(text("SELECT 1"))  # the lock lives as long as this connection
                 self.connection.commit()
+            self._store_answered()
             return True
         except Exception as error:  # connection lost: so is the lock; try again next tick
             log.warning("reaper lock lost (%s)", type(error).__name__)
+            self.reachable_since = None
             if self.connection is not None:
                 self.connection.invalidate()
                 self.connection = None
@@ -149,9 +163,14 @@ class Reaper:
 
     def tick(self) -> list[str]:
         self.elected = self._hold_lock()
-        if not self.elected:
+        if not self.elected or self.reachable_since is None:
             return []
-        return reap(self.settings, self.executor)
+        try:
+            return reap(self.settings, self.executor,
+                        judge_stale=time.monotonic() - self.reachable_since >= self.settings.stale_after_seconds)
+        except Exception:
+            self.reachable_since = None
+            raise
 
     def close(self) -> None:
         if self.connection is not None:

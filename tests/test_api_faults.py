@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from datetime import timedelta
 
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
-from sqlalchemy import create_engine, event, select, text
+from sqlalchemy import create_engine, event, select, text, update
 
 import migrations
 from service.api.app import create_app
 from service.auth import create_token
 from service.config import Settings
-from service.db.models import Case
+from service.db.models import Case, utcnow
 from service.db.session import session_factory, session_scope
 from service.studies import Reaper
 
@@ -171,3 +172,32 @@ def test_one_reaper_per_postgres_deployment(postgres_url) -> None:
     finally:
         first.close()
         second.close()
+
+
+def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(sqlite_url, monkeypatch) -> None:
+    """Right after a start or an outage of the store every heartbeat is old because nobody could write it: the
+    reaper re-queues stale running cases only once it has reached the store for a whole stale-after period."""
+    import service.studies
+
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = NoExecutor()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        session.execute(update(Case).where(Case.study_id == study_id).values(
+            state="running", heartbeat_at=utcnow() - timedelta(seconds=10 * settings.stale_after_seconds)))
+    reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and reaper.reachable_since is not None  # just reached: not judged yet
+    real_reap = service.studies.reap
+    monkeypatch.setattr(service.studies, "reap", lambda *a, **k: (_ for _ in ()).throw(OSError("store down")))
+    with pytest.raises(OSError):
+        reaper.tick()
+    assert reaper.reachable_since is None  # the outage starts the wait again
+    monkeypatch.setattr(service.studies, "reap", real_reap)
+    assert reaper.tick() == []
+    reaper.reachable_since -= settings.stale_after_seconds  # as if a whole stale-after period had passed
+    assert len(reaper.tick()) == 12
+    with session_scope(sqlite_url) as session:
+        states = session.execute(select(Case.state).where(Case.study_id == study_id)).scalars().all()
+    assert set(states) == {"queued"} and len(broker.submitted) == 24  # submitted at creation, then re-sent

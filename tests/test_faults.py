@@ -17,6 +17,7 @@ from httpx_sse import connect_sse
 from sqlalchemy import create_engine, func, select, text
 
 import migrations
+from service.config import Settings
 from service.db.models import Case, Peak, Series
 from service.db.session import session_scope
 from solver import Model
@@ -229,8 +230,48 @@ def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_ur
     _check_results(postgres_url, study_id, channels=0)
 
 
-DEFAULT_TIMING = {"TTBI_HEARTBEAT_SECONDS": "5", "TTBI_STALE_AFTER_SECONDS": "120", "TTBI_REAPER_INTERVAL_SECONDS": "5",
-                  "TTBI_LOST_MESSAGE_AFTER_SECONDS": "30"}  # the defaults of service/config.py
+# The defaults of service/config.py (the other tests here run with shorter times).
+DEFAULT_TIMING = {f"TTBI_{name.upper()}": str(Settings.model_fields[name].default)
+                  for name in ("heartbeat_seconds", "stale_after_seconds", "reaper_interval_seconds",
+                               "lost_message_after_seconds")}
+
+
+def test_sigkilled_worker_case_runs_again_on_another_worker_within_15_s_with_default_settings(
+        postgres_url, processes) -> None:
+    """The whole worker (its main process and pool children) is SIGKILLed mid-case, as when its machine or
+    container is lost: no process of this host can tell, and Redis would redeliver the message only after its
+    visibility timeout. The case's heartbeat goes stale, the reaper re-queues it and the other worker runs it."""
+    from service.runner import claimant
+
+    base, env, _ = _deploy(postgres_url, processes, concurrency=1, **DEFAULT_TIMING)
+    workers = {processes.procs[-2].pid, processes.worker(env, concurrency=1, name="worker2").pid}
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 2e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of several seconds
+    study_id = _submit(base, study)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        victim = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        case_id, claimed_by = victim.id, victim.claimed_by
+    assert claimed_by.startswith(claimant().split("|")[0] + "|"), claimed_by
+    group = os.getpgid(int(claimed_by.split("|")[1]))
+    assert group in workers, (group, workers)  # each worker leads its own process group
+    os.killpg(group, signal.SIGKILL)
+    killed = time.monotonic()
+
+    def running_again(session) -> bool:
+        case = session.get(Case, case_id)
+        return case.deliveries == 2 and case.state in ("running", "succeeded") and case.claimed_by != claimed_by
+
+    _wait_for(postgres_url, running_again, timeout=60)
+    again_after = time.monotonic() - killed
+    print(f"case running again on the other worker {again_after:.1f} s after SIGKILL of its worker")
+    assert again_after <= 15, again_after
+    summary = _wait(base, study_id)
+    assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 1, summary
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 2  # started twice, stored once
+    _check_results(postgres_url, study_id, channels=2)
 
 
 def test_sigkilled_case_process_runs_again_within_15_s_with_default_settings(postgres_url, processes) -> None:

@@ -15,19 +15,25 @@ _OWNER = os.getpid()
 atexit.register(lambda: os.getpid() == _OWNER and shutil.rmtree(_METRICS_DIR, ignore_errors=True))
 
 import logging  # noqa: E402
+import sys  # noqa: E402
 
 from celery import Celery, signals  # noqa: E402
 from celery.exceptions import SoftTimeLimitExceeded  # noqa: E402
+from pydantic import ValidationError  # noqa: E402
 from sqlalchemy.exc import DBAPIError  # noqa: E402
 
-from service.config import get_settings, safe_url  # noqa: E402
+from service.config import get_settings, safe_url, settings_problem  # noqa: E402
 from service.executor import QUEUE, TASK_NAME  # noqa: E402
 from service.observability import REQUEST_ID_TASK_HEADER, case_context, configure_logging  # noqa: E402
 from service.runner import run_case  # noqa: E402
 from solver.warmup import warm_up  # noqa: E402
 
 log = logging.getLogger("ttbi.worker")
-settings = get_settings()
+try:
+    settings = get_settings()
+except ValidationError as error:  # settings that cannot work: one line, no traceback, no worker
+    print(settings_problem(error), file=sys.stderr)
+    raise SystemExit(2) from None
 app = Celery("ttbi", broker=settings.broker_url)
 app.conf.update(
     task_acks_late=True,  # a case whose worker dies is redelivered ...
