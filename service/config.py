@@ -120,6 +120,9 @@ class Settings(BaseSettings):
         60.0, ge=0, description="How long `ttbi db upgrade` and a starting worker wait for the database to answer, s")
     workers: int = Field(default_factory=available_cpus, ge=1,
                          description="Local pool size / Celery concurrency (default: the CPUs of this container)")
+    case_niceness: int = Field(
+        10, ge=0, le=19, description="Niceness added to the processes that run cases (local pool, Celery pool), so that "
+        "an API and a database on the same host keep answering while every core computes (0: none)")
     worker_soft_shutdown_seconds: float = Field(
         30.0, ge=0, description="On SIGQUIT a worker lets running cases go on this long, then hands them back, s")
     worker_metrics_port: int = Field(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Protocol
@@ -26,6 +28,16 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
+def case_process_init(niceness: int) -> None:
+    """Start of a process that runs cases: lower CPU priority than the API and the database (they share the host in
+    the embedded mode and in single-host compose: probes and reads must not queue behind solver work), then the solver
+    kernel."""
+    if niceness:
+        with contextlib.suppress(OSError):
+            os.nice(niceness)
+    warm_up()
+
+
 def _run(url: str, case_id: str, max_deliveries: int, heartbeat: float, max_points: int, stale: float) -> str:
     return run_case(url, case_id, max_deliveries=max_deliveries, heartbeat_seconds=heartbeat,
                     series_max_points=max_points, stale_after_seconds=stale)
@@ -45,7 +57,7 @@ class LocalExecutor:
         warm_up()
         # 'spawn' keeps worker processes free of the parent's threads and DB connections.
         return ProcessPoolExecutor(self.settings.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=warm_up)
+                                   initializer=case_process_init, initargs=(self.settings.case_niceness,))
 
     def submit(self, case_ids: list[str]) -> None:
         s = self.settings

@@ -63,3 +63,49 @@ def test_followers_hold_no_connection_and_see_the_end(client) -> None:  # noqa: 
     with session_scope(client.url) as session:
         assert session.execute(select(Case.id).where(Case.study_id == study_id, Case.state != "succeeded")).first() \
             is None
+
+
+def test_many_followers_of_one_study_cost_one_poll_per_interval(monkeypatch) -> None:
+    """100 followers of one study in one process: one watcher, and the store is read once per interval (each read here
+    returns a new summary, the sixth a finished one), not once per follower."""
+    import asyncio
+
+    from service.api.routes import events
+    from service.config import Settings
+
+    reads: list[int] = []
+
+    def fake_summary(settings, study_id: str) -> dict:
+        reads.append(len(reads))
+        seq = len(reads)
+        state = "succeeded" if seq == 6 else "running"
+        return {"seq": seq, "state": state, "owner": None, "progress": b"p%d" % seq, "end": b"e%d" % seq}
+
+    monkeypatch.setattr(events, "_summary_for", fake_summary)
+    monkeypatch.setattr(events, "POLL_SECONDS", 0.01)
+
+    async def scenario() -> tuple[list[list[int]], int]:
+        watchers = events.StudyWatchers(Settings(database_url="sqlite://"))
+        watching: list[int] = []
+
+        async def follower() -> list[int]:
+            seen = []
+            async for summary in watchers.follow("s1"):
+                seen.append(summary["seq"])
+                watching.append(len(watchers.watches))
+            return seen
+
+        seen = await asyncio.gather(*(follower() for _ in range(100)))
+        for _ in range(100):  # the watcher stops once its study is finished and nobody follows it
+            if not watchers.watches:
+                break
+            await asyncio.sleep(0.01)
+        left = len(watchers.watches)
+        await watchers.close()
+        assert set(watching) == {1}  # one watcher for all 100 followers
+        return seen, left
+
+    seen, left = asyncio.run(scenario())
+    assert len(reads) == 6, len(reads)  # six reads in all, shared by 100 followers
+    assert all(s[-1] == 6 for s in seen) and all(s == sorted(s) for s in seen)  # everyone saw the end, in order
+    assert left == 0

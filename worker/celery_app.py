@@ -23,7 +23,7 @@ from pydantic import ValidationError  # noqa: E402
 from sqlalchemy.exc import DBAPIError  # noqa: E402
 
 from service.config import get_settings, safe_url, settings_problem  # noqa: E402
-from service.executor import QUEUE, TASK_NAME  # noqa: E402
+from service.executor import QUEUE, TASK_NAME, case_process_init  # noqa: E402
 from service.observability import REQUEST_ID_TASK_HEADER, case_context, configure_logging  # noqa: E402
 from service.runner import run_case  # noqa: E402
 from solver.warmup import warm_up  # noqa: E402
@@ -99,8 +99,10 @@ def _warm_up_before_forking(**_) -> None:
 
 
 @signals.worker_process_init.connect
-def _warm_up_pool_process(**_) -> None:
-    warm_up()  # inherited from the parent under prefork: returns at once; loads from the cache otherwise
+def _start_pool_process(**_) -> None:
+    # Niceness as the local pool's processes; the kernel is inherited from the parent under prefork (warm_up returns
+    # at once), loaded from the cache otherwise.
+    case_process_init(settings.case_niceness)
 
 
 @app.task(name=TASK_NAME, bind=True, max_retries=None)

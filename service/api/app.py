@@ -45,6 +45,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app = FastAPI(title="ttbi", version="0.1.0", lifespan=lifespan,
                   description="Train-track-bridge interaction parameter studies. Errors are RFC 9457 problems.")
     app.state.settings = settings
+    app.add_middleware(health.HealthProbe)  # before observability: inside it, so probes get request ids too
     install_observability(app)  # /metrics, X-Request-ID, request latency, JSON logs
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     errors.install(app)
@@ -128,4 +129,7 @@ def app_from_env() -> FastAPI:
     except ValidationError as error:  # settings that cannot work: one line, no traceback, no server
         print(settings_problem(error), file=sys.stderr)
         raise SystemExit(2) from None
+    # The event loop shares the GIL with the threads running sync routes: it waits for the GIL at each wake-up, up to
+    # one switch interval per busy thread. 1 ms instead of 5 ms keeps /healthz and event streams prompt under load.
+    sys.setswitchinterval(0.001)
     return create_app(settings)

@@ -2,7 +2,8 @@
 
 No follower holds a database session: in each API process one watcher per followed study reads the study's summary
 in a short session every POLL_SECONDS and hands the latest one to all of its followers. 200 followers of one study
-cost one query every half second, not 200 pooled connections.
+cost one query every half second, not 200 pooled connections, and each new summary is serialised and encoded as an
+SSE event once (in a worker thread), so that the event loop only copies bytes to each follower's socket.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
+from sse_starlette.event import ServerSentEvent
 from sse_starlette.sse import EventSourceResponse
 
 from ...config import Settings
@@ -32,15 +34,19 @@ FINAL = ("succeeded", "failed", "cancelled", "deleted")
 
 
 def _summary_for(settings: Settings, study_id: str) -> dict[str, Any]:
-    """The study's summary, serialised once for all followers: {seq, state, data}."""
+    """The study's summary, serialised and encoded once for all followers: {seq, state, owner, progress, end}, the
+    last two the whole SSE events 'progress' and 'end' as bytes."""
     with session_scope(settings.database_url) as session:
         study = visible_study(session, study_id, None)
         if study is None:  # deleted while someone follows it
-            return {"seq": -2, "state": "deleted", "owner": None,
-                    "data": json.dumps({"id": study_id, "state": "deleted"})}
-        summary = study_summary(session, study)
-        return {"seq": study.event_seq, "state": summary["state"], "owner": study.owner,
-                "data": StudySchema.model_validate(summary).model_dump_json()}
+            seq, state, owner, data = -2, "deleted", None, json.dumps({"id": study_id, "state": "deleted"})
+        else:
+            summary = study_summary(session, study)
+            seq, state, owner = study.event_seq, summary["state"], study.owner
+            data = StudySchema.model_validate(summary).model_dump_json()
+    return {"seq": seq, "state": state, "owner": owner,
+            "progress": ServerSentEvent(data, id=str(seq), event="progress").encode(),
+            "end": ServerSentEvent(data, id=str(seq), event="end").encode()}
 
 
 @dataclass
@@ -148,11 +154,10 @@ async def events(study_id: str, request: Request, principal: PrincipalDep):
 
     async def stream():
         async for summary in watchers.follow(study_id):
-            seq = str(summary["seq"])
             if summary["seq"] != last_seq:
-                yield {"id": seq, "event": "progress", "data": summary["data"]}
+                yield summary["progress"]  # bytes, sent as they are
             if summary["state"] in FINAL:
-                yield {"id": seq, "event": "end", "data": summary["data"]}
+                yield summary["end"]
                 return
 
     return EventSourceResponse(stream(), ping=15)

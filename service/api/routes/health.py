@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from ...config import Settings
 from ...db.queries import database_reachable
@@ -18,8 +19,31 @@ router = APIRouter(tags=["health"])
 
 @router.get("/healthz", operation_id="healthz", response_model=Health)
 async def healthz() -> Health:
-    # async and without I/O: answers even when every worker thread is busy
+    # async and without I/O: answers even when every worker thread is busy (HealthProbe answers it first)
     return Health(status="ok")
+
+
+class HealthProbe:
+    """Answers GET /healthz before routing and dependency resolution: the probe of a load balancer costs the event
+    loop a few microseconds, so it does not wait behind the requests and event streams the process is busy with.
+    The same answer as the route above, which documents it in the OpenAPI; installed inside the request-id and
+    latency middleware."""
+
+    BODY = Health(status="ok").model_dump_json().encode()
+    ROUTE = next(r for r in router.routes if getattr(r, "path", None) == "/healthz")  # the metrics' route label
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"] == "/healthz" and scope["method"] == "GET":
+            scope["route"] = self.ROUTE
+            await send({"type": "http.response.start", "status": 200,
+                        "headers": [(b"content-type", b"application/json"),
+                                    (b"content-length", str(len(self.BODY)).encode())]})
+            await send({"type": "http.response.body", "body": self.BODY})
+            return
+        await self.app(scope, receive, send)
 
 
 def _checks(settings: Settings) -> dict[str, str]:
