@@ -16,10 +16,13 @@ from .runner import run_case
 
 TASK_NAME = "ttbi.run_case"
 QUEUE = "ttbi"
+# kombu's Redis transport keeps one list per priority step (0, 3, 6, 9) and serves 0 first. New cases go to 6; cases
+# whose process died go to 0, so that they run again on the next free worker instead of behind every queued case.
+NORMAL_PRIORITY, URGENT_PRIORITY = 6, 0
 
 
 class Executor(Protocol):
-    def submit(self, case_ids: list[str]) -> None: ...
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None: ...
 
     def backlog(self) -> int | None:
         """Messages waiting to be run (None if unknown)."""
@@ -59,7 +62,9 @@ class LocalExecutor:
         return ProcessPoolExecutor(self.settings.workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=case_process_init, initargs=(self.settings.case_niceness,))
 
-    def submit(self, case_ids: list[str]) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+        # `urgent` is ignored: the pool is first in, first out (and lost cases here are a stopped API's, re-queued
+        # when it starts again).
         s = self.settings
         for case_id in case_ids:
             args = (s.database_url, case_id, s.max_deliveries, s.heartbeat_seconds, s.series_max_points,
@@ -98,12 +103,13 @@ class CeleryExecutor:
         self.broker_url = settings.broker_url
         self._redis = None
 
-    def submit(self, case_ids: list[str]) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
         from .observability import REQUEST_ID_TASK_HEADER, request_id
 
         headers = {REQUEST_ID_TASK_HEADER: request_id.get()}  # the worker's log lines for the case carry it
+        priority = URGENT_PRIORITY if urgent else NORMAL_PRIORITY
         for case_id in case_ids:
-            self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE, headers=headers)
+            self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE, headers=headers, priority=priority)
 
     def backlog(self) -> int | None:
         """Messages in the Redis lists of the queue (kombu keeps one list per priority step)."""

@@ -17,11 +17,12 @@ from .study import StudyDefinition, expand
 log = logging.getLogger("ttbi.studies")
 
 
-def hand_over(settings: Settings, executor: Executor, case_ids: list[str]) -> bool:
-    """Give cases to the executor; if it cannot take them (broker down), mark them unsent so the reaper sends them
-    as soon as the broker answers again. Returns whether they were handed over."""
+def hand_over(settings: Settings, executor: Executor, case_ids: list[str], urgent: bool = False) -> bool:
+    """Give cases to the executor (`urgent`: ahead of the queued ones); if it cannot take them (broker down), mark
+    them unsent so the reaper sends them as soon as the broker answers again. Returns whether they were handed
+    over."""
     try:
-        executor.submit(case_ids)
+        executor.submit(case_ids, urgent=urgent)
         return True
     except Exception as error:  # kombu/redis raise many types for an unreachable broker
         log.warning("%d case(s) not handed to the executor (%s: %s); the reaper sends them later", len(case_ids),
@@ -91,18 +92,21 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
       duplicate delivery, which run_case skips.
     """
     with session_scope(settings.database_url) as session:
-        ids = stale_running(session, settings.stale_after_seconds) if judge_stale else []
-        requeue(session, ids)
-        for study_id in {session.get(Case, i).study_id for i in ids}:
+        stale = stale_running(session, settings.stale_after_seconds) if judge_stale else []
+        requeue(session, stale)
+        for study_id in {session.get(Case, i).study_id for i in stale}:
             refresh_study_state(session, study_id)
         backlog = executor.backlog() if executor is not None else None
+        ids: list[str] = []
         if backlog is not None:
-            ids += [i for i in unsent_queued(session) if i not in ids]
+            ids += [i for i in unsent_queued(session) if i not in stale]
         if backlog == 0:
-            ids += [i for i in lost_queued(session, settings.lost_message_after_seconds) if i not in ids]
+            ids += [i for i in lost_queued(session, settings.lost_message_after_seconds) if i not in stale + ids]
+    if executor is not None and stale:
+        hand_over(settings, executor, stale, urgent=True)  # their worker died mid-case: next, not last
     if executor is not None and ids:
         hand_over(settings, executor, ids)
-    return ids
+    return stale + ids
 
 
 class Reaper:

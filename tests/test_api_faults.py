@@ -131,10 +131,10 @@ class DownBroker(NoExecutor):
         super().__init__()
         self.up = False
 
-    def submit(self, case_ids: list[str]) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
         if not self.up:
             raise ConnectionRefusedError("broker down")
-        super().submit(case_ids)
+        super().submit(case_ids, urgent)
 
     def backlog(self) -> int | None:
         return 0 if self.up else None
@@ -201,3 +201,4 @@ def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(
     with session_scope(sqlite_url) as session:
         states = session.execute(select(Case.state).where(Case.study_id == study_id)).scalars().all()
     assert set(states) == {"queued"} and len(broker.submitted) == 24  # submitted at creation, then re-sent
+    assert len(broker.urgent) == 12  # ahead of the queued cases: their worker died mid-case

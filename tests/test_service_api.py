@@ -22,9 +22,11 @@ class NoExecutor:
 
     def __init__(self) -> None:
         self.submitted: list[str] = []
+        self.urgent: list[str] = []  # submitted ahead of the queue (cases whose worker died)
 
-    def submit(self, case_ids: list[str]) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
         self.submitted += case_ids
+        self.urgent += case_ids if urgent else []
 
     def backlog(self) -> int | None:
         return None  # unknown: the reaper never re-sends queued cases

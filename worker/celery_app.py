@@ -18,12 +18,13 @@ import logging  # noqa: E402
 import sys  # noqa: E402
 
 from celery import Celery, signals  # noqa: E402
-from celery.exceptions import SoftTimeLimitExceeded  # noqa: E402
+from celery.exceptions import SoftTimeLimitExceeded, WorkerLostError  # noqa: E402
+from celery.worker.request import Request  # noqa: E402
 from pydantic import ValidationError  # noqa: E402
 from sqlalchemy.exc import DBAPIError  # noqa: E402
 
 from service.config import get_settings, safe_url, settings_problem  # noqa: E402
-from service.executor import QUEUE, TASK_NAME, case_process_init  # noqa: E402
+from service.executor import QUEUE, TASK_NAME, URGENT_PRIORITY, case_process_init  # noqa: E402
 from service.observability import REQUEST_ID_TASK_HEADER, case_context, configure_logging  # noqa: E402
 from service.runner import run_case  # noqa: E402
 from solver.warmup import warm_up  # noqa: E402
@@ -105,7 +106,27 @@ def _start_pool_process(**_) -> None:
     case_process_init(settings.case_niceness)
 
 
-@app.task(name=TASK_NAME, bind=True, max_retries=None)
+class CaseRequest(Request):
+    """A case whose pool process died (OOM killer, kill -9) is sent again ahead of the queued cases, instead of
+    Celery's requeue (task_reject_on_worker_lost), which puts it behind every one of them. Its claim then sees that
+    the process is gone and runs it at once. Runs in the worker's main process."""
+
+    def on_failure(self, exc_info, send_failed_event=True, return_ok=False):
+        error = exc_info.exception
+        error = getattr(error, "exc", error)  # billiard wraps it in ExceptionWithTraceback
+        if isinstance(error, WorkerLostError) and not self.acknowledged:
+            try:
+                self.task.apply_async(args=self.args, queue=QUEUE, priority=URGENT_PRIORITY, headers={
+                    REQUEST_ID_TASK_HEADER: self.request_dict.get(REQUEST_ID_TASK_HEADER)})
+            except Exception as failure:  # broker unreachable: Celery's requeue below, or the reaper, takes over
+                log.warning("case %s: lost with its process, not sent again (%s)", self.args, type(failure).__name__)
+            else:
+                log.warning("case %s: lost with its process (%s); sent again ahead of the queue", self.args[0], error)
+                self.acknowledge()  # the requeue in Request.on_failure is then a no-op; the rest of it still runs
+        return super().on_failure(exc_info, send_failed_event=send_failed_event, return_ok=return_ok)
+
+
+@app.task(name=TASK_NAME, bind=True, max_retries=None, Request=CaseRequest)
 def run_case_task(self, case_id: str) -> str:
     with case_context(case_id, getattr(self.request, REQUEST_ID_TASK_HEADER, None)):
         log.info("case %s: delivered", case_id)
