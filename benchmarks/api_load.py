@@ -40,13 +40,20 @@ async def poller(client: httpx.AsyncClient, study_id: str, done: asyncio.Event, 
         t0 = time.perf_counter()
         try:
             r = await client.get(path, params=params)
-            ok = r.status_code == 200
-        except httpx.HTTPError:
-            ok = False
-        entry = stats.setdefault(kind, {"latencies": [], "errors": 0})
-        entry["latencies"].append(time.perf_counter() - t0)
-        entry["errors"] += 0 if ok else 1
+            outcome = str(r.status_code)
+        except httpx.HTTPError as error:
+            outcome = type(error).__name__
+        _record(stats, kind, time.perf_counter() - t0, outcome)
         await asyncio.sleep(0.05)
+
+
+def _record(stats: dict, kind: str, seconds: float, outcome: str) -> None:
+    """One request: its latency, and what it got if not 200 (status code or httpx error name, counted)."""
+    entry = stats.setdefault(kind, {"latencies": [], "errors": 0, "error_kinds": {}})
+    entry["latencies"].append(seconds)
+    if outcome != "200":
+        entry["errors"] += 1
+        entry["error_kinds"][outcome] = entry["error_kinds"].get(outcome, 0) + 1
 
 
 def prober(base: str, study_id: str, done, results) -> None:
@@ -61,12 +68,10 @@ def prober(base: str, study_id: str, done, results) -> None:
             i += 1
             t0 = time.perf_counter()
             try:
-                ok = client.get(path).status_code == 200
-            except httpx.HTTPError:
-                ok = False
-            entry = stats.setdefault(kind, {"latencies": [], "errors": 0})
-            entry["latencies"].append(time.perf_counter() - t0)
-            entry["errors"] += 0 if ok else 1
+                outcome = str(client.get(path).status_code)
+            except httpx.HTTPError as error:
+                outcome = type(error).__name__
+            _record(stats, kind, time.perf_counter() - t0, outcome)
             time.sleep(0.05)
     results.put(stats)
 
@@ -115,9 +120,11 @@ async def run(base: str, clients: int, followers: int, probes: int = 4) -> dict:
         await asyncio.gather(*pollers)
         for _ in probing:
             for kind, entry in probe_results.get(timeout=60).items():
-                merged = stats.setdefault(kind, {"latencies": [], "errors": 0})
+                merged = stats.setdefault(kind, {"latencies": [], "errors": 0, "error_kinds": {}})
                 merged["latencies"] += entry["latencies"]
                 merged["errors"] += entry["errors"]
+                for outcome, n in entry["error_kinds"].items():
+                    merged["error_kinds"][outcome] = merged["error_kinds"].get(outcome, 0) + n
         for process in probing:
             process.join(timeout=30)
         summary = (await client.get(f"/api/v1/studies/{study_id}")).json()
@@ -126,6 +133,8 @@ async def run(base: str, clients: int, followers: int, probes: int = 4) -> dict:
     for kind, entry in sorted(stats.items()):
         lat = entry["latencies"]
         row = {"samples": len(lat), "errors": entry["errors"]}
+        if entry.get("error_kinds"):
+            row["error_kinds"] = entry["error_kinds"]
         if kind == "sse":
             row["events_per_follower"] = round(entry["events"] / max(1, followers), 1)
         elif lat:
