@@ -1,9 +1,10 @@
 """API load: event-stream followers of a running study, while other clients poll it and probe /healthz.
 
 Run: .venv/bin/python benchmarks/api_load.py [--followers 200] [--clients 20] [--quick]
-Prints JSON: requests and errors per kind, p50/p99 latency in ms. Targets: zero errors (issue 5); with 200
-followers /healthz p99 <= 100 ms and GET /studies/{id} p99 <= 200 ms (issue 13). Real processes: uvicorn
-(2 processes), a Celery worker, Redis, a throw-away PostgreSQL database.
+Prints JSON: requests and errors per kind (with what the failed ones got), p50/p99 latency in ms. Targets: zero
+errors (issue 5); with 200 followers /healthz p99 <= 100 ms and GET /studies/{id} p99 <= 200 ms (issue 13). Real
+processes: uvicorn (2 processes), a Celery worker, Redis, a throw-away PostgreSQL database. Figures: README,
+"Benchmarks".
 """
 
 from __future__ import annotations

@@ -81,12 +81,14 @@ def test_settings_that_cannot_work_refuse_to_start_with_one_line(tmp_path) -> No
         Settings(stale_after_seconds=3, heartbeat_seconds=5)
     env = {"TTBI_DATABASE_URL": f"sqlite:///{tmp_path / 'x.db'}", "TTBI_STALE_AFTER_SECONDS": "3",
            "TTBI_HEARTBEAT_SECONDS": "5", "PATH": "/usr/bin:/bin"}
-    run = subprocess.run([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env", "--port", "1"],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2
-    lines = [line for line in (run.stdout + run.stderr).splitlines() if line.strip()]
-    assert lines == ["invalid settings: TTBI_STALE_AFTER_SECONDS (3 s) must be at least twice "
-                     "TTBI_HEARTBEAT_SECONDS (5 s)"], lines
+    for command in (["uvicorn", "--factory", "service.api.app:app_from_env", "--port", "1"],  # the API
+                    ["celery", "-A", "worker.celery_app:app", "worker"]):  # and a worker
+        run = subprocess.run([sys.executable, "-m", *command], cwd=ROOT, env=env, capture_output=True, text=True,
+                             timeout=120)
+        assert run.returncode == 2, (command[0], run.stdout + run.stderr)
+        lines = [line for line in (run.stdout + run.stderr).splitlines() if line.strip()]
+        assert lines == ["invalid settings: TTBI_STALE_AFTER_SECONDS (3 s) must be at least twice "
+                         "TTBI_HEARTBEAT_SECONDS (5 s)"], (command[0], lines)
 
 
 def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite_url) -> None:
