@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from datetime import timedelta
 
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
-from sqlalchemy import create_engine, event, select, text
+from sqlalchemy import create_engine, event, select, text, update
 
 import migrations
 from service.api.app import create_app
 from service.auth import create_token
 from service.config import Settings
-from service.db.models import Case
+from service.db.models import Case, utcnow
 from service.db.session import session_factory, session_scope
 from service.studies import Reaper
 
@@ -80,12 +81,14 @@ def test_settings_that_cannot_work_refuse_to_start_with_one_line(tmp_path) -> No
         Settings(stale_after_seconds=3, heartbeat_seconds=5)
     env = {"TTBI_DATABASE_URL": f"sqlite:///{tmp_path / 'x.db'}", "TTBI_STALE_AFTER_SECONDS": "3",
            "TTBI_HEARTBEAT_SECONDS": "5", "PATH": "/usr/bin:/bin"}
-    run = subprocess.run([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env", "--port", "1"],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2
-    lines = [line for line in (run.stdout + run.stderr).splitlines() if line.strip()]
-    assert lines == ["invalid settings: TTBI_STALE_AFTER_SECONDS (3 s) must be at least twice "
-                     "TTBI_HEARTBEAT_SECONDS (5 s)"], lines
+    for command in (["uvicorn", "--factory", "service.api.app:app_from_env", "--port", "1"],  # the API
+                    ["celery", "-A", "worker.celery_app:app", "worker"]):  # and a worker
+        run = subprocess.run([sys.executable, "-m", *command], cwd=ROOT, env=env, capture_output=True, text=True,
+                             timeout=120)
+        assert run.returncode == 2, (command[0], run.stdout + run.stderr)
+        lines = [line for line in (run.stdout + run.stderr).splitlines() if line.strip()]
+        assert lines == ["invalid settings: TTBI_STALE_AFTER_SECONDS (3 s) must be at least twice "
+                         "TTBI_HEARTBEAT_SECONDS (5 s)"], (command[0], lines)
 
 
 def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite_url) -> None:
@@ -130,10 +133,10 @@ class DownBroker(NoExecutor):
         super().__init__()
         self.up = False
 
-    def submit(self, case_ids: list[str]) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
         if not self.up:
             raise ConnectionRefusedError("broker down")
-        super().submit(case_ids)
+        super().submit(case_ids, urgent)
 
     def backlog(self) -> int | None:
         return 0 if self.up else None
@@ -171,3 +174,33 @@ def test_one_reaper_per_postgres_deployment(postgres_url) -> None:
     finally:
         first.close()
         second.close()
+
+
+def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(sqlite_url, monkeypatch) -> None:
+    """Right after a start or an outage of the store every heartbeat is old because nobody could write it: the
+    reaper re-queues stale running cases only once it has reached the store for a whole stale-after period."""
+    import service.studies
+
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = NoExecutor()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        session.execute(update(Case).where(Case.study_id == study_id).values(
+            state="running", heartbeat_at=utcnow() - timedelta(seconds=10 * settings.stale_after_seconds)))
+    reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and reaper.reachable_since is not None  # just reached: not judged yet
+    real_reap = service.studies.reap
+    monkeypatch.setattr(service.studies, "reap", lambda *a, **k: (_ for _ in ()).throw(OSError("store down")))
+    with pytest.raises(OSError):
+        reaper.tick()
+    assert reaper.reachable_since is None  # the outage starts the wait again
+    monkeypatch.setattr(service.studies, "reap", real_reap)
+    assert reaper.tick() == []
+    reaper.reachable_since -= settings.stale_after_seconds  # as if a whole stale-after period had passed
+    assert len(reaper.tick()) == 12
+    with session_scope(sqlite_url) as session:
+        states = session.execute(select(Case.state).where(Case.study_id == study_id)).scalars().all()
+    assert set(states) == {"queued"} and len(broker.submitted) == 24  # submitted at creation, then re-sent
+    assert len(broker.urgent) == 12  # ahead of the queued cases: their worker died mid-case
