@@ -33,8 +33,9 @@ def test_every_example_validates(path: str) -> None:
     data = yaml.safe_load((ROOT / "examples" / path).read_text()) or {}
     if "axes" in data:
         specs = expand(StudyDefinition.model_validate(data), 5000, 10**6)
-        # 5 speeds x 9 scenarios (the intact one included); the EN 1991-2 sweep: 10 trains x 29 speeds.
-        assert len(specs) == {"en1991_hslm.yaml": 290}.get(path, 45)
+        # 5 speeds x 9 scenarios (the intact one included); the EN 1991-2 sweep: 10 trains x 29 speeds; the
+        # voided sleeper on ballast: 4 speeds x (intact, 4 gaps, removed).
+        assert len(specs) == {"en1991_hslm.yaml": 290, "ballasted_voided_sleeper.yaml": 24}.get(path, 45)
     else:
         Model.model_validate(data)
 
