@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.sparse.linalg as spla
 
 from solver.linalg import BandedCholesky
@@ -157,3 +158,40 @@ def test_gap_input_is_checked() -> None:
         Model.model_validate({"unsupported_sleepers": [{"index": 3, "gap": -1e-3}]})
     assert Model.model_validate({"unsupported_sleepers": [{"index": 3, "gap": 1e-3}]}).unsupported_sleepers[0] \
         .residual_fraction == 1.0
+
+
+def test_receptance_peaks_of_the_layered_track_at_the_per_bay_model_frequencies() -> None:
+    """Both rails excited over a sleeper of a ballasted track on subgrade (no shear coupling): the rail receptance
+    |u/F| peaks where the per-bay chain rail mass l·m – pad – half sleeper – ballast – ballast mass – subgrade has
+    its modes. The whole track bouncing on the subgrade matches closely; the sleeper-against-ballast mode comes out
+    lower because the continuous rail couples the bays (measured 147 against 157 Hz); the rail-on-pad mode of the
+    chain (263 Hz) shows no peak: the pad damping and the rail's bending spread it."""
+    layers = {"ballast_shear_stiffness": 0.0, "ballast_shear_damping": 0.0}
+    model = Model.model_validate({"bridge": None, "output": {"points": {"A": 6.0}}, "track": {
+        "kind": "ballasted", "sleeper_spacing": 0.6, "length": 30.0, "lead_in": 15.0, "lead_out": 15.0,
+        "rail_ends": "free", "ballast": layers}})
+    s = build_structure(model)
+    b = model.track.ballast
+    x0 = float(s.sleeper_x[np.argmin(np.abs(s.sleeper_x - 6.0))])
+    load = np.zeros(s.n)
+    for side in ("left", "right"):
+        dofs, coefs = s.rail_point(side, np.array([x0]), "v")
+        np.add.at(load, dofs[0], coefs[0])
+    probe_dofs, probe_coefs = s.rail_point("left", np.array([x0]), "v")
+    K, M, C = s.K.tocsc(), s.M.tocsc(), s.C.tocsc()
+    frequencies = np.arange(20.0, 300.0, 1.0)
+    receptance = np.empty(frequencies.size)
+    for i, f in enumerate(frequencies):
+        w = 2 * np.pi * f
+        u = spla.spsolve((K - w * w * M + 1j * w * C).tocsc(), load.astype(complex))
+        receptance[i] = abs((u[probe_dofs[0]] * probe_coefs[0]).sum())
+    inner = receptance[1:-1]
+    peaks = frequencies[1:-1][(inner > receptance[:-2]) & (inner > receptance[2:])]
+    rail_mass = model.track.rail.mass_per_length * model.track.sleeper_spacing
+    kp, kb, kf = b.pad_stiffness, b.ballast_stiffness, b.subgrade_stiffness
+    chain_k = np.array([[kp, -kp, 0.0], [-kp, kp + kb, -kb], [0.0, -kb, kb + kf]])
+    chain_m = np.diag([rail_mass, b.sleeper_mass / 2, b.ballast_mass])
+    chain = np.sqrt(scipy.linalg.eigh(chain_k, chain_m, eigvals_only=True)) / (2 * np.pi)
+    assert peaks.size == 2, peaks
+    assert peaks[0] == pytest.approx(chain[0], rel=0.02)  # measured 52 against 52.2 Hz
+    assert peaks[1] == pytest.approx(chain[1], rel=0.10)  # measured 147 against 157 Hz
