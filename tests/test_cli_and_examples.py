@@ -103,8 +103,10 @@ def test_interrupted_run_resumes_the_same_study_without_recomputing(tmp_path: Pa
     study["base"]["solver"] = {"time_step": 1e-4}  # cases of several seconds: long enough to interrupt, not converged
     (tmp_path / "study.yaml").write_text(yaml.safe_dump(study))
     command = [*TTBI, "run", str(tmp_path / "study.yaml"), "--workers", "1", "--plots", ""]
+    # A shell without job control starts background commands with SIGINT ignored, and Python keeps an ignored
+    # SIGINT: give the CLI the default disposition, as a terminal would, so that Ctrl-C reaches it.
     proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_clean_env())
+                            env=_clean_env(), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def finished() -> dict[str, str]:
         try:
