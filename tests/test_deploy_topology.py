@@ -186,7 +186,10 @@ def test_worker_started_before_its_database_waits_and_then_runs_every_case_once(
         api_proc.wait(timeout=30)
         database.stop()  # the database goes away; the worker starts now
         processes.worker(env, concurrency=1, name="w1")
-        time.sleep(5)
+        # The worker's start (imports, then worker_init) takes 5-13 s on a loaded 2-core machine: wait for its word.
+        deadline = time.monotonic() + 60
+        while "not reachable yet" not in processes.log("w1") and time.monotonic() < deadline:
+            time.sleep(0.5)
         assert "not reachable yet" in processes.log("w1")
         assert all(c.state == "queued" and c.deliveries == 0 for c in _cases(postgres_url, study_id))
         database.start()  # the database comes up late
