@@ -97,6 +97,17 @@ def _check_results(url: str, study_id: str, channels: int = 2) -> None:
             assert n_peaks == expected > 30 and n_series == channels, (case.id, n_peaks, expected, n_series)
 
 
+
+def _seconds_until_running_again(postgres_url: str, case_id: str, claimed_by: str, killed: float) -> float:
+    """Seconds from `killed` (time.monotonic) until the case runs again under another claim, in its 2nd delivery."""
+    def running_again(session) -> bool:
+        case = session.get(Case, case_id)
+        return case.deliveries == 2 and case.state in ("running", "succeeded") and case.claimed_by != claimed_by
+
+    _wait_for(postgres_url, running_again, timeout=60)
+    return time.monotonic() - killed
+
+
 def test_sigkill_worker_mid_case_is_redelivered_once(postgres_url, processes) -> None:
     base, env, _ = _deploy(postgres_url, processes, concurrency=1)
     first = processes.procs[-2]  # the worker
@@ -258,13 +269,7 @@ def test_sigkilled_worker_case_runs_again_on_another_worker_within_15_s_with_def
     assert group in workers, (group, workers)  # each worker leads its own process group
     os.killpg(group, signal.SIGKILL)
     killed = time.monotonic()
-
-    def running_again(session) -> bool:
-        case = session.get(Case, case_id)
-        return case.deliveries == 2 and case.state in ("running", "succeeded") and case.claimed_by != claimed_by
-
-    _wait_for(postgres_url, running_again, timeout=60)
-    again_after = time.monotonic() - killed
+    again_after = _seconds_until_running_again(postgres_url, case_id, claimed_by, killed)
     print(f"case running again on the other worker {again_after:.1f} s after SIGKILL of its worker")
     assert again_after <= 15, again_after
     summary = _wait(base, study_id)
@@ -291,13 +296,7 @@ def test_sigkilled_case_process_runs_again_within_15_s_with_default_settings(pos
     assert claimed_by.startswith(host + "|"), claimed_by  # host and pid namespace of this machine
     os.kill(int(claimed_by.split("|")[1]), signal.SIGKILL)  # the pool process running the case, not the worker
     killed = time.monotonic()
-
-    def running_again(session) -> bool:
-        case = session.get(Case, case_id)
-        return case.deliveries == 2 and case.state in ("running", "succeeded") and case.claimed_by != claimed_by
-
-    _wait_for(postgres_url, running_again, timeout=60)
-    again_after = time.monotonic() - killed
+    again_after = _seconds_until_running_again(postgres_url, case_id, claimed_by, killed)
     print(f"case running again {again_after:.1f} s after SIGKILL")
     assert again_after <= 15, again_after
     summary = _wait(base, study_id)
