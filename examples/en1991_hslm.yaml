@@ -1,26 +1,24 @@
-# EN 1991-2 dynamic check (6.4.6, Annex E): the ten HSLM-A universal trains over 140-420 km/h in 10 km/h steps
-# (290 cases) as moving forces on a 20 m simply supported prestressed concrete span, the EN practice (track: null).
-# Run:   ttbi run examples/en1991_hslm.yaml --plots ''     (a few minutes on 2 cores)
-# Then:  ttbi en1991 STUDY_ID --envelope                    (max deck acceleration per train, pass/fail, both φ'_dyn)
-name: en1991-hslm-20m
+# EN 1991-2 dynamic check (6.4.6, Annex E) of the default bridge (the paper's 32 m prestressed concrete box girder,
+# f0 = 4.55 Hz): the ten HSLM-A universal trains over 140-420 km/h in 5 km/h steps (10 x 57 = 570 cases) as moving
+# forces on the bridge, the EN practice (track: null).
+# Run:   ttbi run examples/en1991_hslm.yaml                 (about 3 minutes on 2 cores; benchmarks/en1991_bench.py)
+# Then:  ttbi en1991 STUDY_ID --envelope --plots en1991     (max deck acceleration per train, pass/fail, both
+#        φ'_dyn, and the envelope and φ'_dyn figures; `ttbi run` also writes them under plots/en1991-hslm-32m/)
+name: en1991-hslm-32m
 description: >
-  HSLM-A1..A10, 140-420 km/h, 20 m prestressed concrete span (m = 20 t/m, EI = 8.6e10 N·m², f0 = 8.2 Hz),
-  EN 1991-2 Table 6.6 damping (1.0 % for L = 20 m), ballasted deck limit 3.5 m/s² (EN 1990 A2.4.4.2.1).
+  HSLM-A1..A10, 140-420 km/h in 5 km/h steps, on the default 32 m simply supported box girder (EI = 3.83e11 N·m²,
+  m = 43.6 t/m), EN 1991-2 Table 6.6 damping for prestressed concrete (1.0 % for L ≥ 20 m), ballastless deck
+  (direct fastening, the default bridge's track): limit 5 m/s² (EN 1990 A2.4.4.2.1).
 base:
   track: null
   bridge:
-    start: 0.0
-    spans: [20.0]
-    mass_per_length: 20000.0
-    inertia_vertical: 2.5
-    area: 8.0
     construction: prestressed_concrete
     damping_ratio: en1991
-    deck_type: ballasted
+    deck_type: direct_fastening
   train:
     vehicle: {kind: hslm_a}
   output:
     keep_series: false
 axes:
   train.vehicle.number: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
-  train.speed: {from: 140, to: 420, step: 10, unit: km/h}
+  train.speed: {from: 140, to: 420, step: 5, unit: km/h}

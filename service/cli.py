@@ -830,7 +830,8 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
 @app.command()
 def plot(
     study_id: Annotated[str, typer.Argument(help="Study id or its start (printed by ttbi run / ttbi submit)")],
-    kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history")],
+    kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history | en1991_envelope | "
+                                             "en1991_factor")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
     metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md)")] = None,
     speed: Annotated[float | None, typer.Option(help="sleepers: speed of the cases, m/s (default: highest)")] = None,
@@ -843,10 +844,13 @@ def plot(
     """Draw a figure of a study as PNG or SVG.
 
     Examples: ttbi plot ID speed --metric rail_acceleration_vertical_left_A -o speed.png;
-    ttbi plot ID heatmap --metric bridge_acceleration_vertical_span1 -o heat.svg; ttbi plot ID history
+    ttbi plot ID heatmap --metric bridge_acceleration_vertical_span1 -o heat.svg; ttbi plot ID history;
+    ttbi plot ID en1991_envelope (HSLM-A studies: deck acceleration against speed with the limit)
     """
+    from .plots import EN1991_KINDS
+
     metric_name = metric or DEFAULT_METRIC
-    out = out or Path(f"{kind}-{metric_name}.png")
+    out = out or Path(f"{kind}.png" if kind in EN1991_KINDS else f"{kind}-{metric_name}.png")
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("png", "svg"):
         fail(f"--out: '{out}' must end in .png or .svg")
@@ -1053,6 +1057,7 @@ def en1991_cmd(
     database: Annotated[str, typer.Option(help="Local store (SQLite file or URL)")] = "ttbi.db",
     envelope: Annotated[bool, typer.Option(help="Also print the envelope over all trains, speed by speed")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the whole summary as JSON (SI units)")] = False,
+    plots: Annotated[Path | None, typer.Option(help="Also write the envelope and φ'_dyn figures (PNG) here")] = None,
 ) -> None:
     """EN 1991-2 check of a study with HSLM-A trains: maximum deck acceleration per train against the limit of
     bridge.deck_type, the governing train and speed, and φ'_dyn of the deflection and of the bending moment (stress).
@@ -1062,8 +1067,10 @@ def en1991_cmd(
     from .db.models import Study
     from .db.session import session_scope
     from .en1991 import En1991Error, en1991_summary
+    from .plots import EN1991_KINDS, render_plot
 
     url = _embedded_settings(database, None).database_url
+    written = []
     with session_scope(url) as session:
         study = session.get(Study, study_id)
         if study is None:
@@ -1072,6 +1079,12 @@ def en1991_cmd(
             summary = en1991_summary(session, study)
         except En1991Error as error:
             fail(str(error))
+        if plots is not None:
+            plots.mkdir(parents=True, exist_ok=True)
+            for kind in EN1991_KINDS:
+                path = plots / f"{kind}.png"
+                path.write_bytes(render_plot(session, study, kind))
+                written.append(path)
     if as_json:
         print(json.dumps(summary, indent=2, default=str))
         return
@@ -1107,6 +1120,8 @@ def en1991_cmd(
                               *("-" if p[k] is None else f"{p[k]:.3f}"
                                 for k in ("dynamic_factor", "dynamic_factor_moment")))
             console.print(curve)
+    if written:
+        console.print("figures: " + ", ".join(str(p) for p in written))
 
 
 def main() -> None:  # pragma: no cover

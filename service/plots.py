@@ -5,7 +5,10 @@ Kinds (the paper's figures in brackets):
 - ``sleepers``: peak against the number of unsupported sleepers per location and side, from the intact
   baseline at 0 (Figs. 8, 14);
 - ``heatmap``: amplification factor over two study axes (1 = intact baseline);
-- ``history``: time history of a channel, defect case and its intact baseline overlaid (Figs. 6, 7, 9).
+- ``history``: time history of a channel, defect case and its intact baseline overlaid (Figs. 6, 7, 9);
+- ``en1991_envelope``: EN-filtered deck acceleration against speed per HSLM-A train and its envelope over all
+  trains, with the limit of bridge.deck_type, the governing point and the resonance speeds v = f0·D/i;
+- ``en1991_factor``: φ'_dyn of the deflection and of the bending moment (stress) against speed per HSLM-A train.
 
 Figures are built with matplotlib's object API (no pyplot state), so they are safe in API threads.
 """
@@ -27,9 +30,11 @@ from solver.registry import UnknownMetricError, check_names, metric_label
 
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, series_of
+from .en1991 import KMH, En1991Error, en1991_summary
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
-KINDS = ("speed", "sleepers", "heatmap", "history")
+EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metric, channel or axes
+KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS)
 FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
 SPEED_AXIS = "train.speed"
 DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
@@ -323,6 +328,100 @@ def plot_history(session: Session, study: Study, metric: str, case_id: str | Non
     return fig
 
 
+def _en1991_variants(session: Session, study: Study) -> list[dict]:
+    try:
+        return en1991_summary(session, study)["variants"]
+    except En1991Error as error:
+        raise PlotError("kind", str(error)) from None
+
+
+def _variant_axes(n: int) -> tuple[Figure, list]:
+    fig = Figure(figsize=(9, 5 * n))
+    return fig, list(np.atleast_1d(fig.subplots(n, 1, squeeze=False)[:, 0]))
+
+
+def _variant_title(study: Study, variant: dict, what: str) -> str:
+    where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
+    return f"{study.name}: {what}" + (f" [{where}]" if where else "")
+
+
+def plot_en1991_envelope(session: Session, study: Study) -> Figure:
+    """Per variant: the largest EN-filtered deck acceleration over the spans against speed, one thin line per
+    train, the envelope over all trains wide and dark, the limit of the deck type, the governing point, and the
+    resonance speeds v = f0·D/i (i = 1..4) of the governing train that fall inside the swept range."""
+    variants = _en1991_variants(session, study)
+    fig, axes = _variant_axes(len(variants))
+    for ax, variant in zip(axes, variants, strict=True):
+        speeds = [p["speed_kmh"] for t in variant["trains"] for p in t["points"]]
+        low, high = min(speeds), max(speeds)
+        for i, train in enumerate(variant["trains"]):
+            x = [p["speed_kmh"] for p in train["points"]]
+            y = [p["acceleration"] for p in train["points"]]
+            ax.plot(x, y, color=_PALETTE[i % len(_PALETTE)], lw=1.0, marker=".", ms=3,
+                    label=f"{train['train']} (max {train['max_acceleration']:.2f} m/s² at {train['speed_kmh']:.0f} km/h)")
+        curve = variant["envelope"]
+        ax.plot([p["speed_kmh"] for p in curve], [p["acceleration"] for p in curve], color="black", lw=3.0,
+                alpha=0.45, label="envelope over all trains", zorder=4)
+        limit = variant["limit"]
+        ax.axhline(limit, color="red", ls="--", lw=1.5, zorder=5,
+                   label=f"limit {limit:g} m/s² ({variant['deck_type']}, EN 1990 A2.4.4.2.1)")
+        g = variant["governing"]
+        verdict = "pass" if variant["ok"] else "FAIL"
+        ax.plot([g["speed_kmh"]], [g["acceleration"]], marker="*", ms=16, color="red" if not variant["ok"] else "gold",
+                markeredgecolor="black", ls="none", zorder=6,
+                label=f"governing: {g['train']} at {g['speed_kmh']:.0f} km/h, {g['acceleration']:.2f} m/s² "
+                      f"= {g['utilisation']:.2f} × limit ({verdict})")
+        governing = next(t for t in variant["trains"] if t["train"] == g["train"])
+        marked = False
+        for span in governing["resonance_speeds"]:
+            for order, speed in zip(span["orders"], span["speeds"], strict=True):
+                if low <= speed * KMH <= high:
+                    ax.axvline(speed * KMH, color="grey", ls=":", lw=1.0, zorder=0,
+                               label=None if marked else f"resonance v = f0·D/i of {g['train']} (D = "
+                                                         f"{span['spacing']:g} m, f0 = {span['f0']:.2f} Hz)")
+                    ax.annotate(f"i={order}", (speed * KMH, 1.0), xycoords=("data", "axes fraction"),
+                                fontsize=7, color="grey", ha="center", va="bottom")
+                    marked = True
+        ax.set_xlabel("Train speed (km/h)")
+        ax.set_ylabel("Deck acceleration, EN-filtered (m/s²)")
+        ax.set_ylim(bottom=0.0, top=max(limit, max(p["acceleration"] for p in curve)) * 1.15)
+        ax.set_title(_variant_title(study, variant, f"EN 1991-2 deck acceleration against speed — {verdict}"),
+                     fontsize=10, pad=14)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def plot_en1991_factor(session: Session, study: Study) -> Figure:
+    """Per variant: φ'_dyn (max dynamic / max static over the spans) of the deflection (solid) and of the bending
+    moment, i.e. the stress (dashed), against speed, one colour per train; 1 = static."""
+    variants = _en1991_variants(session, study)
+    fig, axes = _variant_axes(len(variants))
+    for ax, variant in zip(axes, variants, strict=True):
+        for i, train in enumerate(variant["trains"]):
+            colour = _PALETTE[i % len(_PALETTE)]
+            for key, style, what in (("dynamic_factor", "-", "deflection"), ("dynamic_factor_moment", "--", "moment")):
+                points = [(p["speed_kmh"], p[key]) for p in train["points"] if p[key] is not None]
+                if points:
+                    x, y = zip(*points, strict=True)
+                    ax.plot(x, y, color=colour, ls=style, lw=1.0, marker=".", ms=3, label=f"{train['train']} {what}")
+        ax.axhline(1.0, color="black", lw=1.0, alpha=0.5, label="1 (static)")
+        parts = []
+        for key, what in (("max_dynamic_factor", "deflection"), ("max_dynamic_factor_moment", "moment/stress")):
+            top = variant[key]
+            if top is not None:
+                parts.append(f"max {what} {top['value']:.3f} ({top['train']} at {top['speed_kmh']:.0f} km/h)")
+        ax.set_xlabel("Train speed (km/h)")
+        ax.set_ylabel("φ'_dyn = max dynamic / max static (-)")
+        ax.set_title(_variant_title(study, variant, "EN 1991-2 φ'_dyn against speed") + "\n" + "; ".join(parts),
+                     fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
 def check_study_names(session: Session, study: Study, metric: str | None, channel: str | None = None) -> None:
     """PlotError naming `metric` (or `channel`) and listing the valid names when the study's cases cannot yield it."""
     models = session.scalars(select(Case.model).where(Case.study_id == study.id)).all()
@@ -344,6 +443,9 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
         raise PlotError("kind", f"'{kind}' is not a plot kind; choose one of {', '.join(KINDS)}")
     if fmt not in FORMATS:
         raise PlotError("format", f"'{fmt}' is not supported; choose one of {', '.join(FORMATS)}")
+    if kind in EN1991_KINDS:
+        draw = plot_en1991_envelope if kind == "en1991_envelope" else plot_en1991_factor
+        return _render(draw(session, study), fmt)
     metric = metric or DEFAULT_METRIC
     check_study_names(session, study, metric, (channel or metric) if kind == "history" else None)
     if kind == "speed":
@@ -367,6 +469,8 @@ STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the ampli
     ("heatmap", "rail_acceleration_vertical_left_A"),
     ("heatmap", "bridge_acceleration_vertical_span1"),
     ("history", "rail_acceleration_vertical_left_A"),
+    ("en1991_envelope", None),  # studies with HSLM-A trains only
+    ("en1991_factor", None),
 ]
 
 
@@ -379,7 +483,7 @@ def write_standard_plots(session: Session, study: Study, directory, fmt: str = "
             data = render_plot(session, study, kind, fmt, metric)
         except PlotError:
             continue
-        path = directory / f"{kind}-{metric}.{fmt}"
+        path = directory / (f"{kind}-{metric}.{fmt}" if metric else f"{kind}.{fmt}")
         path.write_bytes(data)
         written.append(path)
     return written

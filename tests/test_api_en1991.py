@@ -104,3 +104,51 @@ def test_model_schema_names_the_si_unit_of_axis_paths(api) -> None:
     schema = api.get("/api/v1/model-schema", headers=api.headers_of["bob"]).json()
     train = schema["$defs"][schema["properties"]["train"]["$ref"].split("/")[-1]]
     assert train["properties"]["speed"]["description"].endswith(", m/s")
+
+
+def test_envelope_and_factor_figures_draw_the_summary(api) -> None:
+    from service.plots import plot_en1991_envelope, plot_en1991_factor
+
+    study_id = _submit(api, SMALL_HSLM)
+    for case_id in list(api.executor.submitted):
+        assert run_case(api.url, case_id) == "succeeded"
+    headers = api.headers_of["alice"]
+    for kind in ("en1991_envelope", "en1991_factor"):
+        png = api.get(f"/api/v1/studies/{study_id}/plots/{kind}", headers=headers)
+        assert png.status_code == 200 and png.content.startswith(b"\x89PNG"), png.text
+        svg = api.get(f"/api/v1/studies/{study_id}/plots/{kind}", params={"format": "svg"}, headers=headers)
+        assert svg.status_code == 200 and "(km/h)" in svg.text
+    assert "m/s²" in api.get(f"/api/v1/studies/{study_id}/plots/en1991_envelope", params={"format": "svg"},
+                              headers=headers).text
+    with session_scope(api.url) as session:
+        study = session.get(Study, study_id)
+        (variant,) = en1991_summary(session, study)["variants"]
+        envelope, factor = plot_en1991_envelope(session, study), plot_en1991_factor(session, study)
+    lines = {line.get_label(): line for line in envelope.axes[0].get_lines()}
+    # One curve per train with its points, the envelope over all trains, the limit line, the governing point.
+    for train in variant["trains"]:
+        (label,) = [k for k in lines if k.startswith(f"{train['train']} (max")]
+        assert list(lines[label].get_xdata()) == pytest.approx([p["speed_kmh"] for p in train["points"]])
+        assert list(lines[label].get_ydata()) == [p["acceleration"] for p in train["points"]]
+    assert list(lines["envelope over all trains"].get_ydata()) == [p["acceleration"] for p in variant["envelope"]]
+    (limit,) = [k for k in lines if k.startswith("limit 3.5 m/s² (ballasted")]
+    assert set(lines[limit].get_ydata()) == {3.5}
+    (governing,) = [k for k in lines if k.startswith("governing: ")]
+    g = variant["governing"]
+    assert list(lines[governing].get_xdata()) == pytest.approx([g["speed_kmh"]])
+    assert list(lines[governing].get_ydata()) == [g["acceleration"]]
+    assert governing.endswith("(pass)" if variant["ok"] else "(FAIL)")
+    # φ'_dyn: deflection and moment per train, and the static line at 1.
+    curves = {line.get_label(): line for line in factor.axes[0].get_lines()}
+    for train in variant["trains"]:
+        assert list(curves[f"{train['train']} deflection"].get_ydata()) == [p["dynamic_factor"] for p in train["points"]]
+        assert list(curves[f"{train['train']} moment"].get_ydata()) == [p["dynamic_factor_moment"]
+                                                                       for p in train["points"]]
+    assert set(curves["1 (static)"].get_ydata()) == {1.0}
+
+
+def test_en1991_figures_of_a_study_without_hslm_trains_are_422_naming_kind(api) -> None:
+    cars = _submit(api, CARS)
+    r = api.get(f"/api/v1/studies/{cars}/plots/en1991_envelope", headers=api.headers_of["alice"])
+    assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+    assert r.json()["errors"][0]["field"] == "kind" and "hslm_a" in r.json()["errors"][0]["message"]

@@ -278,3 +278,6 @@ def test_en1991_panel_shows_the_envelope_of_the_api(page, processes, sqlite_url)
         assert f"max φ'_dyn ({what}) {variant[key]['value']:.3f} (-) ({variant[key]['train']} at " in governing
     assert page.locator("#en1991 h3").inner_text().endswith("pass" if variant["ok"] else "FAIL")
     assert "limit 3.5 m/s² (ballasted)" in page.locator("#en1991 h3").inner_text()
+    # The same summary drawn: the envelope with its limit line and φ'_dyn against speed, fetched from the plot route.
+    for kind in ("en1991_envelope", "en1991_factor"):
+        page.wait_for_function(f"document.getElementById('fig-{kind}')?.naturalWidth > 0", timeout=30_000)

@@ -503,6 +503,17 @@ async function studyPage(studyId) {
             el("td", { class: "num" }, accel(g.acceleration)), el("td", {}, g.train),
             el("td", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL"))))));
     }
+    // The same summary drawn: envelope against speed with the limit line, and φ'_dyn against speed.
+    const figures = el("div", { class: "figures" });
+    for (const [kind, caption] of [
+      ["en1991_envelope", "Deck acceleration against speed per train, envelope over all trains, limit of the deck type"],
+      ["en1991_factor", "φ'_dyn of the deflection (solid) and of the bending moment (dashed) against speed"]]) {
+      const img = el("img", { id: `fig-${kind}`, alt: caption });
+      figures.append(el("figure", {}, img, el("figcaption", {}, caption)));
+      blobUrl(`/studies/${studyId}/plots/${kind}`).then((url) => { img.src = url; })
+        .catch((error) => say(error.message, true));
+    }
+    parts.push(figures);
     box.replaceChildren(...parts);
   }
 
