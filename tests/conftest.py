@@ -30,6 +30,18 @@ SMALL_STUDY = {
 }
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # Under pytest-xdist (--dist loadgroup) the tests that flush and use the shared Redis db 15 run in one process,
+    # one after the other; every other test has its own databases, ports and directories.
+    for item in items:
+        # schemathesis gives every generated operation test the function's node id; pytest-xdist schedules and
+        # reports by node id, so each operation gets its name's id (test_api_conforms_to_its_schema[GET /healthz]).
+        if "[" in item.name and not item.nodeid.endswith("]"):
+            item._id = item.parent.id.child(item.name)
+        if "redis_url" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("shared-redis-db"))
+
+
 def _require(service: str, reachable: bool) -> None:
     if reachable:
         return

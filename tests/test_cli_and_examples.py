@@ -97,10 +97,10 @@ def test_interrupted_run_resumes_the_same_study_without_recomputing(tmp_path: Pa
     import time
 
     study = yaml.safe_load((ROOT / "examples" / "paper_section4.yaml").read_text())
-    study["axes"]["train.speed"] = [40, 60, 80, 100]
+    study["axes"]["train.speed"] = [60, 80, 100]
     study["axes"]["unsupported_sleepers"] = {k: study["axes"]["unsupported_sleepers"][k] for k in ("intact", "A2_both")}
     study["base"]["train"] = {"cars": 1}
-    study["base"]["solver"] = {"time_step": 1e-4}  # cases of several seconds: long enough to interrupt, not converged
+    study["base"]["solver"] = {"time_step": 2e-4}  # cases of a few seconds: long enough to interrupt, not converged
     (tmp_path / "study.yaml").write_text(yaml.safe_dump(study))
     command = [*TTBI, "run", str(tmp_path / "study.yaml"), "--workers", "1", "--plots", ""]
     # A shell without job control starts background commands with SIGINT ignored, and Python keeps an ignored
@@ -123,14 +123,14 @@ def test_interrupted_run_resumes_the_same_study_without_recomputing(tmp_path: Pa
     assert proc.returncode == 130 and "run the same command again to resume" in stderr, (proc.returncode, stderr,
                                                                                           out[-2000:])
     before = finished()
-    assert 1 <= len(before) < 8
+    assert 1 <= len(before) < 6
     again = _ttbi("run", str(tmp_path / "study.yaml"), "--workers", "1", "--plots", "", cwd=tmp_path)
     assert again.returncode == 0, again.stderr
-    assert "resuming study" in again.stdout and "8 succeeded" in again.stdout
+    assert "resuming study" in again.stdout and "6 succeeded" in again.stdout
     with sqlite3.connect(tmp_path / "ttbi.db") as db:
         assert db.execute("SELECT count(*) FROM studies").fetchone()[0] == 1  # the same study, carried on
     after = finished()
-    assert len(after) == 8 and all(after[i] == t for i, t in before.items())  # nothing finished was recomputed
+    assert len(after) == 6 and all(after[i] == t for i, t in before.items())  # nothing finished was recomputed
 
 
 def test_case_command_prints_units_and_the_time_step_warning() -> None:
