@@ -538,7 +538,11 @@ def run(
                       "worker process(es)", highlight=False)
         s = _run_pool(settings, study_id, start)
         store = LocalBackend(settings)
-    print_summary(store, study_id, metrics, tables)
+    hslm = all(((spec.model.get("train") or {}).get("vehicle") or {}).get("kind") == "hslm_a" for spec in specs)
+    if hslm:  # an EN 1991-2 check: its summary, not amplification factors (it has no defect cases)
+        _print_en1991_verdict(settings.database_url, study_id)
+    else:
+        print_summary(store, study_id, metrics, tables)
     _print_warnings(store.warnings(study_id), s["total"])
     if plots is not None and str(plots) not in ("", "."):
         from .db.models import Study
@@ -552,12 +556,38 @@ def run(
                           f"ttbi plot {study_id[:8]} speed|sleepers|heatmap|history --metric M)", highlight=False)
     console.print(f"study {definition.name} ({study_id}): {s['state']}; {s['total']} cases: {counts_text(s['counts'])}; "
                   f"store {safe_url(settings.database_url)}", highlight=False, soft_wrap=True)
-    console.print(f"more: ttbi results {study_id[:8]} · ttbi amplification {study_id[:8]} --metric M · ttbi export "
-                  f"{study_id[:8]} -o peaks.csv{'' if tables else ' · ttbi run ... --tables'}", highlight=False)
+    if hslm:
+        console.print(f"more: ttbi en1991 {study_id} --envelope · ttbi results {study_id[:8]} · ttbi export "
+                      f"{study_id[:8]} -o peaks.csv", highlight=False)
+    else:
+        console.print(f"more: ttbi results {study_id[:8]} · ttbi amplification {study_id[:8]} --metric M · ttbi "
+                      f"export {study_id[:8]} -o peaks.csv{'' if tables else ' · ttbi run ... --tables'}",
+                      highlight=False)
     if s["counts"]["failed"]:
         err.print(f"{s['counts']['failed']} case(s) failed: 'ttbi cases {study_id[:8]} --state failed' shows why, "
                   f"'ttbi retry {study_id[:8]}' runs them again")
         raise typer.Exit(1)
+
+
+def _print_en1991_verdict(url: str, study_id: str) -> None:
+    """One line per variant of an HSLM-A study: the governing train and speed against the limit (ttbi en1991)."""
+    from .db.models import Study
+    from .db.session import session_scope
+    from .en1991 import En1991Error, en1991_summary
+
+    with session_scope(url) as session:
+        try:
+            summary = en1991_summary(session, session.get(Study, study_id))
+        except En1991Error as error:
+            err.print(f"[yellow]EN 1991-2 summary:[/] {error}", highlight=False)
+            return
+    for variant in summary["variants"]:
+        g = variant["governing"]
+        where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
+        console.print(f"EN 1991-2{f' [{where}]' if where else ''}: governing {g['train']} at {g['speed_kmh']:.0f} "
+                      f"km/h: deck acceleration {g['acceleration']:.3f} m/s² = {g['utilisation']:.2f} × the "
+                      f"{variant['limit']:g} m/s² limit ({variant['deck_type']}) -> "
+                      + ("[bold green]pass[/]" if variant["ok"] else "[bold red]FAIL[/]"), highlight=False)
 
 
 @app.command()

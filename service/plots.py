@@ -388,7 +388,7 @@ def plot_en1991_envelope(session: Session, study: Study) -> Figure:
         ax.set_title(_variant_title(study, variant, f"EN 1991-2 deck acceleration against speed — {verdict}"),
                      fontsize=10, pad=14)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=2, loc="upper left")
+        ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.16))  # below: curves stay visible
     fig.tight_layout()
     return fig
 
@@ -417,7 +417,7 @@ def plot_en1991_factor(session: Session, study: Study) -> Figure:
         ax.set_title(_variant_title(study, variant, "EN 1991-2 φ'_dyn against speed") + "\n" + "; ".join(parts),
                      fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=3, loc="upper left")
+        ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     fig.tight_layout()
     return fig
 

@@ -44,6 +44,9 @@ def test_ttbi_en1991_envelope_governing_train_and_pass_fail(tmp_path: Path) -> N
     done = _ttbi("run", "study.yaml", "--plots", "", "--workers", "1", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     study_id = re.search(r"\(([0-9a-f]{32})\)", done.stdout).group(1)
+    # `ttbi run` of an HSLM-A study ends with the EN verdict, not with amplification factors (it has no defects).
+    assert "EN 1991-2: governing HSLM-A" in done.stdout and "ttbi en1991 " in done.stdout
+    assert "Worst amplification" not in done.stdout
     shown = _ttbi("en1991", study_id, "--json", cwd=tmp_path)
     assert shown.returncode == 0, shown.stderr
     summary = json.loads(shown.stdout)
@@ -86,8 +89,10 @@ def test_ttbi_en1991_envelope_governing_train_and_pass_fail(tmp_path: Path) -> N
         == (f"HSLM-A{top[0]}", top[1])
     # The coarse step of this test is reported, naming the field.
     assert any("solver.time_step" in w for w in summary["warnings"])
-    table = _ttbi("en1991", study_id, "--envelope", cwd=tmp_path)
+    table = _ttbi("en1991", study_id, "--envelope", "--plots", "figures", cwd=tmp_path)
     assert table.returncode == 0, table.stderr
+    for kind in ("en1991_envelope", "en1991_factor"):
+        assert (tmp_path / "figures" / f"{kind}.png").read_bytes().startswith(b"\x89PNG")
     assert f"governing: HSLM-A{worst[0]} at {worst[1]} km/h" in table.stdout
     assert "limit 3.5 m/s² (ballasted)" in table.stdout and "envelope over all trains" in table.stdout
     assert f"max φ'_dyn (moment/stress): {moments[top]:.3f} (-) (HSLM-A{top[0]} at {top[1]} km/h)" in table.stdout
