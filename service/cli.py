@@ -573,7 +573,7 @@ def _print_en1991_verdict(url: str, study_id: str) -> None:
     """One line per variant of an HSLM-A study: the governing train and speed against the limit (ttbi en1991)."""
     from .db.models import Study
     from .db.session import session_scope
-    from .en1991 import En1991Error, en1991_summary
+    from .en1991 import En1991Error, en1991_summary, variant_label
 
     with session_scope(url) as session:
         try:
@@ -582,12 +582,16 @@ def _print_en1991_verdict(url: str, study_id: str) -> None:
             err.print(f"[yellow]EN 1991-2 summary:[/] {error}", highlight=False)
             return
     for variant in summary["variants"]:
-        g = variant["governing"]
-        where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
-        console.print(f"EN 1991-2{f' [{where}]' if where else ''}: governing {g['train']} at {g['speed_kmh']:.0f} "
-                      f"km/h: deck acceleration {g['acceleration']:.3f} m/s² = {g['utilisation']:.2f} × the "
-                      f"{variant['limit']:g} m/s² limit ({variant['deck_type']}) -> "
-                      + ("[bold green]pass[/]" if variant["ok"] else "[bold red]FAIL[/]"), highlight=False)
+        where = variant_label(variant)
+        console.print(f"EN 1991-2{f' [{where}]' if where else ''}: governing {_governing_text(variant)} "
+                      f"(limit {variant['limit']:g} m/s², {variant['deck_type']})", highlight=False)
+
+
+def _governing_text(variant: dict) -> str:
+    """The governing train and speed of an EN 1991-2 variant against its limit, with the verdict."""
+    g = variant["governing"]
+    return (f"{g['train']} at {g['speed_kmh']:.0f} km/h ({g['speed']:.2f} m/s): {g['acceleration']:.3f} m/s² = "
+            f"{g['utilisation']:.2f} × the limit -> " + ("[bold green]pass[/]" if variant["ok"] else "[bold red]FAIL[/]"))
 
 
 @app.command()
@@ -1096,8 +1100,8 @@ def en1991_cmd(
     """
     from .db.models import Study
     from .db.session import session_scope
-    from .en1991 import En1991Error, en1991_summary
-    from .plots import EN1991_KINDS, render_plot
+    from .en1991 import En1991Error, en1991_summary, variant_label
+    from .plots import EN1991_KINDS, render_en1991
 
     url = _embedded_settings(database, None).database_url
     written = []
@@ -1113,7 +1117,7 @@ def en1991_cmd(
             plots.mkdir(parents=True, exist_ok=True)
             for kind in EN1991_KINDS:
                 path = plots / f"{kind}.png"
-                path.write_bytes(render_plot(session, study, kind))
+                path.write_bytes(render_en1991(study, summary["variants"], kind))
                 written.append(path)
     if as_json:
         print(json.dumps(summary, indent=2, default=str))
@@ -1121,7 +1125,7 @@ def en1991_cmd(
     for warning in summary["warnings"]:
         err.print(f"[yellow]warning:[/] {warning}", highlight=False)
     for variant in summary["variants"]:
-        where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
+        where = variant_label(variant)
         table = Table("train", "max deck acc. (m/s²)", "at speed (km/h)", "utilisation (-)",
                       "max φ'_dyn deflection (-)", "at speed (km/h)", "max φ'_dyn moment/stress (-)",
                       "at speed (km/h)", "check", title=f"EN 1991-2 deck acceleration, {summary['name']}"
@@ -1134,10 +1138,7 @@ def en1991_cmd(
             table.add_row(t["train"], f"{t['max_acceleration']:.3f}", f"{t['speed_kmh']:.0f}", f"{t['utilisation']:.2f}",
                           *factors, "pass" if t["ok"] else "[bold red]FAIL[/]")
         console.print(table)
-        g = variant["governing"]
-        console.print(f"governing: {g['train']} at {g['speed_kmh']:.0f} km/h ({g['speed']:.2f} m/s): "
-                      f"{g['acceleration']:.3f} m/s² = {g['utilisation']:.2f} × the limit -> "
-                      + ("[bold green]pass[/]" if variant["ok"] else "[bold red]FAIL[/]"))
+        console.print(f"governing: {_governing_text(variant)}")
         for key, what in (("max_dynamic_factor", "deflection"), ("max_dynamic_factor_moment", "moment/stress")):
             if variant[key] is not None:
                 m = variant[key]

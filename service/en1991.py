@@ -114,6 +114,11 @@ def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
             "variants": [_variant(v) for v in variants.values() if v["trains"]]}
 
 
+def variant_label(variant: dict[str, Any]) -> str:
+    """The other axes of a variant as `axis=value, …` ('' for a study with the train and speed axes only)."""
+    return ", ".join(f"{k}={v}" for k, v in variant["params"].items())
+
+
 def _largest(points: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
     """The point with the largest non-null `key`, or None."""
     known = [p for p in points if p[key] is not None]

@@ -30,7 +30,7 @@ from solver.registry import UnknownMetricError, check_names, metric_label
 
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, series_of
-from .en1991 import KMH, En1991Error, en1991_summary
+from .en1991 import KMH, En1991Error, en1991_summary, variant_label
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
 EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metric, channel or axes
@@ -337,19 +337,19 @@ def _en1991_variants(session: Session, study: Study) -> list[dict]:
 
 def _variant_axes(n: int) -> tuple[Figure, list]:
     fig = Figure(figsize=(9, 5 * n))
-    return fig, list(np.atleast_1d(fig.subplots(n, 1, squeeze=False)[:, 0]))
+    return fig, list(fig.subplots(n, 1, squeeze=False)[:, 0])
 
 
 def _variant_title(study: Study, variant: dict, what: str) -> str:
-    where = ", ".join(f"{k}={v}" for k, v in variant["params"].items())
+    where = variant_label(variant)
     return f"{study.name}: {what}" + (f" [{where}]" if where else "")
 
 
-def plot_en1991_envelope(session: Session, study: Study) -> Figure:
+def plot_en1991_envelope(study: Study, variants: list[dict]) -> Figure:
     """Per variant: the largest EN-filtered deck acceleration over the spans against speed, one thin line per
     train, the envelope over all trains wide and dark, the limit of the deck type, the governing point, and the
-    resonance speeds v = f0·D/i (i = 1..4) of the governing train that fall inside the swept range."""
-    variants = _en1991_variants(session, study)
+    resonance speeds v = f0·D/i (i = 1..4) of the governing train that fall inside the swept range; `variants`
+    from service.en1991.en1991_summary."""
     fig, axes = _variant_axes(len(variants))
     for ax, variant in zip(axes, variants, strict=True):
         speeds = [p["speed_kmh"] for t in variant["trains"] for p in t["points"]]
@@ -393,10 +393,9 @@ def plot_en1991_envelope(session: Session, study: Study) -> Figure:
     return fig
 
 
-def plot_en1991_factor(session: Session, study: Study) -> Figure:
+def plot_en1991_factor(study: Study, variants: list[dict]) -> Figure:
     """Per variant: φ'_dyn (max dynamic / max static over the spans) of the deflection (solid) and of the bending
     moment, i.e. the stress (dashed), against speed, one colour per train; 1 = static."""
-    variants = _en1991_variants(session, study)
     fig, axes = _variant_axes(len(variants))
     for ax, variant in zip(axes, variants, strict=True):
         for i, train in enumerate(variant["trains"]):
@@ -444,8 +443,7 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
     if fmt not in FORMATS:
         raise PlotError("format", f"'{fmt}' is not supported; choose one of {', '.join(FORMATS)}")
     if kind in EN1991_KINDS:
-        draw = plot_en1991_envelope if kind == "en1991_envelope" else plot_en1991_factor
-        return _render(draw(session, study), fmt)
+        return render_en1991(study, _en1991_variants(session, study), kind, fmt)
     metric = metric or DEFAULT_METRIC
     check_study_names(session, study, metric, (channel or metric) if kind == "history" else None)
     if kind == "speed":
@@ -457,6 +455,12 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
     else:
         fig = plot_history(session, study, metric, case_id, channel)
     return _render(fig, fmt)
+
+
+def render_en1991(study: Study, variants: list[dict], kind: str, fmt: str = "png") -> bytes:
+    """An EN 1991-2 figure (EN1991_KINDS) of the variants of a summary already read, as PNG or SVG bytes."""
+    draw = plot_en1991_envelope if kind == "en1991_envelope" else plot_en1991_factor
+    return _render(draw(study, variants), fmt)
 
 
 STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the amplification table

@@ -122,8 +122,9 @@ def test_envelope_and_factor_figures_draw_the_summary(api) -> None:
                               headers=headers).text
     with session_scope(api.url) as session:
         study = session.get(Study, study_id)
-        (variant,) = en1991_summary(session, study)["variants"]
-        envelope, factor = plot_en1991_envelope(session, study), plot_en1991_factor(session, study)
+        variants = en1991_summary(session, study)["variants"]
+        (variant,) = variants
+        envelope, factor = plot_en1991_envelope(study, variants), plot_en1991_factor(study, variants)
     lines = {line.get_label(): line for line in envelope.axes[0].get_lines()}
     # One curve per train with its points, the envelope over all trains, the limit line, the governing point.
     for train in variant["trains"]:
