@@ -41,8 +41,7 @@ class FastIntegrator:
         m = self.m = c.size
         # Band factor rows in the layouts of the kernel's passes.
         n_s = structure.n
-        self.lower_left, self.upper_right = kernel.band_rows(lu.lower)
-        self.inv_diag = 1.0 / lu.lower[0]
+        self.lower_left, self.upper_right, self.inv_diag = kernel.band_rows(lu.lower)
         # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
         k = cdofs.size
         self.flex = lu.inverse_block(cdofs).ravel() if m else np.zeros(0)

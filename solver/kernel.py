@@ -24,61 +24,86 @@ OK, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2
 FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
 
 
-# The band passes run the dot product of each row over contiguous slices with indices that cannot be negative:
-# with `b[j - d]` numba adds a wraparound check per element, which keeps LLVM from vectorizing (measured 3× slower).
+# The band passes are bound by the latency of one row's result feeding the next row. The rows are pre-scaled by
+# 1/diag (band_rows), so that a row's result is b_j/d_j minus a dot product, and the last `_NEAR` results stay in
+# registers: the vector part of the dot product reads only values stored `_NEAR` rows earlier and can run ahead,
+# leaving one multiply-add on the chain from row to row (measured 1.9-2.8× faster than a plain row dot product).
+# The dot products run over contiguous slices with indices that cannot be negative: with `b[j - d]` numba adds
+# a wraparound check per element, which keeps LLVM from vectorizing (measured 3× slower).
+_NEAR = 4
+
+
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def forward(lower_left, inv_diag, b, start):
     """b[start:] ← L⁻¹ b[start:]; b before `start` is treated as zero (not read).
-    lower_left[j, k] = L[j, j − kd + k] (k = 0..kd−1): the row's band left of the diagonal, in column order."""
+    lower_left[j, k] = L[j, j − kd + k] / L[j, j] (k = 0..kd−1): the row's band left of the diagonal, in column
+    order, divided by the diagonal; inv_diag[j] = 1 / L[j, j]."""
     n, kd = lower_left.shape
-    head = min(n, start + kd)
-    for j in range(start, head):  # rows whose band reaches before `start`
-        s = 0.0
+    head = min(n, start + kd) if kd >= _NEAR else n
+    for j in range(start, head):  # rows whose band reaches before `start` (all rows for a narrow band)
+        s = b[j] * inv_diag[j]
         row = lower_left[j]
-        for k in range(kd - (j - start), kd):
-            s += row[k] * b[j - kd + k]
-        b[j] = (b[j] - s) * inv_diag[j]
+        for k in range(max(0, kd - (j - start)), kd):
+            s -= row[k] * b[j - kd + k]
+        b[j] = s
+    if head >= n:
+        return
+    far = kd - _NEAR
+    t1, t2, t3, t4 = b[head - 1], b[head - 2], b[head - 3], b[head - 4]  # the results of the last four rows
     for j in range(head, n):
-        seg = b[j - kd : j]
+        seg = b[j - kd : j - _NEAR]
         row = lower_left[j]
         s = 0.0
-        for k in range(kd):
+        for k in range(far):
             s += row[k] * seg[k]
-        b[j] = (b[j] - s) * inv_diag[j]
+        near = row[far:]
+        x = b[j] * inv_diag[j] - s - near[0] * t4 - near[1] * t3 - near[2] * t2
+        x -= near[3] * t1
+        b[j] = x
+        t1, t2, t3, t4 = x, t1, t2, t3
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def backward(upper_right, inv_diag, y, start):
     """y[start:] ← (U⁻¹ y)[start:] in place (U = Lᵀ; y before `start` not read).
-    upper_right[i, k] = U[i, i + 1 + k] (k = 0..kd−1): the row's band right of the diagonal."""
+    upper_right[i, k] = U[i, i + 1 + k] / U[i, i] (k = 0..kd−1): the row's band right of the diagonal, divided by
+    the diagonal."""
     n, kd = upper_right.shape
-    tail = max(start, n - kd)
-    for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end
-        s = 0.0
+    tail = max(start, n - kd) if kd >= _NEAR else start
+    for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end (all rows for a narrow band)
+        s = y[i] * inv_diag[i]
         row = upper_right[i]
-        for k in range(n - 1 - i):
-            s += row[k] * y[i + 1 + k]
-        y[i] = (y[i] - s) * inv_diag[i]
+        for k in range(min(kd, n - 1 - i)):
+            s -= row[k] * y[i + 1 + k]
+        y[i] = s
+    if tail <= start:
+        return
+    t1, t2, t3, t4 = y[tail], y[tail + 1], y[tail + 2], y[tail + 3]
     for i in range(tail - 1, start - 1, -1):
-        seg = y[i + 1 : i + 1 + kd]
+        seg = y[i + 1 + _NEAR : i + 1 + kd]
         row = upper_right[i]
+        far = row[_NEAR:]
         s = 0.0
-        for k in range(kd):
-            s += row[k] * seg[k]
-        y[i] = (y[i] - s) * inv_diag[i]
+        for k in range(kd - _NEAR):
+            s += far[k] * seg[k]
+        x = y[i] * inv_diag[i] - s - row[3] * t4 - row[2] * t3 - row[1] * t2
+        x -= row[0] * t1
+        y[i] = x
+        t1, t2, t3, t4 = x, t1, t2, t3
 
 
-def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The passes' layouts (lower_left, upper_right) of a band Cholesky factor in LAPACK lower storage
-    (lower[d, i] = L[i + d, i], d = 0..kd)."""
+def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The passes' layouts (lower_left, upper_right, inv_diag) of a band Cholesky factor in LAPACK lower storage
+    (lower[d, i] = L[i + d, i], d = 0..kd): rows divided by their diagonal, and 1 / diagonal."""
     kd = lower.shape[0] - 1
     n = lower.shape[1]
+    inv_diag = 1.0 / lower[0]
     lower_left = np.zeros((n, kd))
     upper_right = np.zeros((n, kd))
     for d in range(1, kd + 1):
-        lower_left[d:, kd - d] = lower[d, : n - d]  # L[j, j − d] at k = kd − d
-        upper_right[: n - d, d - 1] = lower[d, : n - d]  # U[i, i + d] = L[i + d, i]
-    return lower_left, upper_right
+        lower_left[d:, kd - d] = lower[d, : n - d] * inv_diag[d:]  # L[j, j − d] / L[j, j] at k = kd − d
+        upper_right[: n - d, d - 1] = lower[d, : n - d] * inv_diag[: n - d]  # U[i, i + d] / U[i, i], U = Lᵀ
+    return lower_left, upper_right, inv_diag
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")

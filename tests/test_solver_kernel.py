@@ -102,10 +102,11 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix() -> None:
     assert not kernel._cholesky_solve(-S, g, out)
 
 
+@pytest.mark.parametrize("kd", [2, 5, 16])
 @pytest.mark.parametrize("start", [0, 7, 29])
-def test_band_passes_equal_dense_triangular_solves(start: int) -> None:
+def test_band_passes_equal_dense_triangular_solves(start: int, kd: int) -> None:
     rng = np.random.default_rng(start)
-    n, kd = 40, 5
+    n = 40
     A = np.zeros((n, n))
     for d in range(kd + 1):
         A += np.diag(rng.uniform(-1, 1, n - d), -d)
@@ -113,8 +114,7 @@ def test_band_passes_equal_dense_triangular_solves(start: int) -> None:
     lower = np.zeros((kd + 1, n))  # LAPACK lower band storage: lower[d, i] = L[i + d, i]
     for d in range(kd + 1):
         lower[d, : n - d] = np.diag(L, -d)
-    lower_left, upper_right = kernel.band_rows(lower)
-    inv_diag = 1.0 / np.diag(L)
+    lower_left, upper_right, inv_diag = kernel.band_rows(lower)
     b = rng.normal(size=n)
     b[:start] = 0.0
     x = b.copy()
