@@ -121,7 +121,7 @@ class FastIntegrator:
             chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
             chunk.force_weights,
             self.storage, self.lower_left, self.upper_right, self.inv_diag,
-            self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.history_weights,
+            self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.dashpot_weights,
             self.state.update_weights, self.c, self.carry,
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, self.Gv,
             self.vehicle_dofs,

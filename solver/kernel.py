@@ -347,8 +347,8 @@ def run_chunk(
     dofs, coefs, irregularity, lo, hi, moved, force_dofs, force_weights,
     # the structure in band order
     storage, lower_left, upper_right, inv_diag,
-    # effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; W_hist's q row for the gap dashpots
-    h_indptr, h_indices, h_data, r_const, w_hist, w_update, carry_weight, carry,
+    # incremental effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; q' weights of the gap dashpots
+    h_indptr, h_indices, h_data, r_const, q_weights, w_update, carry_weight, carry,
     # contacts
     flex, row_offset, local, S0, compliance, damping_share, Gv, vehicle_dofs, vehicle_coefs,
     may_lift, bonded, is_vertical, vertical_of, max_iterations,
@@ -370,8 +370,8 @@ def run_chunk(
     g0 = np.empty(m)
     S = np.empty((m, m))
     for step in range(k):
-        # Effective load of the total Newmark formulation and the vehicles' free motion: one sparse product
-        # r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c, h_data[p, c]).
+        # Effective load of the incremental Newmark formulation (solved for Δu) and the vehicles' free increments:
+        # one sparse product r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c, h_data[p, c]).
         r = scratch_r
         for i in range(n):
             s = r_const[i] + carry[i]
@@ -396,18 +396,21 @@ def run_chunk(
                     rows[i, b] = storage[dofs[step, i, b]]
                     if coefs[step, i, b] != 0.0 and rows[i, b] < first:
                         first = rows[i, b]
-            # Free displacement under the wheels: the backward pass of rows first: only.
+            # Free increment under the wheels: the backward pass of rows first: only. The gaps of the free motion
+            # take the displacement u_n + Δu_free.
             x0 = scratch_x0
             x0[first:] = y[first:]
             backward(upper_right, inv_diag, x0, first)
             for i in range(m):
                 s = -irregularity[step, i]
                 for b in range(vehicle_dofs.shape[1]):
-                    s += vehicle_coefs[i, b] * x0v[vehicle_dofs[i, b]]
+                    j = vehicle_dofs[i, b]
+                    s += vehicle_coefs[i, b] * (x0v[j] + u[n_s + j])
                 for b in range(w):
-                    s -= coefs[step, i, b] * x0[rows[i, b]]
+                    j = rows[i, b]
+                    s -= coefs[step, i, b] * (x0[j] + u[j])
                 g0[i] = s
-            _dashpot_offsets(g0, damping_share, coefs[step], rows, w_hist[1], u, v, a)
+            _dashpot_offsets(g0, damping_share, coefs[step], rows, q_weights, u, v, a)
             # Structural flexibility between the contacts lo:hi: renew the rows of contacts that moved onto other
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
@@ -468,14 +471,14 @@ def run_chunk(
                 for j in range(m):
                     s += Gv[i, j] * lam[j]
                 carry[n_s + i] = -carry_weight * s
-        # Newmark update of [u; v; a] to the new displacement r.
+        # Newmark update of [u; v; a] by the increment r = Δu (w_update's u row is [1, 0, 0, 1]).
         finite = True
         for i in range(n):
-            un = r[i]
-            a_new = w_update[2, 0] * u[i] + w_update[2, 1] * v[i] + w_update[2, 2] * a[i] + w_update[2, 3] * un
-            v_new = w_update[1, 0] * u[i] + w_update[1, 1] * v[i] + w_update[1, 2] * a[i] + w_update[1, 3] * un
-            u[i], v[i], a[i] = un, v_new, a_new
-            if not np.isfinite(un):
+            du = r[i]
+            a_new = w_update[2, 1] * v[i] + w_update[2, 2] * a[i] + w_update[2, 3] * du
+            v_new = w_update[1, 1] * v[i] + w_update[1, 2] * a[i] + w_update[1, 3] * du
+            u[i], v[i], a[i] = u[i] + du, v_new, a_new
+            if not np.isfinite(du):
                 finite = False
         if not finite:
             counters[STATUS] = NOT_FINITE

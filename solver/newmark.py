@@ -1,13 +1,20 @@
 """Time integration constants shared by the fast and the reference integrators: Newmark-β and generalized-α.
 
-Both solve M a + C v + K(t) u = f(t) for u_{n+1} in total form. Generalized-α (Chung & Hulbert 1993) balances
-the equation at intermediate times, M a_{n+1−αm} + C v_{n+1−αf} + K u_{n+1−αf} = f_{n+1−αf} with
-x_{n+1−α} = (1 − α) x_{n+1} + α x_n and Newmark's relations for u, v, a; divided by (1 − αf) it reads
+Both solve M a + C v + K(t) u = f(t). Generalized-α (Chung & Hulbert 1993) balances the equation at
+intermediate times, M a_{n+1−αm} + C v_{n+1−αf} + K u_{n+1−αf} = f_{n+1−αf} with x_{n+1−α} = (1 − α) x_{n+1} +
+α x_n and Newmark's relations for u, v, a; divided by (1 − αf) it reads
 
-    [K + (1−αm)/(1−αf)·a0 M + a1 C] u_{n+1} = f_{n+1} + M p' + C q' − c K u_n + c (f_n − B_n λ_n),
+    A u_{n+1} = f_{n+1} + M p' + C q' − c K u_n + c (f_n − B_n λ_n),   A = K + (1−αm)/(1−αf)·a0 M + a1 C,
 
-c = αf/(1 − αf): the same effective matrix as Newmark's with a scaled mass term, history vectors p', q' of the
-state, and a carry of the previous step's external and contact forces. αm = αf = 0 is Newmark's method.
+c = αf/(1 − αf), with history vectors p', q' of the state; αm = αf = 0 is Newmark's method. Both integrators
+solve it in incremental form, for Δu = u_{n+1} − u_n:
+
+    A Δu = f_{n+1} + M (p' − (1−αm)/(1−αf)·a0 u_n) + C (q' − a1 u_n) − (1 + c) K u_n + c (f_n − B_n λ_n),
+
+whose history weights on u_n vanish for M and C. The acceleration a_{n+1} = a0 Δu − a2 v_n − a3 a_n then
+carries the rounding of Δu, not that of u_{n+1} − u_n with u_{n+1} from a total-form solve: with a0 = 4/Δt²
+(1.7e9 at Δt = 48 µs) the latter put a floor of about 1e-7 m/s² under a car body's acceleration, measured as a
+difference of 8e-6 of its peak between the two integrators.
 """
 
 from __future__ import annotations
@@ -77,20 +84,23 @@ class Newmark:
         return self.alpha_f / (1.0 - self.alpha_f)
 
     def history_weights(self) -> np.ndarray:
-        """W: the vectors that multiply M, C (and K, for generalized-α) in the effective load, W [u; v; a].
+        """W (3 × 3): the vectors that multiply M, C and K in the incremental effective load, W [u; v; a].
 
-        Newmark: p = a0 u + a2 v + a3 a, q = a1 u + a4 v + a5 a (2 × 3). Generalized-α: p' = m p − αm/(1−αf) a
-        with m = (1−αm)/(1−αf), q' = q − c v, and the row −c u for K (3 × 3)."""
+        Newmark: p = a2 v + a3 a, q = a4 v + a5 a, −K u. Generalized-α: p' = m (a2 v + a3 a) − αm/(1−αf) a with
+        m = (1−αm)/(1−αf), q' = (a4 − c) v + a5 a, and −(1 + c) K u."""
         m, c = (1.0 - self.alpha_m) / (1.0 - self.alpha_f), self.carry
-        p = [m * self.a0, m * self.a2, m * self.a3 - self.alpha_m / (1.0 - self.alpha_f)]
-        q = [self.a1, self.a4 - c, self.a5]
-        if self.alpha_f == 0.0:
-            return np.array([p, q])
-        return np.array([p, q, [-c, 0.0, 0.0]])
+        p = [0.0, m * self.a2, m * self.a3 - self.alpha_m / (1.0 - self.alpha_f)]
+        q = [0.0, self.a4 - c, self.a5]
+        return np.array([p, q, [-(1.0 + c), 0.0, 0.0]])
+
+    def dashpot_weights(self) -> np.ndarray:
+        """The total-form q' (3,): q'·[u; v; a] is the history part of the velocity, v_{n+1} = a1 u_{n+1} − q'
+        (a dashpot's force in the gap supports' effective stiffness; contact.ContactSet.effective)."""
+        return np.array([self.a1, self.a4 - self.carry, self.a5])
 
     def update_weights(self) -> np.ndarray:
-        """Q (3 × 4): [u; v; a] at t_{n+1} = Q [u; v; a; u_new] (the Newmark update as one small product)."""
+        """Q (3 × 4): [u; v; a] at t_{n+1} = Q [u; v; a; Δu] (the Newmark update as one small product)."""
         c1, c2 = self.dt * (1.0 - self.gamma), self.dt * self.gamma
-        a_row = np.array([-self.a0, -self.a2, -self.a3, self.a0])  # a_new = a0 (u_new - u) - a2 v - a3 a
+        a_row = np.array([0.0, -self.a2, -self.a3, self.a0])  # a_new = a0 Δu − a2 v − a3 a
         v_row = np.array([0.0, 1.0, c1, 0.0]) + c2 * a_row  # v_new = v + c1 a + c2 a_new
-        return np.array([[0.0, 0.0, 0.0, 1.0], v_row, a_row])
+        return np.array([[1.0, 0.0, 0.0, 1.0], v_row, a_row])

@@ -64,7 +64,7 @@ class ReferenceIntegrator:
 
     def step(self, inp) -> np.ndarray:
         state = self.state
-        r = state.MC @ state.history_vectors()
+        r = state.MC @ state.history_vectors()  # incremental effective load: the system is solved for Δu
         r += self.gravity
         r[: self.n_s] += inp.load(self.n_s)
         if self.c:
@@ -72,20 +72,21 @@ class ReferenceIntegrator:
         B = contact_vectors(inp, self.train, self.n_s)
         rho = inp.irregularity
         if self.damped:
-            q = state.pq[state.n : state.n + self.n_s]
+            q = state.dashpot_history()
             rho = self.rho_scale * rho - self.q_share * np.einsum("mw,mw->m", inp.coefs, q[inp.dofs])
+        current = B.T @ state.u  # the gaps' part from u_n: gap = Bᵀ (u_n + Δu) − ρ
 
         def solve(active: np.ndarray):
             D = sp.diags(np.where(active, self.k, 0.0))
-            x = spla.splu((self.A + B @ D @ B.T).tocsc()).solve(r + B @ (D @ rho))
-            gap = B.T @ x - rho
-            return np.where(active, self.k * gap, 0.0), gap, x
+            du = spla.splu((self.A + B @ D @ B.T).tocsc()).solve(r + B @ (D @ (rho - current)))
+            gap = B.T @ du + current - rho
+            return np.where(active, self.k * gap, 0.0), gap, du
 
-        lam, active, x = self.law.settle(solve, self.active)
+        lam, active, du = self.law.settle(solve, self.active)
         if active is not self.active:
             self.lift_offs += int(np.count_nonzero(self.active & ~active & self.law.is_vertical))
             self.active = active
-        state.advance(x)
+        state.advance(du)
         self._carry(inp, B, lam)
         return lam
 

@@ -1,8 +1,8 @@
 """The time integrators on a single-DOF oscillator, against its closed form: accuracy order and numerical damping.
 
 The same constants (solver.newmark.Newmark) drive both paths of the solver; here they advance m ü + k u = 0 from
-u = 1, u̇ = 0 with the total-form update the integrators use (effective matrix, history weights, generalized-α
-carry of −c k u_n).
+u = 1, u̇ = 0 with the incremental update the integrators use (effective matrix, history weights with the
+−(1 + c) k u_n of generalized-α's carry, the solve for Δu).
 """
 
 from __future__ import annotations
@@ -24,9 +24,8 @@ def _oscillate(nm: Newmark, omega: float, steps: int) -> np.ndarray:
     out = [state[0]]
     for _ in range(steps):
         history = weights @ state
-        load = m * history[0] + (history[2] * k if weights.shape[0] == 3 else 0.0)
-        u_new = load / effective
-        state = update @ np.append(state, u_new)
+        load = m * history[0] + k * history[2]
+        state = update @ np.append(state, load / effective)
         out.append(state[0])
     return np.array(out)
 
@@ -50,7 +49,7 @@ def _amplification(nm: Newmark, omega: float) -> np.ndarray:
     columns = []
     for state in np.eye(3):
         history = weights @ state
-        load = history[0] + (history[2] * k if weights.shape[0] == 3 else 0.0)
+        load = history[0] + k * history[2]
         columns.append(update @ np.append(state, load / (k + nm.mass_coefficient)))
     return np.array(columns).T
 
