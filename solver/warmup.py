@@ -12,10 +12,12 @@ import time
 from .model import Model
 
 # Small cases that reach every specialization of the kernel: wheels on a track with a bridge (car27), a sprung
-# mass on the deck (no track), moving forces (no contacts).
+# mass on the deck (no track), moving forces (no contacts). A coarse step: the kernel's types do not depend on it,
+# and the warm-up runs a few hundred steps instead of 15 000 (0.16 s).
 _WARM_UP_MODELS = (
     {"bridge": {"start": 2.0, "spans": [6.0]}, "track": {"length": 10.0, "lead_in": 2.0, "lead_out": 2.0},
-     "train": {"cars": 1, "speed": 100.0}, "output": {"keep_series": False, "points": {"A": 5.0}}},
+     "train": {"cars": 1, "speed": 100.0}, "output": {"keep_series": False, "points": {"A": 5.0}},
+     "solver": {"time_step": 5e-4}},
     {"track": None, "bridge": {"start": 0.0, "spans": [6.0]}, "train": {"cars": 1, "speed": 100.0,
                                                         "vehicle": {"kind": "sprung_mass", "length": 1.0}},
      "output": {"keep_series": False}},
