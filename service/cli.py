@@ -70,7 +70,7 @@ SUMMARY_METRICS = [
 ]
 FINISHED = ("succeeded", "failed", "cancelled")
 DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
-DEFAULT_SECONDS_PER_STEP = 2.0e-4  # s, the default case on one core (benchmarks/solver_bench.py: 0.19–0.20 ms/step)
+DEFAULT_SECONDS_PER_STEP = 1.6e-4  # s, the default case on one core (solver_bench.py, session 7: 0.13–0.16 ms/step)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:

@@ -1,13 +1,13 @@
 """The fast path: factorize the structure once; the contacts enter each step as a small dense correction.
 
-With λ the contact forces, (D⁻¹ + Bᵀ A⁻¹ B) λ = Bᵀ A⁻¹ r − ρ (Woodbury), where Bᵀ A⁻¹ B comes from a
-precomputed flexibility of the DOFs wheels can touch. The structural state is kept in the band order of
-the factor (private to this integrator: loads and recorder see DOF numbers). Per step, in the compiled
-kernel (kernel.run_chunk): one forward pass of the contact-free load; a backward pass of only the trailing
-rows that hold the contacts' DOFs (the band order puts the track start last, so the rows of the train are
-trailing ones) gives the free displacement under the wheels; the contact forces from the Woodbury system
-with the no-tension state iteration; a forward pass of the contact forces, again on the trailing rows only;
-one full backward pass; the Newmark update; the probes recorded.
+With λ the contact forces, (D⁻¹ + Bᵀ A⁻¹ B) λ = Bᵀ (u_n + A⁻¹ r) − ρ (Woodbury; r the incremental effective
+load, newmark.py), where Bᵀ A⁻¹ B comes from a precomputed flexibility of the DOFs wheels can touch. The
+structural state is kept in the band order of the factor (private to this integrator: loads and recorder see
+DOF numbers). Per step, in the compiled kernel (kernel.run_chunk): one forward pass of the contact-free load;
+a backward pass of only the trailing rows that hold the contacts' DOFs (the band order puts the track start
+last, so the rows of the train are trailing ones) gives the free increment under the wheels; the contact
+forces from the Woodbury system with the no-tension state iteration; a forward pass of the contact forces,
+again on the trailing rows only; one full backward pass; the Newmark update; the probes recorded.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ class FastIntegrator:
             Av_inv = sp.csr_matrix((0, 0))
             self.Gv, Hv = np.zeros((0, m)), np.zeros((m, m))
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
-        # displacements A_v⁻¹ r_v together.
+        # increments A_v⁻¹ r_v together.
         history = sp.vstack([self.state.MC[:n_s], Av_inv @ self.state.MC[n_s:]]).tocsr()
         self.h_indptr, self.h_indices, self.h_data = _fold_history(history, self.state.history_weights,
                                                                    self.state.n)
