@@ -35,6 +35,10 @@ class FastIntegrator:
         A_s = structure.K + nm.mass_coefficient * structure.M + nm.damping_coefficient * structure.C
         lu = BandedCholesky(A_s, last=surface.entry_dofs())
         self.state = NewmarkState(structure, train, newmark, order=lu.perm)
+        # The kernel's update reads only the v, a and Δu columns of the v and a rows: u_{n+1} = u_n + Δu.
+        update = self.state.update_weights
+        if not (np.array_equal(update[0], [1.0, 0.0, 0.0, 1.0]) and update[1, 0] == update[2, 0] == 0.0):
+            raise ValueError("the kernel expects the incremental Newmark update (Newmark.update_weights)")
         self.storage = np.ascontiguousarray(self.state.storage, dtype=np.int64)
         self.n_s, self.n_v = structure.n, train.n
         c = train.contacts

@@ -100,7 +100,7 @@ def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     inv_diag = 1.0 / lower[0]
     lower_left = np.zeros((n, kd))
     upper_right = np.zeros((n, kd))
-    for d in range(1, kd + 1):
+    for d in range(1, min(kd, n - 1) + 1):  # a band wider than the matrix has no entries past its last row
         lower_left[d:, kd - d] = lower[d, : n - d] * inv_diag[d:]  # L[j, j − d] / L[j, j] at k = kd − d
         upper_right[: n - d, d - 1] = lower[d, : n - d] * inv_diag[: n - d]  # U[i, i + d] / U[i, i], U = Lᵀ
     return lower_left, upper_right, inv_diag

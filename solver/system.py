@@ -38,7 +38,8 @@ def contact_vectors(inp: StepInput, train: TrainModel, n_s: int) -> sp.csc_matri
 
 class NewmarkState:
     """[u; v; a] of structure and vehicles as the rows of one array, and the effective load of the incremental
-    Newmark formulation, f + M p + C q − K u with p = a2 v + a3 a and q = a4 v + a5 a (newmark.py).
+    Newmark formulation, f + M p + C q − K u with p = a2 v + a3 a and q = a4 v + a5 a (Newmark; generalized-α's
+    weights: newmark.py).
 
     The structural DOFs are held in the order `order` (storage index -> structural DOF); `storage` maps a DOF
     to its index. The fast path keeps them in its band order so that its solves need no gathers.

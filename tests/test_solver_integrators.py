@@ -63,3 +63,20 @@ def test_generalized_alpha_damps_unresolved_frequencies_to_its_spectral_radius(r
     assert np.abs(np.linalg.eigvals(_amplification(Newmark(1.0), 1e6))).max() == pytest.approx(1.0, abs=1e-9)
     resolved = np.abs(np.linalg.eigvals(_amplification(Newmark.generalized_alpha(1.0, rho), 2 * math.pi / 40))).max()
     assert resolved > 0.999  # 40 steps per period: < 0.1 % amplitude loss per step
+
+
+@pytest.mark.parametrize("nm", [Newmark(1e-3), Newmark.generalized_alpha(1e-3, 0.8)])
+def test_incremental_weights_are_the_total_form_less_the_effective_matrix(nm: Newmark) -> None:
+    # Total form: A u_{n+1} = M p' + C q' − c K u_n with p' = m (a0 u + a2 v + a3 a) − αm/(1−αf) a, q' = a1 u + (a4 −
+    # c) v + a5 a. Solved for Δu the load loses A u_n = (K + m a0 M + a1 C) u_n: the u-weights of M and C vanish and
+    # K's becomes −(1 + c). The gap dashpots keep the total-form q' (v_{n+1} = a1 u_{n+1} − q').
+    m, c = (1 - nm.alpha_m) / (1 - nm.alpha_f), nm.carry
+    total = np.array([[m * nm.a0, m * nm.a2, m * nm.a3 - nm.alpha_m / (1 - nm.alpha_f)],
+                      [nm.a1, nm.a4 - c, nm.a5], [-c, 0.0, 0.0]])
+    effective = np.array([[nm.mass_coefficient, 0, 0], [nm.damping_coefficient, 0, 0], [1.0, 0, 0]])
+    np.testing.assert_allclose(nm.history_weights(), total - effective, rtol=1e-14, atol=1e-9)
+    np.testing.assert_allclose(nm.dashpot_weights(), total[1], rtol=1e-14)
+    # The update takes Δu: u_{n+1} = u_n + Δu, and a, v as Newmark's relations with u_{n+1} − u_n = Δu.
+    update = nm.update_weights()
+    np.testing.assert_array_equal(update[0], [1.0, 0.0, 0.0, 1.0])
+    assert update[1, 0] == update[2, 0] == 0.0

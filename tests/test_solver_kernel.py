@@ -102,17 +102,18 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix() -> None:
     assert not kernel._cholesky_solve(-S, g, out)
 
 
-@pytest.mark.parametrize("kd", [2, 5, 16])
-@pytest.mark.parametrize("start", [0, 7, 29])
+@pytest.mark.parametrize("kd", [0, 1, 3, 4, 5, 16, 50])
+@pytest.mark.parametrize("start", [0, 7, 29, 40])
 def test_band_passes_equal_dense_triangular_solves(start: int, kd: int) -> None:
+    # kd < 4: the plain loop; kd = 4: the register chain with an empty vector part; 50: a band wider than n.
     rng = np.random.default_rng(start)
     n = 40
     A = np.zeros((n, n))
-    for d in range(kd + 1):
+    for d in range(min(kd, n - 1) + 1):
         A += np.diag(rng.uniform(-1, 1, n - d), -d)
     L = np.tril(A) + np.diag(np.full(n, kd + 2.0))  # lower band, well conditioned
     lower = np.zeros((kd + 1, n))  # LAPACK lower band storage: lower[d, i] = L[i + d, i]
-    for d in range(kd + 1):
+    for d in range(min(kd, n - 1) + 1):
         lower[d, : n - d] = np.diag(L, -d)
     lower_left, upper_right, inv_diag = kernel.band_rows(lower)
     b = rng.normal(size=n)
