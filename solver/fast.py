@@ -35,10 +35,6 @@ class FastIntegrator:
         A_s = structure.K + nm.mass_coefficient * structure.M + nm.damping_coefficient * structure.C
         lu = BandedCholesky(A_s, last=surface.entry_dofs())
         self.state = NewmarkState(structure, train, newmark, order=lu.perm)
-        # The kernel's update reads only the v, a and Δu columns of the v and a rows: u_{n+1} = u_n + Δu.
-        update = self.state.update_weights
-        if not (np.array_equal(update[0], [1.0, 0.0, 0.0, 1.0]) and update[1, 0] == update[2, 0] == 0.0):
-            raise ValueError("the kernel expects the incremental Newmark update (Newmark.update_weights)")
         self.storage = np.ascontiguousarray(self.state.storage, dtype=np.int64)
         self.n_s, self.n_v = structure.n, train.n
         c = train.contacts
@@ -65,7 +61,7 @@ class FastIntegrator:
             self.Gv, Hv = np.zeros((0, m)), np.zeros((m, m))
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # increments A_v⁻¹ r_v together.
-        history = sp.vstack([self.state.MC[:n_s], Av_inv @ self.state.MC[n_s:]]).tocsr()
+        history = sp.vstack([self.state.history_matrix[:n_s], Av_inv @ self.state.history_matrix[n_s:]]).tocsr()
         self.h_indptr, self.h_indices, self.h_data = _fold_history(history, self.state.history_weights,
                                                                    self.state.n)
         self.c = nm.carry

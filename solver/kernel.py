@@ -471,13 +471,14 @@ def run_chunk(
                 for j in range(m):
                     s += Gv[i, j] * lam[j]
                 carry[n_s + i] = -carry_weight * s
-        # Newmark update of [u; v; a] by the increment r = Δu (w_update's u row is [1, 0, 0, 1]).
+        # Newmark update of [u; v; a] by the increment r = Δu: [u; v; a] ← w_update [u; v; a; Δu].
         finite = True
         for i in range(n):
             du = r[i]
-            a_new = w_update[2, 1] * v[i] + w_update[2, 2] * a[i] + w_update[2, 3] * du
-            v_new = w_update[1, 1] * v[i] + w_update[1, 2] * a[i] + w_update[1, 3] * du
-            u[i], v[i], a[i] = u[i] + du, v_new, a_new
+            x = (u[i], v[i], a[i], du)
+            u[i] = w_update[0, 0] * x[0] + w_update[0, 1] * x[1] + w_update[0, 2] * x[2] + w_update[0, 3] * du
+            v[i] = w_update[1, 0] * x[0] + w_update[1, 1] * x[1] + w_update[1, 2] * x[2] + w_update[1, 3] * du
+            a[i] = w_update[2, 0] * x[0] + w_update[2, 1] * x[1] + w_update[2, 2] * x[2] + w_update[2, 3] * du
             if not np.isfinite(du):
                 finite = False
         if not finite:

@@ -64,7 +64,7 @@ class ReferenceIntegrator:
 
     def step(self, inp) -> np.ndarray:
         state = self.state
-        r = state.MC @ state.history_vectors()  # incremental effective load: the system is solved for Δu
+        r = state.history_matrix @ state.history_vectors()  # incremental effective load: the system is solved for Δu
         r += self.gravity
         r[: self.n_s] += inp.load(self.n_s)
         if self.c:

@@ -64,7 +64,7 @@ class NewmarkState:
         if order is not None:
             M_s, C_s, K_s = M_s[order][:, order], C_s[order][:, order], K_s[order][:, order]
         blocks = [block_diag(M_s, train.M), block_diag(C_s, train.C), block_diag(K_s, train.K)]
-        self.MC = sp.hstack(blocks).tocsr()  # [M C K], times the history vectors
+        self.history_matrix = sp.hstack(blocks).tocsr()  # [M C K], times the history vectors
         self.pq = np.zeros(len(blocks) * n)
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray) -> None:
