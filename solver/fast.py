@@ -83,11 +83,10 @@ class FastIntegrator:
         self.may_lift = self.is_vertical & ~self.bonded
         self.vertical_of = np.ascontiguousarray(c.vertical_of, dtype=np.int64)
         self.max_iterations = max_iterations
-        # The structural flexibility gathered on the current contact DOFs: R[i, a, j, b] = A_s⁻¹[dof a of
-        # contact i, dof b of contact j]: the row of a contact is renewed only when it moves onto other DOFs.
+        # The structural flexibility gathered on the current contact DOFs: R[i, a, b, j] = A_s⁻¹[dof a of
+        # contact i, dof b of contact j]: the row and column of a contact are renewed only when it moves onto other DOFs.
         w = contact_width(surface, structure)
-        self.R = np.zeros((m, w, m, w))
-        self.stamp = np.zeros(m, np.int64)  # the step at which row R[i] was last renewed
+        self.R = np.zeros((m, w, w, m))
         self.active = np.ones(m, bool)
         self.counters = np.zeros(kernel.COUNTERS, np.int64)
         self.compile_seconds = 0.0  # spent compiling (or loading from numba's cache) the kernel in this run
@@ -126,7 +125,7 @@ class FastIntegrator:
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, self.Gv,
             self.vehicle_dofs,
             self.vehicle_coefs, self.may_lift, self.bonded, self.is_vertical, self.vertical_of, self.max_iterations,
-            self.state.array, self.active, self.R, self.stamp, self._x0, self._load, self._r,
+            self.state.array, self.active, self.R, self._x0, self._load, self._r,
             first_step, rec.probe_index, rec.u_probe, rec.a_probe, rec.lam,
             rec.car_body_index_array, rec.car_acc, rec.sprung_acc_array, self.counters,
         )

@@ -289,41 +289,61 @@ def _graze(S, g0, compliance, cycle, is_vertical, vertical_of, active, lam, gap)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _renew(flex, row_offset, local, dofs, moved, lo, hi, R, stamp, now):
-    """Rows R[i] = A_s⁻¹[DOFs of contact i, DOFs of contacts lo:hi] of the contacts that moved onto other DOFs.
-    Only rows are written (contiguous); a pair's value is read from the row renewed last (see _contract)."""
+def _renew(flex, row_offset, local, dofs, moved, lo, hi, R):
+    """R[i, a, b, j] = A_s⁻¹[DOF a of contact i, DOF b of contact j] for the contacts i that moved onto other DOFs:
+    their row (j in lo:hi) and, by symmetry, their column in the rows of the others, so that every row of
+    lo:hi holds the current values (contacts outside lo:hi have zero coefficients; one that enters has moved)."""
     w = dofs.shape[1]
     for i in range(lo, hi):
         if moved[i]:
-            stamp[i] = now
             for a in range(w):
                 base = row_offset[dofs[i, a]]
-                row = R[i, a]
-                for j in range(lo, hi):
-                    for b in range(w):
-                        row[j, b] = flex[base + local[dofs[j, b]]]
+                for b in range(w):
+                    row = R[i, a, b]
+                    for j in range(lo, hi):
+                        value = flex[base + local[dofs[j, b]]]
+                        row[j] = value
+                        R[j, b, a, i] = value
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _contract(R, c, stamp, S, lo, hi):
-    """S[i, j] += Σ_ab c[i, a] A⁻¹[i a, j b] c[j, b] for contacts lo ≤ i, j < hi. The value of a pair is read from
-    the row of the contact renewed last (on a tie both rows are fresh)."""
+def _contract(R, c, S, lo, hi, out):
+    """S[i, j] += Σ_ab c[i, a] A⁻¹[i a, j b] c[j, b] for contacts lo ≤ i, j < hi: the triangle j ≥ i from row i.
+
+    The loops run along the contiguous rows R[i, a, b, i:hi] over j, with nothing to reduce, on views indexed
+    from 0 (with range(i, hi) numba's negative-index checks keep LLVM from vectorizing, measured 3× slower); the
+    usual width of 4 (two Hermite nodes × displacement and rotation) folds the sum over a into one pass per b
+    (measured 3.7× faster than w × w dot products per pair). `out` is (m,) scratch."""
     w = c.shape[1]
+    m = c.shape[0]
+    cT = np.empty((w, m))  # c read transposed, cT[b, j]
+    for j in range(lo, hi):
+        for b in range(w):
+            cT[b, j] = c[j, b]
     for i in range(lo, hi):
-        for j in range(i, hi):
-            if stamp[j] > stamp[i]:
-                p, q = j, i
-            else:
-                p, q = i, j
-            s = 0.0
+        n = hi - i
+        acc = out[i:hi]
+        acc[:] = 0.0
+        if w == 4:
+            c0, c1, c2, c3 = c[i, 0], c[i, 1], c[i, 2], c[i, 3]
+            for b in range(4):
+                r0, r1, r2, r3 = R[i, 0, b, i:hi], R[i, 1, b, i:hi], R[i, 2, b, i:hi], R[i, 3, b, i:hi]
+                weight = cT[b, i:hi]
+                for j in range(n):
+                    acc[j] += (c0 * r0[j] + c1 * r1[j] + c2 * r2[j] + c3 * r3[j]) * weight[j]
+        else:
             for a in range(w):
-                t = 0.0
-                for b in range(w):
-                    t += R[p, a, q, b] * c[q, b]
-                s += c[p, a] * t
-            S[i, j] += s
-            if j != i:
-                S[j, i] += s
+                f = c[i, a]
+                if f != 0.0:
+                    for b in range(w):
+                        row = R[i, a, b, i:hi]
+                        weight = cT[b, i:hi]
+                        for j in range(n):
+                            acc[j] += f * row[j] * weight[j]
+        S[i, i] += acc[0]
+        for j in range(1, n):
+            S[i, i + j] += acc[j]
+            S[i + j, i] += acc[j]
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -353,7 +373,7 @@ def run_chunk(
     flex, row_offset, local, S0, compliance, damping_share, Gv, vehicle_dofs, vehicle_coefs,
     may_lift, bonded, is_vertical, vertical_of, max_iterations,
     # state, updated in place
-    state, active, R, stamp, scratch_x0, scratch_load, scratch_r,
+    state, active, R, scratch_x0, scratch_load, scratch_r,
     # recording: rows of the chunk's steps in the recorder's arrays
     record_from, probe_rows, u_probe, a_probe, lam_out, car_body_index, car_acc, sprung_acc,
     counters,
@@ -366,6 +386,7 @@ def run_chunk(
     w = dofs.shape[2] if m else 0
     u, v, a = state[0], state[1], state[2]
     rows = np.empty((m, w), np.int64)
+    pair_row = np.empty(m)
     lam = np.empty(m)
     g0 = np.empty(m)
     S = np.empty((m, m))
@@ -415,8 +436,8 @@ def run_chunk(
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
             S[:, :] = S0
-            _renew(flex, row_offset, local, dofs[step], moved[step], l0, l1, R, stamp, record_from + step)
-            _contract(R, coefs[step], stamp, S, l0, l1)
+            _renew(flex, row_offset, local, dofs[step], moved[step], l0, l1, R)
+            _contract(R, coefs[step], S, l0, l1, pair_row)
             # The contact forces: the usual step (all closed, all compressed) is one solve; else Eq. (4)'s iteration.
             all_active = True
             for i in range(m):
