@@ -59,6 +59,10 @@ class FastIntegrator:
         else:
             Av_inv = sp.csr_matrix((0, 0))
             self.Gv, Hv = np.zeros((0, m)), np.zeros((m, m))
+        # A car's DOFs answer only its own wheels: Gv is block-sparse, and the kernel reads it as CSR.
+        gv = sp.csr_matrix(self.Gv)
+        gv.eliminate_zeros()
+        self.gv_csr = (gv.indptr.astype(np.int64), gv.indices.astype(np.uint64), gv.data)
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # increments A_v⁻¹ r_v together.
         history = sp.vstack([self.state.history_matrix[:n_s], Av_inv @ self.state.history_matrix[n_s:]]).tocsr()
@@ -122,7 +126,7 @@ class FastIntegrator:
             self.storage, self.lower_left, self.upper_right, self.inv_diag,
             self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.dashpot_weights,
             self.state.update_weights, self.c, self.carry,
-            self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, self.Gv,
+            self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, *self.gv_csr,
             self.vehicle_dofs,
             self.vehicle_coefs, self.may_lift, self.bonded, self.is_vertical, self.vertical_of, self.max_iterations,
             self.state.array, self.active, self.R, self._x0, self._load, self._r,
@@ -162,4 +166,4 @@ def _fold_history(history: sp.csr_matrix, weights: np.ndarray, n: int) -> tuple[
     rows, cols = np.divmod(key[starts], n)
     indptr = np.zeros(history.shape[0] + 1, np.int64)
     np.add.at(indptr, rows + 1, 1)
-    return np.cumsum(indptr), np.ascontiguousarray(cols), np.ascontiguousarray(data)
+    return np.cumsum(indptr), cols.astype(np.uint64), np.ascontiguousarray(data)  # unsigned: see kernel

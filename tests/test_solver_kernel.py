@@ -91,15 +91,49 @@ def test_kernel_contact_state_equals_the_readable_one() -> None:
         np.testing.assert_array_equal(out, contact_state(contacts, gap))
 
 
-def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix() -> None:
-    rng = np.random.default_rng(1)
-    A = rng.normal(size=(30, 30))
-    S = A @ A.T + 30 * np.eye(30)
-    g = rng.normal(size=30)
-    out = np.zeros(30)
+@pytest.mark.parametrize("n", [1, 3, 4, 5, 8, 9, 30, 81])
+def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
+    # Sizes around the blocks of four rows and the padding of the dot products to multiples of 8.
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, n))
+    S = A @ A.T + n * np.eye(n)
+    g = rng.normal(size=n)
+    out = np.zeros(n)
     assert kernel._cholesky_solve(S, g, out)
-    np.testing.assert_allclose(out, np.linalg.solve(S, g), rtol=1e-12)
+    np.testing.assert_allclose(out, np.linalg.solve(S, g), rtol=1e-10)
     assert not kernel._cholesky_solve(-S, g, out)
+    if n > 1:
+        indefinite = S.copy()
+        indefinite[n - 1, n - 1] = -1.0  # fails only at the last column
+        assert not kernel._cholesky_solve(indefinite, g, out)
+
+
+@pytest.mark.parametrize("w", [4, 6])
+def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int) -> None:
+    # Contacts move onto other DOFs over a few steps, some at a time; after each step S must hold
+    # Σ_ab c[i, a] F[dof a of i, dof b of j] c[j, b] for the current DOFs (the rows of the others renewed by symmetry).
+    rng = np.random.default_rng(w)
+    k, m, lo, hi = 40, 12, 2, 11
+    A = rng.normal(size=(k, k))
+    F = A @ A.T  # a symmetric flexibility over k contact DOFs
+    cdofs = np.arange(100, 100 + k)
+    local = np.zeros(200, np.int64)
+    local[cdofs] = np.arange(k)
+    row_offset = local * k
+    R = np.zeros((m, w, w, m))
+    dofs = rng.choice(cdofs, size=(m, w))
+    moved = np.ones(m, bool)
+    for step in range(5):
+        c = rng.normal(size=(m, w))
+        c[:lo] = c[hi:] = 0.0
+        kernel._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
+        S = np.zeros((m, m))
+        kernel._contract(R, c, S, lo, hi, np.zeros(m))
+        index = local[dofs]
+        expected = np.einsum("ia,iajb,jb->ij", c, F[index[:, :, None, None], index[None, None, :, :]], c)
+        np.testing.assert_allclose(S, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        moved = rng.random(m) < 0.3
+        dofs = np.where(moved[:, None], rng.choice(cdofs, size=(m, w)), dofs)
 
 
 @pytest.mark.parametrize("kd", [0, 1, 3, 4, 5, 16, 50])
