@@ -11,21 +11,14 @@ import time
 
 from .model import Model
 
-# Small cases that reach every specialization of the kernel: wheels on a track with a bridge (car27), a sprung
-# mass on the deck (no track), moving forces (no contacts). A coarse step: the kernel's types do not depend on it,
-# and the warm-up runs a few hundred steps instead of 15 000 (0.16 s).
-_WARM_UP_MODELS = (
-    {"bridge": {"start": 2.0, "spans": [6.0]}, "track": {"length": 10.0, "lead_in": 2.0, "lead_out": 2.0},
-     "train": {"cars": 1, "speed": 100.0}, "output": {"keep_series": False, "points": {"A": 5.0}},
-     "solver": {"time_step": 5e-4}},
-    {"track": None, "bridge": {"start": 0.0, "spans": [6.0]}, "train": {"cars": 1, "speed": 100.0,
-                                                        "vehicle": {"kind": "sprung_mass", "length": 1.0}},
-     "output": {"keep_series": False}},
-    {"track": None, "bridge": {"start": 0.0, "spans": [6.0]}, "train": {"cars": 1, "speed": 100.0,
-                                                        "vehicle": {"kind": "moving_force", "length": 3.0,
-                                                                    "axle_positions": [0.5], "axle_loads": [1e5]}},
-     "output": {"keep_series": False}},
-)
+# The kernel has one specialization (its argument types do not depend on the model: sprung masses, moving
+# forces, gap supports, ballast and generalized-α give the same types; tests/test_kernel_warmup.py checks it), so
+# one small case loads it. A coarse step: the types do not depend on it, and the case runs 638 steps.
+_WARM_UP_MODEL = {
+    "bridge": {"start": 2.0, "spans": [6.0]}, "track": {"length": 10.0, "lead_in": 2.0, "lead_out": 2.0},
+    "train": {"cars": 1, "speed": 100.0}, "output": {"keep_series": False, "points": {"A": 5.0}},
+    "solver": {"time_step": 5e-4},
+}
 
 
 def kernel_compiled() -> bool:
@@ -42,6 +35,5 @@ def warm_up() -> float:
     if kernel_compiled():
         return 0.0
     start = time.perf_counter()
-    for data in _WARM_UP_MODELS:
-        simulate(Model.model_validate(data), method="fast")
+    simulate(Model.model_validate(_WARM_UP_MODEL), method="fast")
     return time.perf_counter() - start

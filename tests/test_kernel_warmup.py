@@ -71,6 +71,35 @@ def test_a_new_process_loads_the_cached_kernel_and_records_a_compile_only_when_i
     assert loaded is not None and loaded < first_case and again is None
 
 
+def test_the_warm_up_case_loads_every_specialization_of_the_kernel() -> None:
+    # warm_up() runs one small case; sprung masses, moving forces, gap supports, a one-sided defect, the ballasted
+    # track and generalized-α must then find the kernel loaded (no second specialization to compile or load).
+    kinds = [
+        {"track": None, "bridge": {"start": 0.0, "spans": [6.0]},
+         "train": {"cars": 1, "speed": 100.0, "vehicle": {"kind": "sprung_mass", "length": 1.0}}},
+        {"track": None, "bridge": {"start": 0.0, "spans": [6.0]},
+         "train": {"cars": 1, "speed": 100.0, "vehicle": {"kind": "moving_force", "length": 3.0,
+                                                          "axle_positions": [0.5], "axle_loads": [1e5]}}},
+        {"track": {"length": 10.0, "lead_in": 2.0, "lead_out": 2.0}, "bridge": {"start": 2.0, "spans": [6.0]},
+         "train": {"cars": 1, "speed": 100.0}, "unsupported_sleepers": [{"x": 5.0, "side": "left", "gap": 1e-3}], "output": {"points": {"A": 5.0}}},
+        {"track": {"length": 10.0, "lead_in": 2.0, "lead_out": 2.0}, "bridge": {"start": 2.0, "spans": [6.0]},
+         "train": {"cars": 1, "speed": 100.0}, "unsupported_sleepers": [{"x": 5.0, "side": "right"}],
+         "solver": {"integrator": "generalized_alpha"}, "output": {"points": {"A": 5.0}}},
+        {"track": {"kind": "ballasted", "sleeper_spacing": 0.6, "length": 12.0, "lead_in": 6.0, "lead_out": 6.0},
+         "bridge": {"start": 2.0, "spans": [8.0]}, "train": {"cars": 1, "speed": 100.0},
+         "output": {"points": {"A": 5.0}}},
+    ]
+    code = ("import json, sys; from solver import Model, simulate; from solver.kernel import run_chunk; "
+            "from solver.warmup import warm_up; warm_up(); counts = [len(run_chunk.signatures)]; "
+            "kinds = json.loads(sys.argv[1]); "
+            "[simulate(Model.model_validate({**k, 'output': {**k.get('output', {}), 'keep_series': False}, "
+            "'solver': {**k.get('solver', {}), 'time_step': 5e-4}})) for k in kinds]; "
+            "counts.append(len(run_chunk.signatures)); print(json.dumps(counts))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(kinds)], capture_output=True, text=True, cwd=ROOT,
+                         timeout=600, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 1]
+
+
 def test_numba_disable_jit_runs_the_same_kernel_as_python(tmp_path) -> None:
     # For debugging: the kernel's code runs as plain Python and gives the compiled kernel's peaks.
     code = ("import json; from solver import Model, simulate; "
