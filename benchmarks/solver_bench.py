@@ -13,6 +13,10 @@ One core (BLAS threads 1). Figures:
   ready for its first case, and to finish a first (small) case.
 Targets: default 100 m/s ≤ 0.10 ms/step and ≥ 25× the reference; 0.6 m case ≤ 0.15 ms/step; cold compile ≤ 20 s;
 a new process with a warm cache ready for its first case in ≤ 1 s; ballasted ≤ 1.5× direct fastening per step.
+
+The machine's own speed comes first (`machine`: one-thread dgemm GFLOP/s, and the kernel's forward band pass alone,
+µs): the VMs these figures are taken on have differed by up to 3.5× between sessions, so a figure is comparable
+with an earlier one only next to these.
 """
 
 from __future__ import annotations
@@ -64,6 +68,34 @@ def figures(model: Model, repeats: int) -> tuple[dict, object]:
             "ms_per_step": round(1e3 * (seconds - result.meta["setup_time"]) / steps, 4)}, result
 
 
+def machine_speed() -> dict:
+    """One-thread dgemm (n = 1000) and the kernel's forward band pass (n = 1911, kd = 16, the default model's
+    band) alone: best of several, so that a slow VM is visible next to the case figures."""
+    import numpy as np
+
+    from solver import kernel
+
+    rng = np.random.default_rng(0)
+    a, b = rng.random((1000, 1000)), rng.random((1000, 1000))
+    dgemm = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        a @ b
+        dgemm = min(dgemm, time.perf_counter() - t0)
+    n, kd = 1911, 16
+    lower = np.vstack([2.0 + rng.random(n), 0.1 * rng.standard_normal((kd, n))])
+    lower_left, _, inv_diag = kernel.band_rows(lower)
+    rhs = rng.standard_normal(n)
+    kernel.forward(lower_left, inv_diag, rhs.copy(), 0)
+    band = float("inf")
+    for _ in range(2000):
+        x = rhs.copy()
+        t0 = time.perf_counter()
+        kernel.forward(lower_left, inv_diag, x, 0)
+        band = min(band, time.perf_counter() - t0)
+    return {"dgemm_1000_gflop_per_s": round(2e9 / dgemm / 1e9, 1), "forward_band_pass_us": round(1e6 * band, 1)}
+
+
 def subprocess_output(code: str, cache_dir: str) -> str:
     env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
@@ -83,6 +115,7 @@ def main() -> None:
                    key=lambda figures: figures["ready_for_first_case_seconds"])
     out["compile"] = {"cold_compile_seconds": round(cold, 2), "new_process_warm_cache": warm}
     warm_up()
+    out = {"machine": machine_speed(), **out}
     cases = {
         "default_100_m_per_s": {"train": {"speed": 100.0}},
         "default_20_m_per_s": {"train": {"speed": 20.0}},
