@@ -463,6 +463,13 @@ def render_en1991(study: Study, variants: list[dict], kind: str, fmt: str = "png
     return _render(draw(study, variants), fmt)
 
 
+def _en1991_variants_or_none(session: Session, study: Study) -> list[dict] | None:
+    try:
+        return _en1991_variants(session, study)
+    except PlotError:
+        return None
+
+
 STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the amplification table
     ("speed", "rail_acceleration_vertical_left_A"),
     ("speed", "rail_acceleration_vertical_left_B"),
@@ -479,10 +486,16 @@ STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the ampli
 
 
 def write_standard_plots(session: Session, study: Study, directory, fmt: str = "png") -> list:
-    """Draw STANDARD_FIGURES of a study into `directory` (a pathlib.Path); skips what the study cannot show."""
+    """Draw STANDARD_FIGURES of a study into `directory` (a pathlib.Path); skips what the study cannot show.
+
+    An EN 1991-2 study (HSLM-A trains) gets its EN figures only: its deck acceleration against speed is the
+    envelope's EN-filtered one, and an unfiltered figure of the same metric beside it would contradict the check."""
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    for kind, metric in STANDARD_FIGURES:
+    figures = STANDARD_FIGURES
+    if _en1991_variants_or_none(session, study):
+        figures = [(kind, metric) for kind, metric in STANDARD_FIGURES if kind in EN1991_KINDS]
+    for kind, metric in figures:
         try:
             data = render_plot(session, study, kind, fmt, metric)
         except PlotError:
