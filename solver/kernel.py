@@ -509,8 +509,9 @@ def run_chunk(
                 for b in range(w):
                     load[rows[i, b]] += coefs[step, i, b] * lam[i]
             forward(lower_left, inv_diag, load, first)
-            for i in range(first, n_s):
-                y[i] += load[i]
+            y_tail, load_tail = y[first:], load[first:]  # views indexed from 0: no wraparound checks
+            for i in range(y_tail.size):
+                y_tail[i] += load_tail[i]
             for i in range(x0v.size):
                 x0v[i] -= _row_dot(gv_indptr, gv_indices, gv_data, i, lam)
         backward(upper_right, inv_diag, y, 0)
