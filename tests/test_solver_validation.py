@@ -15,6 +15,7 @@ from solver.irregularity import GERMAN, build_profile, fra_vertical, german_vert
 from solver.loads import MovingLoads
 from solver.static import static_state
 from solver.structure import build_structure, vertical_bending_frequencies
+from solver.system import SolverError
 from solver.vehicle import build_train
 
 from .analytic import fryba_midspan_peak, sprung_mass_modal, winkler_deflection
@@ -89,6 +90,22 @@ def test_static_wheel_loads_sum_to_train_weight() -> None:
     vertical = train.contacts.direction == 0
     assert active[vertical].all()
     assert -lam[vertical].sum() == pytest.approx(train.weight, rel=1e-9)
+
+
+def test_static_start_raises_when_its_contact_state_does_not_settle() -> None:
+    # A voided sleeper whose 5 mm gap stays open under the static train: the first solve (every contact closed)
+    # finds its support in tension, so the state must change once. Allowed one iteration, the static start
+    # raises instead of returning that unsettled iterate; allowed the default, it settles with the support open.
+    model = Model.model_validate({"track": {"lead_in": 10.0, "lead_out": 10.0}, "train": {"cars": 1},
+                                  "unsupported_sleepers": [{"x": 40.0, "gap": 5e-3}]})
+    s, train = build_structure(model), build_train(model)
+    loads = MovingLoads(model, s, train)  # appends the gap supports to the contacts
+    inp = loads.at(0.0)
+    with pytest.raises(SolverError, match="no consistent contact state in 1 iterations"):
+        static_state(s, train, inp, max_iterations=1)
+    _, _, lam, active = static_state(s, train, inp)
+    supports = slice(train.contacts.wheels, train.contacts.size)
+    assert not active[supports].any() and np.all(lam[supports] == 0.0)
 
 
 def test_bridge_first_vertical_frequency_matches_beam_theory() -> None:
