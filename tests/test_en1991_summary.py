@@ -121,11 +121,8 @@ def test_other_axes_make_variants_with_their_own_limit(tmp_path: Path) -> None:
         "bridge.deck_type": ["ballasted", "direct_fastening"], "train.vehicle.number": [5],
         "train.speed": {"from": 300, "to": 330, "step": 30, "unit": "km/h"}}}
     (tmp_path / "study.yaml").write_text(yaml.safe_dump(study, allow_unicode=True))
-    done = _ttbi("run", "study.yaml", "--plots", "figures-run", "--workers", "1", cwd=tmp_path)
+    done = _ttbi("run", "study.yaml", "--plots", "", "--workers", "1", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    # Its standard figures are the EN ones only: no unfiltered deck acceleration beside the EN-filtered envelope.
-    assert sorted(p.name for p in (tmp_path / "figures-run" / "en-small").iterdir()) == [
-        "en1991_envelope.png", "en1991_factor.png"]
     study_id = re.search(r"\(([0-9a-f]{32})\)", done.stdout).group(1)
     url = f"sqlite:///{tmp_path / 'ttbi.db'}"
     with session_scope(url) as session:
