@@ -84,14 +84,14 @@ def machine_speed() -> dict:
         dgemm = min(dgemm, time.perf_counter() - t0)
     n, kd = 1911, 16
     lower = np.vstack([2.0 + rng.random(n), 0.1 * rng.standard_normal((kd, n))])
-    lower_left, _, inv_diag = kernel.band_rows(lower)
+    lower_rows, _, inv_diag = kernel.band_segments(lower)  # a full band: one segment of width kd
     rhs = rng.standard_normal(n)
-    kernel.forward(lower_left, inv_diag, rhs.copy(), 0)
+    kernel.forward(*lower_rows, inv_diag, rhs.copy(), 0)
     band = float("inf")
     for _ in range(2000):
         x = rhs.copy()
         t0 = time.perf_counter()
-        kernel.forward(lower_left, inv_diag, x, 0)
+        kernel.forward(*lower_rows, inv_diag, x, 0)
         band = min(band, time.perf_counter() - t0)
     return {"dgemm_1000_gflop_per_s": round(2e9 / dgemm / 1e9, 1), "forward_band_pass_us": round(1e6 * band, 1)}
 

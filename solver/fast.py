@@ -41,7 +41,8 @@ class FastIntegrator:
         m = self.m = c.size
         # Band factor rows in the layouts of the kernel's passes.
         n_s = structure.n
-        self.lower_left, self.upper_right, self.inv_diag = kernel.band_rows(lu.lower)
+        (self.lower_table, self.lower_data), (self.upper_table, self.upper_data), self.inv_diag = \
+            kernel.band_segments(lu.lower)
         # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
         k = cdofs.size
         self.flex = lu.inverse_block(cdofs).ravel() if m else np.zeros(0)
@@ -123,7 +124,7 @@ class FastIntegrator:
         done = kernel.run_chunk(
             chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
             chunk.force_weights,
-            self.storage, self.lower_left, self.upper_right, self.inv_diag,
+            self.storage, self.lower_table, self.lower_data, self.upper_table, self.upper_data, self.inv_diag,
             self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.dashpot_weights,
             self.state.update_weights, self.c, self.carry,
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, *self.gv_csr,

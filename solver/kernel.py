@@ -25,85 +25,182 @@ FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
 
 
 # The band passes are bound by the latency of one row's result feeding the next row. The rows are pre-scaled by
-# 1/diag (band_rows), so that a row's result is b_j/d_j minus a dot product, and the last `_NEAR` results stay in
-# registers: the vector part of the dot product reads only values stored `_NEAR` rows earlier and can run ahead,
-# leaving one multiply-add on the chain from row to row (measured 1.9-2.8× faster than a plain row dot product).
-# The dot products run over contiguous slices with indices that cannot be negative: with `b[j - d]` numba adds
-# a wraparound check per element, which keeps LLVM from vectorizing (measured 3× slower).
+# 1/diag, so that a row's result is b_j/d_j minus a dot product, and the last `_NEAR` results stay in registers:
+# the vector part of the dot product reads only values stored `_NEAR` rows earlier and can run ahead, leaving a
+# short chain from row to row (measured 1.9-2.8× faster than a plain row dot product). The dot products run over
+# contiguous slices with indices that cannot be negative: with `b[j - d]` numba adds a wraparound check per
+# element, which keeps LLVM from vectorizing (measured 3× slower).
+#
+# The factor's rows are stored in segments of consecutive rows, each with the width its widest row needs
+# (band_segments): the band order runs along the track, and the rows of the bridge, where rails and deck couple,
+# are two to four times wider than those of the plain track (0.6 m sleepers: 35 against 9). A segment's width is
+# constant over its rows, so that the inner loops keep a trip count the branch predictor knows. Each segment runs
+# in a function of its own on views indexed from its first row: with the row loops inline in the loop over
+# segments the passes measured 10-20 % slower per row.
 _NEAR = 4
+# Segment boundaries fall on multiples of this many rows; a new segment costs about as much as this many row
+# elements (the loop set-up), which keeps the segments few (measured: 5 for the default model, 27 for 0.6 m).
+_SEGMENT_GRID = 8
+_SEGMENT_COST = 64
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def forward(lower_left, inv_diag, b, start):
+def forward(table, data, inv_diag, b, start):
     """b[start:] ← L⁻¹ b[start:]; b before `start` is treated as zero (not read).
-    lower_left[j, k] = L[j, j − kd + k] / L[j, j] (k = 0..kd−1): the row's band left of the diagonal, in column
-    order, divided by the diagonal; inv_diag[j] = 1 / L[j, j]."""
-    n, kd = lower_left.shape
-    head = min(n, start + kd) if kd >= _NEAR else n
-    for j in range(start, head):  # rows whose band reaches before `start` (all rows for a narrow band)
-        s = b[j] * inv_diag[j]
-        row = lower_left[j]
-        for k in range(max(0, kd - (j - start)), kd):
-            s -= row[k] * b[j - kd + k]
-        b[j] = s
-    if head >= n:
-        return
+
+    Segment s (band_segments) holds rows table[s, 0] to table[s + 1, 0] of width kd = table[s, 1] from
+    data[table[s, 2]:], row-major: element k of row j is L[j, j − kd + k] / L[j, j]; inv_diag[j] = 1 / L[j, j]."""
+    t1 = t2 = t3 = t4 = 0.0  # the results of the last four rows (zero before `start`)
+    for s in range(table.shape[0] - 1):
+        r0, kd, offset = table[s, 0], table[s, 1], table[s, 2]
+        r1 = table[s + 1, 0]
+        if r1 <= start:
+            continue
+        base = max(0, r0 - kd)  # the first row the segment reads
+        block = data[offset : offset + (r1 - r0) * kd].reshape((r1 - r0, kd))
+        t1, t2, t3, t4 = _forward_segment(block, inv_diag[r0:r1], b[base:r1], r0 - base, max(0, start - base),
+                                          t1, t2, t3, t4)
+
+
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+def _forward_segment(lower_left, inv_diag, b, shift, start, t1, t2, t3, t4):
+    """One segment of `forward` on views: row q of lower_left is entry shift + q of b, inv_diag[q] its 1/diagonal;
+    entries of b before `start` are zero (not read). Returns the last four results. (Indices local to the
+    views, so that numba's wraparound checks stay out of the inner loop.)"""
+    m, kd = lower_left.shape
     far = kd - _NEAR
-    t1, t2, t3, t4 = b[head - 1], b[head - 2], b[head - 3], b[head - 4]  # the results of the last four rows
-    for j in range(head, n):
-        seg = b[j - kd : j - _NEAR]
-        row = lower_left[j]
-        s = 0.0
-        for k in range(far):
-            s += row[k] * seg[k]
+    q0 = max(0, start - shift)
+    head = min(m, max(q0, start + kd - shift))
+    for q in range(q0, head):  # rows whose band reaches before `start`
+        j = shift + q
+        row = lower_left[q]
+        lo = j - kd
+        x = 0.0
+        for k in range(start - lo, far):
+            x += row[k] * b[lo + k]
         near = row[far:]
-        x = b[j] * inv_diag[j] - s - near[0] * t4 - near[1] * t3 - near[2] * t2
+        x = b[j] * inv_diag[q] - x - near[0] * t4 - near[1] * t3 - near[2] * t2
         x -= near[3] * t1
         b[j] = x
         t1, t2, t3, t4 = x, t1, t2, t3
+    for q in range(head, m):
+        j = shift + q
+        seg = b[j - kd : j - _NEAR]
+        row = lower_left[q]
+        x = 0.0
+        for k in range(far):
+            x += row[k] * seg[k]
+        near = row[far:]
+        x = b[j] * inv_diag[q] - x - near[0] * t4 - near[1] * t3 - near[2] * t2
+        x -= near[3] * t1
+        b[j] = x
+        t1, t2, t3, t4 = x, t1, t2, t3
+    return t1, t2, t3, t4
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def backward(upper_right, inv_diag, y, start):
+def backward(table, data, inv_diag, y, start):
     """y[start:] ← (U⁻¹ y)[start:] in place (U = Lᵀ; y before `start` not read).
-    upper_right[i, k] = U[i, i + 1 + k] / U[i, i] (k = 0..kd−1): the row's band right of the diagonal, divided by
-    the diagonal."""
-    n, kd = upper_right.shape
-    tail = max(start, n - kd) if kd >= _NEAR else start
-    for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end (all rows for a narrow band)
-        s = y[i] * inv_diag[i]
+
+    Segments as in `forward`; element k of row i is U[i, i + 1 + k] / U[i, i] (the column of L below the diagonal)."""
+    t1 = t2 = t3 = t4 = 0.0  # the results of the last four rows (zero past the end)
+    for s in range(table.shape[0] - 2, -1, -1):
+        r0, kd, offset = table[s, 0], table[s, 1], table[s, 2]
+        r1 = table[s + 1, 0]
+        if r1 <= start:
+            break
+        block = data[offset : offset + (r1 - r0) * kd].reshape((r1 - r0, kd))
+        t1, t2, t3, t4 = _backward_segment(block, inv_diag[r0:], y[r0:], max(0, start - r0), t1, t2, t3, t4)
+
+
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+def _backward_segment(upper_right, inv_diag, y, start, t1, t2, t3, t4):
+    """One segment of `backward` on views that begin at its first row (y runs to the end of the vector)."""
+    m, kd = upper_right.shape
+    n = y.size
+    tail = max(start, min(m, n - kd))
+    for i in range(m - 1, tail - 1, -1):  # rows whose band reaches past the end
         row = upper_right[i]
-        for k in range(min(kd, n - 1 - i)):
-            s -= row[k] * y[i + 1 + k]
-        y[i] = s
-    if tail <= start:
-        return
-    t1, t2, t3, t4 = y[tail], y[tail + 1], y[tail + 2], y[tail + 3]
+        x = 0.0
+        for k in range(_NEAR, min(kd, n - 1 - i)):
+            x += row[k] * y[i + 1 + k]
+        x = y[i] * inv_diag[i] - x - row[3] * t4 - row[2] * t3 - row[1] * t2
+        x -= row[0] * t1
+        y[i] = x
+        t1, t2, t3, t4 = x, t1, t2, t3
     for i in range(tail - 1, start - 1, -1):
         seg = y[i + 1 + _NEAR : i + 1 + kd]
         row = upper_right[i]
         far = row[_NEAR:]
-        s = 0.0
+        x = 0.0
         for k in range(kd - _NEAR):
-            s += far[k] * seg[k]
-        x = y[i] * inv_diag[i] - s - row[3] * t4 - row[2] * t3 - row[1] * t2
+            x += far[k] * seg[k]
+        x = y[i] * inv_diag[i] - x - row[3] * t4 - row[2] * t3 - row[1] * t2
         x -= row[0] * t1
         y[i] = x
         t1, t2, t3, t4 = x, t1, t2, t3
+    return t1, t2, t3, t4
 
 
-def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The passes' layouts (lower_left, upper_right, inv_diag) of a band Cholesky factor in LAPACK lower storage
-    (lower[d, i] = L[i + d, i], d = 0..kd): rows divided by their diagonal, and 1 / diagonal."""
+BandLayout = tuple[np.ndarray, np.ndarray]  # (segment table, data) of one triangle, as forward/backward read it
+
+
+def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray]:
+    """The passes' layouts of a band Cholesky factor in LAPACK lower storage (lower[d, i] = L[i + d, i]): the rows
+    of L left of the diagonal for `forward`, the rows of U = Lᵀ right of it for `backward`, each divided by its
+    diagonal and cut into segments of equal width, and 1 / diagonal."""
     kd = lower.shape[0] - 1
     n = lower.shape[1]
     inv_diag = 1.0 / lower[0]
-    lower_left = np.zeros((n, kd))
-    upper_right = np.zeros((n, kd))
-    for d in range(1, min(kd, n - 1) + 1):  # a band wider than the matrix has no entries past its last row
-        lower_left[d:, kd - d] = lower[d, : n - d] * inv_diag[d:]  # L[j, j − d] / L[j, j] at k = kd − d
-        upper_right[: n - d, d - 1] = lower[d, : n - d] * inv_diag[: n - d]  # U[i, i + d] / U[i, i], U = Lᵀ
-    return lower_left, upper_right, inv_diag
+    # Row j of L reaches d to the left where L[j, j − d] ≠ 0; column i of L (row i of U) d below where L[i + d, i] ≠ 0.
+    # Outside the envelope the factor is exactly zero (no fill-in before a row's first non-zero).
+    left, right = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for d in range(1, min(kd, n - 1) + 1):
+        hit = lower[d, : n - d] != 0.0
+        left[d:][hit] = d
+        right[: n - d][hit] = d
+    layouts = []
+    for width, is_left in ((left, True), (right, False)):
+        firsts, widths = _segments(width)
+        counts = np.diff(np.r_[firsts, n])
+        offsets = np.r_[0, np.cumsum(counts * widths)]
+        table = np.ascontiguousarray(np.stack([np.r_[firsts, n], np.r_[widths, 0], offsets], axis=1), np.int64)
+        row_width = np.repeat(widths, counts)
+        row_base = np.repeat(offsets[:-1] - firsts * widths, counts) + np.arange(n) * row_width
+        data = np.zeros(offsets[-1])
+        for d in range(1, min(kd, n - 1) + 1):
+            i = np.flatnonzero(lower[d, : n - d] != 0.0)  # L[i + d, i]
+            if is_left:
+                j = i + d  # element kd_j − d of row j
+                data[row_base[j] + row_width[j] - d] = lower[d, i] * inv_diag[j]
+            else:
+                data[row_base[i] + d - 1] = lower[d, i] * inv_diag[i]
+        layouts.append((table, data))
+    return layouts[0], layouts[1], inv_diag
+
+
+def _segments(width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First rows and widths (≥ _NEAR) of the segments that minimise Σ rows × width + _SEGMENT_COST per segment,
+    boundaries on multiples of _SEGMENT_GRID (dynamic programming over the boundaries)."""
+    n = width.size
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    points = np.r_[np.arange(0, n, _SEGMENT_GRID), n]
+    block = np.maximum(_NEAR, np.maximum.reduceat(width, points[:-1]))
+    cost = np.full(points.size, np.inf)
+    cost[0] = 0.0
+    previous = np.zeros(points.size, np.int64)
+    for b in range(1, points.size):
+        widest = np.maximum.accumulate(block[:b][::-1])[::-1]  # widest row of points[a]:points[b], for each a < b
+        total = cost[:b] + (points[b] - points[:b]) * widest + _SEGMENT_COST
+        previous[b] = np.argmin(total)
+        cost[b] = total[previous[b]]
+    cuts = [points.size - 1]
+    while cuts[-1] > 0:
+        cuts.append(int(previous[cuts[-1]]))
+    cuts.reverse()
+    widths = [int(block[a:b].max()) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    return points[cuts[:-1]].astype(np.int64), np.array(widths, np.int64)
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -402,7 +499,7 @@ def run_chunk(
     # per-step inputs of the chunk (k steps)
     dofs, coefs, irregularity, lo, hi, moved, force_dofs, force_weights,
     # the structure in band order
-    storage, lower_left, upper_right, inv_diag,
+    storage, lower_table, lower_data, upper_table, upper_data, inv_diag,
     # incremental effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; q' weights of the gap dashpots
     h_indptr, h_indices, h_data, r_const, q_weights, w_update, carry_weight, carry,
     # contacts
@@ -447,7 +544,7 @@ def run_chunk(
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]
         y = r[:n_s]
         x0v = r[n_s:]
-        forward(lower_left, inv_diag, y, 0)
+        forward(lower_table, lower_data, inv_diag, y, 0)
         if m > 0:
             # Band rows under the wheels; the lowest one a contact acts on.
             first = n_s
@@ -460,7 +557,7 @@ def run_chunk(
             # take the displacement u_n + Δu_free.
             x0 = scratch_x0
             x0[first:] = y[first:]
-            backward(upper_right, inv_diag, x0, first)
+            backward(upper_table, upper_data, inv_diag, x0, first)
             for i in range(m):
                 s = -irregularity[step, i]
                 for b in range(vehicle_dofs.shape[1]):
@@ -508,13 +605,13 @@ def run_chunk(
             for i in range(m):
                 for b in range(w):
                     load[rows[i, b]] += coefs[step, i, b] * lam[i]
-            forward(lower_left, inv_diag, load, first)
+            forward(lower_table, lower_data, inv_diag, load, first)
             y_tail, load_tail = y[first:], load[first:]  # views indexed from 0: no wraparound checks
             for i in range(y_tail.size):
                 y_tail[i] += load_tail[i]
             for i in range(x0v.size):
                 x0v[i] -= _row_dot(gv_indptr, gv_indices, gv_data, i, lam)
-        backward(upper_right, inv_diag, y, 0)
+        backward(upper_table, upper_data, inv_diag, y, 0)
         if carry_weight != 0.0:
             # Generalized-α: c (f − B λ) of this step enters the next step's load (structure rows, vehicles A_v⁻¹).
             carry[:] = 0.0

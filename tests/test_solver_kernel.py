@@ -139,7 +139,7 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
 @pytest.mark.parametrize("kd", [0, 1, 3, 4, 5, 16, 50])
 @pytest.mark.parametrize("start", [0, 7, 29, 40])
 def test_band_passes_equal_dense_triangular_solves(start: int, kd: int) -> None:
-    # kd < 4: the plain loop; kd = 4: the register chain with an empty vector part; 50: a band wider than n.
+    # kd < 4: rows padded to the register chain's width of 4; kd = 4: an empty vector part; 50: a band wider than n.
     rng = np.random.default_rng(start)
     n = 40
     A = np.zeros((n, n))
@@ -149,17 +149,48 @@ def test_band_passes_equal_dense_triangular_solves(start: int, kd: int) -> None:
     lower = np.zeros((kd + 1, n))  # LAPACK lower band storage: lower[d, i] = L[i + d, i]
     for d in range(min(kd, n - 1) + 1):
         lower[d, : n - d] = np.diag(L, -d)
-    lower_left, upper_right, inv_diag = kernel.band_rows(lower)
+    lower_rows, upper_rows, inv_diag = kernel.band_segments(lower)
     b = rng.normal(size=n)
     b[:start] = 0.0
     x = b.copy()
     x[:start] = np.nan  # the pass treats the part before `start` as zero without reading it
-    kernel.forward(lower_left, inv_diag, x, start)
+    kernel.forward(*lower_rows, inv_diag, x, start)
     x[:start] = 0.0
     np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
     y = rng.normal(size=n)
     z = y.copy()
     z[:start] = np.nan  # not read either
-    kernel.backward(upper_right, inv_diag, z, start)
+    kernel.backward(*upper_rows, inv_diag, z, start)
     np.testing.assert_allclose(z[start:], np.linalg.solve(L.T, y)[start:] if start == 0 else
                                np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("start", [0, 5, 50, 85, 139, 150, 199])
+def test_band_passes_on_a_varying_envelope_equal_dense_solves(start: int) -> None:
+    # Like the track's factor: narrow rows, a wide stretch (the bridge), narrow again; the layout cuts the rows
+    # into segments of their own width, and a pass may start anywhere in one.
+    rng = np.random.default_rng(start)
+    n, kd = 200, 20
+    reach = np.where(np.arange(n) < 80, 3, np.where(np.arange(n) < 140, kd, 6))
+    L = np.diag(np.full(n, kd + 2.0))
+    for j in range(n):
+        first = max(0, j - reach[j])
+        L[j, first:j] = rng.uniform(-1, 1, j - first)
+    lower = np.zeros((kd + 1, n))
+    for d in range(kd + 1):
+        lower[d, : n - d] = np.diag(L, -d)
+    lower_rows, upper_rows, inv_diag = kernel.band_segments(lower)
+    table, data = lower_rows
+    assert table.shape[0] - 1 >= 3 and data.size < 0.6 * n * kd  # segments, not one band of the widest row
+    b = rng.normal(size=n)
+    b[:start] = 0.0
+    x = b.copy()
+    x[:start] = np.nan
+    kernel.forward(*lower_rows, inv_diag, x, start)
+    x[:start] = 0.0
+    np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
+    y = rng.normal(size=n)
+    z = y.copy()
+    z[:start] = np.nan
+    kernel.backward(*upper_rows, inv_diag, z, start)
+    np.testing.assert_allclose(z[start:], np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
