@@ -67,8 +67,7 @@ class FastIntegrator:
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # increments A_v⁻¹ r_v together.
         history = sp.vstack([self.state.history_matrix[:n_s], Av_inv @ self.state.history_matrix[n_s:]]).tocsr()
-        self.h_indptr, self.h_indices, self.h_data = _fold_history(history, self.state.history_weights,
-                                                                   self.state.n)
+        self.history = kernel.history_segments(*_fold_history(history, self.state.history_weights, self.state.n))
         self.c = nm.carry
         # Gravity is constant: f_{n+1} + c f_n = (1 + c) f (generalized-α; c = 0 for Newmark).
         self.r_const = (1.0 + self.c) * np.concatenate([np.zeros(n_s), Av_inv @ train.gravity])
@@ -125,7 +124,7 @@ class FastIntegrator:
             chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
             chunk.force_weights,
             self.storage, self.lower_table, self.lower_data, self.upper_table, self.upper_data, self.inv_diag,
-            self.h_indptr, self.h_indices, self.h_data, self.r_const, self.state.dashpot_weights,
+            *self.history, self.r_const, self.state.dashpot_weights,
             self.state.update_weights, self.c, self.carry,
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, *self.gv_csr,
             self.vehicle_dofs,

@@ -179,20 +179,21 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
     return layouts[0], layouts[1], inv_diag
 
 
-def _segments(width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First rows and widths (≥ _NEAR) of the segments that minimise Σ rows × width + _SEGMENT_COST per segment,
+def _segments(width: np.ndarray, narrowest: int = _NEAR, cost_per_segment: int = _SEGMENT_COST
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """First rows and widths (≥ narrowest) of the segments that minimise Σ rows × width + cost_per_segment,
     boundaries on multiples of _SEGMENT_GRID (dynamic programming over the boundaries)."""
     n = width.size
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     points = np.r_[np.arange(0, n, _SEGMENT_GRID), n]
-    block = np.maximum(_NEAR, np.maximum.reduceat(width, points[:-1]))
+    block = np.maximum(narrowest, np.maximum.reduceat(width, points[:-1]))
     cost = np.full(points.size, np.inf)
     cost[0] = 0.0
     previous = np.zeros(points.size, np.int64)
     for b in range(1, points.size):
         widest = np.maximum.accumulate(block[:b][::-1])[::-1]  # widest row of points[a]:points[b], for each a < b
-        total = cost[:b] + (points[b] - points[:b]) * widest + _SEGMENT_COST
+        total = cost[:b] + (points[b] - points[:b]) * widest + cost_per_segment
         previous[b] = np.argmin(total)
         cost[b] = total[previous[b]]
     cuts = [points.size - 1]
@@ -201,6 +202,51 @@ def _segments(width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cuts.reverse()
     widths = [int(block[a:b].max()) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
     return points[cuts[:-1]].astype(np.int64), np.array(widths, np.int64)
+
+
+def history_segments(indptr: np.ndarray, indices: np.ndarray, values: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The history product's CSR matrix (values (nnz, 3): the weights of u, v, a) as segments of consecutive rows
+    padded to a common number of entries (`history_product`): (table, columns, values (3, entries)). Padding
+    entries point at the row's own column with weight zero. Rows of one segment share their trip count, so the
+    row loop's exit is predicted (measured 1.3-1.5× faster than the plain CSR loop, whose rows hold 2 to 43
+    entries)."""
+    n = indptr.size - 1
+    count = np.diff(indptr)
+    firsts, widths = _segments(count, narrowest=1, cost_per_segment=16)
+    rows = np.diff(np.r_[firsts, n])
+    offsets = np.r_[0, np.cumsum(rows * widths)]
+    table = np.ascontiguousarray(np.stack([np.r_[firsts, n], np.r_[widths, 0], offsets], axis=1), np.int64)
+    row_width = np.repeat(widths, rows)
+    row_base = np.repeat(offsets[:-1] - firsts * widths, rows) + np.arange(n) * row_width
+    columns = np.repeat(np.arange(n, dtype=np.uint32), row_width)  # padding: the row's own column, weight 0
+    padded = np.zeros((3, offsets[-1]))
+    row_of = np.repeat(np.arange(n), count)
+    slot = row_base[row_of] + np.arange(indices.size) - indptr[row_of]
+    columns[slot] = indices
+    padded[:, slot] = values.T
+    return table, columns, padded
+
+
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+def history_product(table, columns, values, r_const, carry, u, v, a, r):
+    """r = r_const + carry + Σ_c H_c x_c over x = u, v, a (history_segments' layout), one segment at a time.
+    Column indices are unsigned: with signed ones numba checks every gathered index for wraparound (measured
+    1.7× slower)."""
+    for s in range(table.shape[0] - 1):
+        r0, width, offset = table[s, 0], table[s, 1], table[s, 2]
+        r1 = table[s + 1, 0]
+        end = offset + (r1 - r0) * width
+        cols = columns[offset:end]
+        wu, wv, wa = values[0, offset:end], values[1, offset:end], values[2, offset:end]
+        out, rc, ca = r[r0:r1], r_const[r0:r1], carry[r0:r1]
+        for q in range(r1 - r0):
+            x = rc[q] + ca[q]
+            o = q * width
+            for p in range(width):
+                j = cols[o + p]
+                x += wu[o + p] * u[j] + wv[o + p] * v[j] + wa[o + p] * a[j]
+            out[q] = x
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -501,7 +547,7 @@ def run_chunk(
     # the structure in band order
     storage, lower_table, lower_data, upper_table, upper_data, inv_diag,
     # incremental effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; q' weights of the gap dashpots
-    h_indptr, h_indices, h_data, r_const, q_weights, w_update, carry_weight, carry,
+    h_table, h_columns, h_values, r_const, q_weights, w_update, carry_weight, carry,
     # contacts
     flex, row_offset, local, S0, compliance, damping_share, gv_indptr, gv_indices, gv_data, vehicle_dofs,
     vehicle_coefs,
@@ -526,19 +572,9 @@ def run_chunk(
     S = np.empty((m, m))
     for step in range(k):
         # Effective load of the incremental Newmark formulation (solved for Δu) and the vehicles' free increments:
-        # one sparse product r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c, h_data[p, c]).
-        # Its column indices are unsigned: with signed ones numba checks every gathered index for wraparound
-        # (measured 1.7× slower).
+        # one sparse product r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c).
         r = scratch_r
-        for i in range(n):
-            s = r_const[i] + carry[i]
-            begin, end = h_indptr[i], h_indptr[i + 1]
-            cols = h_indices[begin:end]
-            data = h_data[begin:end]
-            for p in range(cols.size):
-                j = cols[p]
-                s += data[p, 0] * u[j] + data[p, 1] * v[j] + data[p, 2] * a[j]
-            r[i] = s
+        history_product(h_table, h_columns, h_values, r_const, carry, u, v, a, r)
         for f in range(force_dofs.shape[1]):
             for b in range(force_dofs.shape[2]):
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]

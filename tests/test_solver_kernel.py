@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from solver import kernel
 from solver.contact_law import ContactLaw, contact_state
@@ -194,3 +195,22 @@ def test_band_passes_on_a_varying_envelope_equal_dense_solves(start: int) -> Non
     z[:start] = np.nan
     kernel.backward(*upper_rows, inv_diag, z, start)
     np.testing.assert_allclose(z[start:], np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
+
+
+def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
+    # Rows of 0 to 40 entries in runs, like the track (few) and the bridge and the cars (many).
+    rng = np.random.default_rng(3)
+    n = 300
+    counts = np.concatenate([rng.integers(0, 6, 100), rng.integers(10, 41, 60), np.zeros(20, int),
+                             rng.integers(1, 9, 120)])
+    indptr = np.r_[0, np.cumsum(counts)]
+    indices = np.concatenate([np.sort(rng.choice(n, c, replace=False)) for c in counts]).astype(np.uint64)
+    values = rng.normal(size=(indices.size, 3))
+    table, columns, padded = kernel.history_segments(indptr, indices, values)
+    assert table.shape[0] - 1 >= 3 and columns.size < counts.max() * n  # segments, not one padded width
+    u, v, a = rng.normal(size=(3, n))
+    r_const, carry = rng.normal(size=(2, n))
+    r = np.full(n, np.nan)
+    kernel.history_product(table, columns, padded, r_const, carry, u, v, a, r)
+    H = [sp.csr_matrix((values[:, c], indices.astype(np.int64), indptr), shape=(n, n)) for c in range(3)]
+    np.testing.assert_allclose(r, r_const + carry + H[0] @ u + H[1] @ v + H[2] @ a, rtol=1e-12, atol=1e-12)
