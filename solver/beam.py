@@ -73,9 +73,12 @@ def hermite(xi: np.ndarray, length: np.ndarray) -> np.ndarray:
     xi = np.asarray(xi, float)
     L = np.asarray(length, float)
     xi2, xi3 = xi * xi, xi * xi * xi
-    return np.stack(
-        [1 - 3 * xi2 + 2 * xi3, L * (xi - 2 * xi2 + xi3), 3 * xi2 - 2 * xi3, L * (xi3 - xi2)], axis=-1
-    )
+    out = np.empty((*np.broadcast_shapes(xi.shape, L.shape), 4))  # filled by columns: no stacked temporaries
+    out[..., 0] = 1 - 3 * xi2 + 2 * xi3
+    out[..., 1] = L * (xi - 2 * xi2 + xi3)
+    out[..., 2] = 3 * xi2 - 2 * xi3
+    out[..., 3] = L * (xi3 - xi2)
+    return out
 
 
 def linear(xi: np.ndarray) -> np.ndarray:

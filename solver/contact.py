@@ -49,6 +49,10 @@ class SurfaceMap:
             # DOFs of a contact in element e of a line, by plane (vertical, lateral): (v1, v1', v2, v2').
             self._plane_dofs = np.stack([np.concatenate([self.dof_a[:, :, cols], self.dof_b[:, :, cols]], axis=2)
                                          for cols in self._planes], axis=1)
+            # The same, cleaned once (structure.clean: restrained DOFs as DOF 0), with the 0/1 factor that zeroes
+            # their coefficients: a step then needs one gather and one product.
+            dofs, free = clean(self._plane_dofs, np.ones(self._plane_dofs.shape))
+            self._clean_dofs, self._free = dofs.reshape(-1, 4), free.reshape(-1, 4)  # row (line·2 + plane)·n_el + el
 
     def vectors(self, x: np.ndarray, side: np.ndarray, direction: np.ndarray, lateral_position: np.ndarray):
         """Structural DOFs and coefficients (m, width) of the surface motion under each contact."""
@@ -63,11 +67,14 @@ class SurfaceMap:
                     dofs[sel], coefs[sel] = self.structure.deck.point(x[sel], lateral_position[sel], plane)
             return dofs, coefs * inside[:, None]
         el = np.clip(np.searchsorted(self.x_start, x, side="right") - 1, 0, self.x_start.size - 1)
-        xi = np.clip((x - self.x_start[el]) / self.length[el], 0.0, 1.0)
-        shape = beam.hermite(xi, self.length[el]) * inside[:, None]
+        length = np.take(self.length, el)
+        xi = np.clip((x - np.take(self.x_start, el)) / length, 0.0, 1.0)
+        shape = beam.hermite(xi, length)
+        shape *= inside[:, None]
         plane = np.minimum(direction, 1)
         if not self.centre_contacts:  # one line per contact: its own rail
-            return clean(self._plane_dofs[np.minimum(side, 1), plane, el], shape)
+            row = (np.minimum(side, 1) * 2 + plane) * self.x_start.size + el  # np.take: a fraction of a 3-index gather
+            return np.take(self._clean_dofs, row, axis=0), shape * np.take(self._free, row, axis=0)
         parts_d, parts_c = [], []
         # Centre contacts: both rails at half weight (others on their own rail only).
         for line in (0, 1):

@@ -123,10 +123,10 @@ class MovingLoads:
             touched = np.where(coefs != 0.0, dofs, -1)
             moved = np.empty((k, m), bool)
             moved[0] = True if previous is None else np.any(touched[0] != previous, axis=1)
-            moved[1:] = np.any(touched[1:] != touched[:-1], axis=2)
+            moved[1:] = _any_last(touched[1:] != touched[:-1])
             previous = touched[-1]
             # The contacts on the flexible structure: from the first to the last with a nonzero coefficient.
-            touching = coefs.any(axis=2)
+            touching = _any_last(coefs != 0.0)
             lo, hi = np.zeros(k, np.int64), np.zeros(k, np.int64)
             if m:
                 some = touching.any(axis=1)
@@ -151,3 +151,12 @@ class MovingLoads:
                 force_dofs, force_weights = np.zeros((k, 0, 0), np.int64), np.zeros((k, 0, 0))
             yield LoadChunk(x, np.ascontiguousarray(dofs, dtype=np.int64), np.ascontiguousarray(coefs),
                             np.ascontiguousarray(irr), lo, hi, moved, force_dofs.astype(np.int64), force_weights)
+
+
+def _any_last(flags: np.ndarray) -> np.ndarray:
+    """flags.any(axis=-1) for a short last axis (a contact's 4 to 8 DOFs), as an or over its columns: numpy's
+    reduction over a short axis took 0.5 ms per chunk of 256 steps, a third of the chunk's load."""
+    out = flags[..., 0].copy()
+    for column in range(1, flags.shape[-1]):
+        out |= flags[..., column]
+    return out
