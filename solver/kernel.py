@@ -149,9 +149,12 @@ def _backward_segment(upper_right, inv_diag, y, start, t1, t2, t3, t4):
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def forward_band(lower_left, inv_diag, b, start):
-    """b[start:] ← L⁻¹ b[start:]; b before `start` is treated as zero (not read).
-    lower_left[j, k] = L[j, j − kd + k] / L[j, j] (k = 0..kd−1): the row's band left of the diagonal, in column
-    order, divided by the diagonal; inv_diag[j] = 1 / L[j, j]."""
+    """b[start:] ← L⁻¹ b[start:] on the uniform layout (see UNIFORM_BAND_UP_TO); b before `start` is treated as zero
+    (not read). lower_left[j, k] = L[j, j − kd + k] / L[j, j] (k = 0..kd−1): the row's band left of the diagonal, in
+    column order, divided by the diagonal; inv_diag[j] = 1 / L[j, j].
+
+    The row loops are those of _forward_segment, kept apart on purpose: the same band run as one segment of the
+    segmented passes measured slower in the kernel (forward 1.1×, backward 1.7×)."""
     n, kd = lower_left.shape
     head = min(n, start + kd) if kd >= _NEAR else n
     for j in range(start, head):  # rows whose band reaches before `start` (all rows for a narrow band)
@@ -179,9 +182,9 @@ def forward_band(lower_left, inv_diag, b, start):
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def backward_band(upper_right, inv_diag, y, start):
-    """y[start:] ← (U⁻¹ y)[start:] in place (U = Lᵀ; y before `start` not read).
+    """y[start:] ← (U⁻¹ y)[start:] in place on the uniform layout (U = Lᵀ; y before `start` not read).
     upper_right[i, k] = U[i, i + 1 + k] / U[i, i] (k = 0..kd−1): the row's band right of the diagonal, divided by
-    the diagonal."""
+    the diagonal. Row loops as in _backward_segment, kept apart for the reason forward_band gives."""
     n, kd = upper_right.shape
     tail = max(start, n - kd) if kd >= _NEAR else start
     for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end (all rows for a narrow band)
