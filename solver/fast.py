@@ -58,7 +58,7 @@ class FastIntegrator:
         # Vehicles: dense inverse per car, then the constant vehicle part of Bᵀ A⁻¹ B and A_v⁻¹ B_v.
         if train.car_dofs:
             blocks = vehicle_block(train, nm.mass_coefficient, nm.damping_coefficient)
-            Av_inv = sp.block_diag(list(np.linalg.inv(blocks)), format="csr")
+            Av_inv = sp.block_diag(list(_invert_cars(blocks, nm.dt)), format="csr")
             Bv = np.zeros((self.n_v, m))
             np.add.at(Bv, (c.vehicle_dofs, np.arange(m)[:, None]), c.vehicle_coefs)
             self.Gv = np.ascontiguousarray(Av_inv @ Bv)
@@ -174,3 +174,18 @@ def _fold_history(history: sp.csr_matrix, weights: np.ndarray, n: int) -> tuple[
     indptr = np.zeros(history.shape[0] + 1, np.int64)
     np.add.at(indptr, rows + 1, 1)
     return np.cumsum(indptr), cols.astype(np.uint64), np.ascontiguousarray(data)  # unsigned: see kernel
+
+
+# A car's effective matrix K + a0 M + a1 C has a condition number of about 1e3 to 1e6 for physical parameters; past
+# this it is singular to working precision, and whether LAPACK then fails or returns garbage depends on the machine.
+_CAR_CONDITION_LIMIT = 1e12
+
+
+def _invert_cars(blocks: np.ndarray, dt: float) -> np.ndarray:
+    """The inverses of the cars' effective matrices (cars, d, d), or a SolverError naming the fields to check."""
+    condition = np.linalg.cond(blocks) if np.all(np.isfinite(blocks)) else np.array([np.inf])
+    if not np.all(condition < _CAR_CONDITION_LIMIT):
+        raise SolverError(f"the cars' effective matrix K + a0·M + a1·C at Δt = {dt:.3g} s is singular (condition "
+                          f"number {float(np.max(condition)):.1e}): a train.vehicle stiffness, damping or mass is "
+                          "outside its physical range")
+    return np.linalg.inv(blocks)

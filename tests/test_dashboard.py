@@ -178,7 +178,7 @@ def test_cancel_and_retry_from_the_page(page, processes, sqlite_url) -> None:
     page.goto(f"{base}/studies/{bad_id}")
     page.locator("#state", has_text="failed").wait_for(timeout=120_000)
     reason = page.locator("#failed tr td.error").first
-    assert "non-finite displacement" in reason.inner_text()
+    assert "effective matrix" in reason.inner_text() and "train.vehicle" in reason.inner_text()
     before = httpx.get(f"{base}/api/v1/studies/{bad_id}/cases", params={"state": "failed"}).json()["items"][0]
     # The page's POST and its answer, rather than the message it shows: a retried case that fails again within
     # a second replaces that message with "study failed" before a poll of the page may see it.

@@ -207,13 +207,14 @@ def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, pr
     base, _, _ = _deploy(postgres_url, processes)
     study = {**STUDY, "name": "one bad", "axes": {"train.speed": [40, 60]},
              "base": {**STUDY["base"], "unsupported_sleepers": []}}
-    study["axes"]["train.vehicle.primary_vertical_stiffness"] = [1.2e6, 1e300]  # the second blows up
+    study["axes"]["train.vehicle.primary_vertical_stiffness"] = [1.2e6, 1e300]  # the second: a singular car
     study_id = _submit(base, study)
     summary = _wait(base, study_id)
     assert summary["state"] == "failed" and summary["counts"] == {**summary["counts"], "failed": 2, "succeeded": 2}
     failed = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"]
     detail = httpx.get(f"{base}/api/v1/cases/{failed[0]['id']}").json()
-    assert detail["error"].startswith("SolverError: non-finite displacement")  # readable, no traceback
+    assert detail["error"].startswith("SolverError: the cars' effective matrix")  # readable, no traceback
+    assert "train.vehicle" in detail["error"] and "Traceback" not in detail["error"]
     first_start = detail["started_at"]
     r = httpx.post(f"{base}/api/v1/studies/{study_id}/retry")
     assert r.json()["requeued"] == 2

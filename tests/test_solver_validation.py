@@ -108,6 +108,41 @@ def test_static_start_raises_when_its_contact_state_does_not_settle() -> None:
     assert not active[supports].any() and np.all(lam[supports] == 0.0)
 
 
+_SMALL = {"train": {"cars": 1, "speed": 40.0}, "track": {"lead_in": 20.0, "lead_out": 10.0},
+          "solver": {"time_step": 1e-3}, "output": {"keep_series": False}}
+
+
+def test_a_singular_car_raises_a_solver_error_naming_the_vehicle_fields() -> None:
+    # A primary stiffness of 1e300 N/m makes the car's effective matrix singular to working precision; LAPACK then
+    # fails on some machines and returns garbage on others, so the fast path checks its condition number first.
+    model = Model.model_validate({**_SMALL, "train": {**_SMALL["train"],
+                                                      "vehicle": {"primary_vertical_stiffness": 1e300}}})
+    with pytest.raises(SolverError, match=r"singular .*train\.vehicle stiffness, damping or mass"):
+        simulate(model)
+    assert simulate(Model.model_validate(_SMALL)).meta["steps"] > 0  # physical parameters pass the check
+
+
+def test_a_non_finite_state_stops_the_kernel_with_the_time_it_happened() -> None:
+    # The kernel returns a status instead of raising; the fast integrator turns it into a SolverError naming the
+    # time (an unstable integration shows as this). A NaN put into the state after the static start stands in.
+    from solver.fast import FastIntegrator
+    from solver.metrics import Recorder
+    from solver.newmark import Newmark
+
+    model = Model.model_validate(_SMALL)
+    s, train = build_structure(model), build_train(model)
+    loads = MovingLoads(model, s, train)
+    integrator = FastIntegrator(s, train, Newmark(model.time_step), 30, loads.surface)
+    inp = loads.at(0.0)
+    u_s, u_v, lam, active = static_state(s, train, inp)
+    integrator.start(u_s, u_v, active, inp, lam)
+    integrator.state.array[0, 3] = np.nan
+    recorder = Recorder(model, s, train, 40, integrator.state.storage)
+    times = np.arange(1, 41) * model.time_step
+    with pytest.raises(SolverError, match=r"non-finite displacement at t = 0\.0010 s \(step 1\)"):
+        integrator.run(next(loads.chunks(times, size=40)), recorder, 1, model.time_step)
+
+
 def test_bridge_first_vertical_frequency_matches_beam_theory() -> None:
     # Consistent-mass beam elements of 1 m on a 32 m span give the first bending mode to ≪ 1 %.
     model = Model.model_validate({"track": None, "train": {"vehicle": {"kind": "moving_force"}}})
