@@ -43,12 +43,13 @@ class FastIntegrator:
         n_s = structure.n
         (self.lower_table, self.lower_data), (self.upper_table, self.upper_data), self.inv_diag = \
             kernel.band_segments(lu.lower)
-        # A band whose rows are mostly as wide as its widest (the default track: 1.6 times the segments' work)
-        # runs faster in the uniform layout; one with a few wide stretches (0.6 m sleepers: 2.8 times) on segments.
-        if lu.lower[0].size * (lu.lower.shape[0] - 1) <= kernel.UNIFORM_BAND_UP_TO * self.lower_data.size:
-            self.lower_left, self.upper_right, _ = kernel.band_rows(lu.lower)
+        # The full backward pass of a band whose rows are mostly as wide as its widest (the default track: 1.6 times
+        # the segments' work) runs faster in the uniform layout; one with a few wide stretches (0.6 m sleepers:
+        # 2.8 times) on segments.
+        if lu.lower[0].size * (lu.lower.shape[0] - 1) <= kernel.UNIFORM_BAND_UP_TO * self.upper_data.size:
+            self.upper_right = kernel.band_upper_rows(lu.lower)
         else:
-            self.lower_left = self.upper_right = np.zeros((0, 1))
+            self.upper_right = np.zeros((0, 1))
         # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
         k = cdofs.size
         self.flex = lu.inverse_block(cdofs).ravel() if m else np.zeros(0)
@@ -129,7 +130,7 @@ class FastIntegrator:
         done = kernel.run_chunk(
             chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
             chunk.force_weights,
-            self.storage, self.lower_left, self.upper_right, self.lower_table, self.lower_data, self.upper_table,
+            self.storage, self.upper_right, self.lower_table, self.lower_data, self.upper_table,
             self.upper_data, self.inv_diag,
             *self.history, self.r_const, self.state.dashpot_weights,
             self.state.update_weights, self.c, self.carry,

@@ -42,10 +42,11 @@ _NEAR = 4
 # elements (the loop set-up), which keeps the segments few (measured: 5 for the default model, 27 for 0.6 m).
 _SEGMENT_GRID = 8
 _SEGMENT_COST = 64
-# In the kernel the uniform band passes (forward_band, backward_band) cost less per row than the segmented ones
-# (the default model's full backward pass: 8.5 against 12.3 kcycles, the ballasted track's 13.4 against 20.9),
-# so the segments pay only where they save more than this factor of the work (0.6 m sleepers: 2.8, 35.6 against
-# 23.0 kcycles; measured in the kernel with cycle counters, 2026-12-16).
+# In the kernel the uniform full backward pass (backward_band) costs less per row than the segmented one (the
+# default model's: 8.5 against 12.3 kcycles, the ballasted track's 13.4 against 20.9), so the segments pay only
+# where they save more than this factor of the work (0.6 m sleepers: 2.8, 35.6 against 23.0 kcycles; measured in
+# the kernel with cycle counters, 2026-12-16). Only that pass chooses: a choice at all four passes gained ~3 % more
+# per step but cost 5.7 s more cold compile (26.1 against 20.4 s), both variants being inlined at every call.
 UNIFORM_BAND_UP_TO = 2.0
 
 
@@ -148,43 +149,13 @@ def _backward_segment(upper_right, inv_diag, y, start, t1, t2, t3, t4):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def forward_band(lower_left, inv_diag, b, start):
-    """b[start:] ← L⁻¹ b[start:] on the uniform layout (see UNIFORM_BAND_UP_TO); b before `start` is treated as zero
-    (not read). lower_left[j, k] = L[j, j − kd + k] / L[j, j] (k = 0..kd−1): the row's band left of the diagonal, in
-    column order, divided by the diagonal; inv_diag[j] = 1 / L[j, j].
-
-    The row loops are those of _forward_segment, kept apart on purpose: the same band run as one segment of the
-    segmented passes measured slower in the kernel (forward 1.1×, backward 1.7×)."""
-    n, kd = lower_left.shape
-    head = min(n, start + kd) if kd >= _NEAR else n
-    for j in range(start, head):  # rows whose band reaches before `start` (all rows for a narrow band)
-        s = b[j] * inv_diag[j]
-        row = lower_left[j]
-        for k in range(max(0, kd - (j - start)), kd):
-            s -= row[k] * b[j - kd + k]
-        b[j] = s
-    if head >= n:
-        return
-    far = kd - _NEAR
-    t1, t2, t3, t4 = b[head - 1], b[head - 2], b[head - 3], b[head - 4]  # the results of the last four rows
-    for j in range(head, n):
-        seg = b[j - kd : j - _NEAR]
-        row = lower_left[j]
-        s = 0.0
-        for k in range(far):
-            s += row[k] * seg[k]
-        near = row[far:]
-        x = b[j] * inv_diag[j] - s - near[0] * t4 - near[1] * t3 - near[2] * t2
-        x -= near[3] * t1
-        b[j] = x
-        t1, t2, t3, t4 = x, t1, t2, t3
-
-
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def backward_band(upper_right, inv_diag, y, start):
     """y[start:] ← (U⁻¹ y)[start:] in place on the uniform layout (U = Lᵀ; y before `start` not read).
     upper_right[i, k] = U[i, i + 1 + k] / U[i, i] (k = 0..kd−1): the row's band right of the diagonal, divided by
-    the diagonal. Row loops as in _backward_segment, kept apart for the reason forward_band gives."""
+    the diagonal (see UNIFORM_BAND_UP_TO).
+
+    The row loops are those of _backward_segment, kept apart on purpose: the same band run as one segment of the
+    segmented pass measured 1.7× slower in the kernel."""
     n, kd = upper_right.shape
     tail = max(start, n - kd) if kd >= _NEAR else start
     for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end (all rows for a narrow band)
@@ -209,31 +180,21 @@ def backward_band(upper_right, inv_diag, y, start):
         t1, t2, t3, t4 = x, t1, t2, t3
 
 
-def band_rows(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The uniform layouts (lower_left, upper_right, inv_diag) of a band Cholesky factor in LAPACK lower storage
-    (lower[d, i] = L[i + d, i], d = 0..kd): rows divided by their diagonal, and 1 / diagonal."""
+def band_upper_rows(lower: np.ndarray) -> np.ndarray:
+    """backward_band's uniform layout of a band Cholesky factor in LAPACK lower storage (lower[d, i] = L[i + d, i],
+    d = 0..kd): upper_right[i, d − 1] = U[i, i + d] / U[i, i] with U = Lᵀ."""
     kd = lower.shape[0] - 1
     n = lower.shape[1]
     inv_diag = 1.0 / lower[0]
-    lower_left = np.zeros((n, kd))
     upper_right = np.zeros((n, kd))
     for d in range(1, min(kd, n - 1) + 1):  # a band wider than the matrix has no entries past its last row
-        lower_left[d:, kd - d] = lower[d, : n - d] * inv_diag[d:]  # L[j, j − d] / L[j, j] at k = kd − d
-        upper_right[: n - d, d - 1] = lower[d, : n - d] * inv_diag[: n - d]  # U[i, i + d] / U[i, i], U = Lᵀ
-    return lower_left, upper_right, inv_diag
-
-
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _forward_pass(lower_left, table, data, inv_diag, b, start):
-    """forward_band on the uniform layout when it is given (lower_left with rows), else forward on segments."""
-    if lower_left.shape[0] > 0:
-        forward_band(lower_left, inv_diag, b, start)
-    else:
-        forward(table, data, inv_diag, b, start)
+        upper_right[: n - d, d - 1] = lower[d, : n - d] * inv_diag[: n - d]
+    return upper_right
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def _backward_pass(upper_right, table, data, inv_diag, y, start):
+    """backward_band on the uniform layout when it is given (upper_right with rows), else backward on segments."""
     if upper_right.shape[0] > 0:
         backward_band(upper_right, inv_diag, y, start)
     else:
@@ -643,7 +604,7 @@ def run_chunk(
     # per-step inputs of the chunk (k steps)
     dofs, coefs, irregularity, lo, hi, moved, force_dofs, force_weights,
     # the structure in band order
-    storage, lower_left, upper_right, lower_table, lower_data, upper_table, upper_data, inv_diag,
+    storage, upper_right, lower_table, lower_data, upper_table, upper_data, inv_diag,
     # incremental effective load: r = Σ_c H_c x_c + r_const + carry over x = u, v, a; q' weights of the gap dashpots
     h_table, h_columns, h_values, r_const, q_weights, w_update, carry_weight, carry,
     # contacts
@@ -678,7 +639,7 @@ def run_chunk(
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]
         y = r[:n_s]
         x0v = r[n_s:]
-        _forward_pass(lower_left, lower_table, lower_data, inv_diag, y, 0)
+        forward(lower_table, lower_data, inv_diag, y, 0)
         if m > 0:
             # Band rows under the wheels; the lowest one a contact acts on.
             first = n_s
@@ -691,7 +652,7 @@ def run_chunk(
             # take the displacement u_n + Δu_free.
             x0 = scratch_x0
             x0[first:] = y[first:]
-            _backward_pass(upper_right, upper_table, upper_data, inv_diag, x0, first)
+            backward(upper_table, upper_data, inv_diag, x0, first)
             for i in range(m):
                 s = -irregularity[step, i]
                 for b in range(vehicle_dofs.shape[1]):
@@ -739,7 +700,7 @@ def run_chunk(
             for i in range(m):
                 for b in range(w):
                     load[rows[i, b]] += coefs[step, i, b] * lam[i]
-            _forward_pass(lower_left, lower_table, lower_data, inv_diag, load, first)
+            forward(lower_table, lower_data, inv_diag, load, first)
             y_tail, load_tail = y[first:], load[first:]  # views indexed from 0: no wraparound checks
             for i in range(y_tail.size):
                 y_tail[i] += load_tail[i]

@@ -141,8 +141,8 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
 @pytest.mark.parametrize("kd", [0, 1, 3, 4, 5, 16, 50])
 @pytest.mark.parametrize("start", [0, 7, 29, 40])
 def test_band_passes_equal_dense_triangular_solves(start: int, kd: int, layout: str) -> None:
-    # Segments: rows padded to the register chain's width of 4 for kd < 4. Uniform: kd < 4 takes the plain loop.
-    # kd = 4: an empty vector part; 50: a band wider than n.
+    # Segments: rows padded to the register chain's width of 4 for kd < 4; the uniform backward pass takes the
+    # plain loop for kd < 4. kd = 4: an empty vector part; 50: a band wider than n.
     rng = np.random.default_rng(start)
     n = 40
     A = np.zeros((n, n))
@@ -153,15 +153,15 @@ def test_band_passes_equal_dense_triangular_solves(start: int, kd: int, layout: 
     for d in range(min(kd, n - 1) + 1):
         lower[d, : n - d] = np.diag(L, -d)
     lower_rows, upper_rows, inv_diag = kernel.band_segments(lower)
-    if layout == "uniform":  # kernel.forward_band / backward_band on (n, kd) rows, as _forward_pass dispatches
-        lower_left, upper_right, inv_diag = kernel.band_rows(lower)
+    if layout == "uniform":  # kernel.backward_band on (n, kd) rows, as _backward_pass dispatches
+        upper_right = kernel.band_upper_rows(lower)
     else:
-        lower_left = upper_right = np.zeros((0, 1))
+        upper_right = np.zeros((0, 1))
     b = rng.normal(size=n)
     b[:start] = 0.0
     x = b.copy()
     x[:start] = np.nan  # the pass treats the part before `start` as zero without reading it
-    kernel._forward_pass(lower_left, *lower_rows, inv_diag, x, start)
+    kernel.forward(*lower_rows, inv_diag, x, start)
     x[:start] = 0.0
     np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
     y = rng.normal(size=n)
