@@ -220,13 +220,8 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
         right[: n - d][hit] = d
     layouts = []
     for width, is_left in ((left, True), (right, False)):
-        firsts, widths = _segments(width)
-        counts = np.diff(np.r_[firsts, n])
-        offsets = np.r_[0, np.cumsum(counts * widths)]
-        table = np.ascontiguousarray(np.stack([np.r_[firsts, n], np.r_[widths, 0], offsets], axis=1), np.int64)
-        row_width = np.repeat(widths, counts)
-        row_base = np.repeat(offsets[:-1] - firsts * widths, counts) + np.arange(n) * row_width
-        data = np.zeros(offsets[-1])
+        table, row_width, row_base = _segment_table(*_segments(width), n)
+        data = np.zeros(table[-1, 2])
         for d in range(1, min(kd, n - 1) + 1):
             i = np.flatnonzero(lower[d, : n - d] != 0.0)  # L[i + d, i]
             if is_left:
@@ -263,6 +258,17 @@ def _segments(width: np.ndarray, narrowest: int = _NEAR, cost_per_segment: int =
     return points[cuts[:-1]].astype(np.int64), np.array(widths, np.int64)
 
 
+def _segment_table(firsts: np.ndarray, widths: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The table (first row, width, data offset; a last row (n, 0, size)) of segments of n rows, and each row's width
+    and the data index of its first element (rows stored row-major within their segment)."""
+    counts = np.diff(np.r_[firsts, n])
+    offsets = np.r_[0, np.cumsum(counts * widths)]
+    table = np.ascontiguousarray(np.stack([np.r_[firsts, n], np.r_[widths, 0], offsets], axis=1), np.int64)
+    row_width = np.repeat(widths, counts)
+    row_base = np.repeat(offsets[:-1] - firsts * widths, counts) + np.arange(n) * row_width
+    return table, row_width, row_base
+
+
 def history_segments(indptr: np.ndarray, indices: np.ndarray, values: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The history product's CSR matrix (values (nnz, 3): the weights of u, v, a) as segments of consecutive rows
@@ -272,14 +278,9 @@ def history_segments(indptr: np.ndarray, indices: np.ndarray, values: np.ndarray
     entries)."""
     n = indptr.size - 1
     count = np.diff(indptr)
-    firsts, widths = _segments(count, narrowest=1, cost_per_segment=16)
-    rows = np.diff(np.r_[firsts, n])
-    offsets = np.r_[0, np.cumsum(rows * widths)]
-    table = np.ascontiguousarray(np.stack([np.r_[firsts, n], np.r_[widths, 0], offsets], axis=1), np.int64)
-    row_width = np.repeat(widths, rows)
-    row_base = np.repeat(offsets[:-1] - firsts * widths, rows) + np.arange(n) * row_width
+    table, row_width, row_base = _segment_table(*_segments(count, narrowest=1, cost_per_segment=16), n)
     columns = np.repeat(np.arange(n, dtype=np.uint32), row_width)  # padding: the row's own column, weight 0
-    padded = np.zeros((3, offsets[-1]))
+    padded = np.zeros((3, table[-1, 2]))
     row_of = np.repeat(np.arange(n), count)
     slot = row_base[row_of] + np.arange(indices.size) - indptr[row_of]
     columns[slot] = indices

@@ -120,13 +120,14 @@ class MovingLoads:
                 irr = np.concatenate([irr, np.broadcast_to(-supports.gap, (k, n_sup))], axis=1)
                 m = c.size
             # Which contacts moved onto other DOFs since the previous step (all of them at the first step).
-            touched = np.where(coefs != 0.0, dofs, -1)
+            nonzero = coefs != 0.0
+            touched = np.where(nonzero, dofs, -1)
             moved = np.empty((k, m), bool)
             moved[0] = True if previous is None else np.any(touched[0] != previous, axis=1)
             moved[1:] = _any_last(touched[1:] != touched[:-1])
             previous = touched[-1]
             # The contacts on the flexible structure: from the first to the last with a nonzero coefficient.
-            touching = _any_last(coefs != 0.0)
+            touching = _any_last(nonzero)
             lo, hi = np.zeros(k, np.int64), np.zeros(k, np.int64)
             if m:
                 some = touching.any(axis=1)
