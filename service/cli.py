@@ -467,7 +467,8 @@ def _run_pool(settings, study_id: str, start) -> dict:
         raise typer.Exit(130 if isinstance(stop, KeyboardInterrupt) else 143) from None
     finally:
         if executor is not None:
-            executor.close()
+            # The study ended in the store: its cases' processes are returning their results.
+            executor.close(grace_seconds=10.0)
         for s, handler in previous.items():
             signal.signal(s, handler)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Protocol
 
@@ -81,8 +81,17 @@ class LocalExecutor:
         self.futures = [f for f in self.futures if not f.done()]
         return len(self.futures)
 
-    def close(self) -> None:
-        """Stop at once: queued work is dropped and running cases are stopped (the store re-queues them later)."""
+    def close(self, grace_seconds: float = 0.0) -> None:
+        """Stop: after up to `grace_seconds` for the submitted cases to return, queued work is dropped and running
+        cases are stopped (the store re-queues them later). A pool whose work is all done shuts down cleanly:
+        terminating its idle processes would leave the pool's manager thread writing to their closed pipes, which
+        Python reports on stderr as an ignored OSError."""
+        pending = [f for f in self.futures if not f.done()]
+        if pending and grace_seconds > 0:
+            pending = list(wait(pending, timeout=grace_seconds).not_done)
+        if not pending:
+            self.pool.shutdown(wait=True)
+            return
         workers = dict(getattr(self.pool, "_processes", None) or {})
         self.pool.shutdown(wait=False, cancel_futures=True)
         # ProcessPoolExecutor has no public terminate before Python 3.14: without this, workers of a stopped API

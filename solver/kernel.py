@@ -365,6 +365,14 @@ def _cholesky_solve(S, g, out):
     return True
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _copy(source, target):
+    """target[:] = source for 1-D arrays of one size. An explicit loop: numba's array-to-array assignment compiles
+    its broadcasting checks with their string-formatted error messages, 4 s of the kernel's cold compile."""
+    for i in range(source.size):
+        target[i] = source[i]
+
+
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def _all_compressed(values, may_lift):
     for i in range(values.size):
@@ -460,7 +468,7 @@ def settle(S, g0, compliance, active, may_lift, bonded, is_vertical, vertical_of
         if same:
             settled = True
             break
-        seen[n_seen] = active
+        _copy(active, seen[n_seen])
         n_seen += 1
         repeat = -1
         for k in range(n_seen):
@@ -478,7 +486,7 @@ def settle(S, g0, compliance, active, may_lift, bonded, is_vertical, vertical_of
             counters[GRAZING] += 1
             settled = True
             break
-        active[:] = new
+        _copy(new, active)
     if not settled:
         counters[LIMIT_HITS] += 1
     if iteration > counters[ITERATIONS_MAX]:
@@ -630,6 +638,9 @@ def run_chunk(
     lam = np.empty(m)
     g0 = np.empty(m)
     S = np.empty((m, m))
+    # The full passes start at row `top`, an int64 like the partial passes' `first`: a literal 0 would compile each
+    # pass once more, specialized to it (1.2 s of cold compile, no faster).
+    top = np.int64(0)
     for step in range(k):
         # Effective load of the incremental Newmark formulation (solved for Δu) and the vehicles' free increments:
         # one sparse product r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c).
@@ -640,7 +651,7 @@ def run_chunk(
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]
         y = r[:n_s]
         x0v = r[n_s:]
-        forward(lower_table, lower_data, inv_diag, y, 0)
+        forward(lower_table, lower_data, inv_diag, y, top)
         if m > 0:
             # Band rows under the wheels; the lowest one a contact acts on.
             first = n_s
@@ -652,7 +663,7 @@ def run_chunk(
             # Free increment under the wheels: the backward pass of rows first: only. The gaps of the free motion
             # take the displacement u_n + Δu_free.
             x0 = scratch_x0
-            x0[first:] = y[first:]
+            _copy(y[first:], x0[first:])
             backward(upper_table, upper_data, inv_diag, x0, first)
             for i in range(m):
                 s = -irregularity[step, i]
@@ -667,7 +678,8 @@ def run_chunk(
             # Structural flexibility between the contacts lo:hi: renew the rows of contacts that moved onto other
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
-            S[:, :] = S0
+            for i in range(m):
+                _copy(S0[i], S[i])
             _renew(flex, row_offset, local, dofs[step], moved[step], l0, l1, R)
             _contract(R, coefs[step], S, l0, l1, pair_row)
             # The contact forces: the usual step (all closed, all compressed) is one solve; else Eq. (4)'s iteration.
@@ -707,7 +719,7 @@ def run_chunk(
                 y_tail[i] += load_tail[i]
             for i in range(x0v.size):
                 x0v[i] -= _row_dot(gv_indptr, gv_indices, gv_data, i, lam)
-        _backward_pass(upper_right, upper_table, upper_data, inv_diag, y, 0)
+        _backward_pass(upper_right, upper_table, upper_data, inv_diag, y, top)
         if carry_weight != 0.0:
             # Generalized-α: c (f − B λ) of this step enters the next step's load (structure rows, vehicles A_v⁻¹).
             carry[:] = 0.0
