@@ -315,41 +315,68 @@ def _cholesky_solve(S, g, out):
 
     Row-oriented (Cholesky–Crout): L[i, j] is a dot product along the contiguous rows i and j. The diagonal is
     kept apart, so that L[j, j:] = 0 and every dot product can run to a multiple of 8 columns (no scalar
-    remainder loop), and four rows share each load of row j (measured 1.3× faster than one row at a time)."""
+    remainder loop). Two columns j, j + 1 at a time against four rows i: eight sums share the loads of six rows
+    (measured 1.2× faster than one column against four rows, which was 1.3× faster than one row at a time). The
+    solve with Lᵀ runs along the rows of L (column-oriented substitution), not down its columns."""
     n = g.size
     if n == 0:
         return True
-    L = np.zeros((n, ((n + 7) // 8) * 8))  # L[i, k] for k < i
+    L = np.zeros((n, ((n + 7) // 8) * 8))  # L[i, k] for k < i; zero elsewhere
     diag = np.empty(n)
-    for j in range(n):
-        width = ((j + 7) // 8) * 8
-        lj = L[j, :width]
-        s = S[j, j]
+    for j in range(0, n, 2):
+        pair = j + 1 < n
+        width = ((j + 7) // 8) * 8  # the columns < j of rows ≥ j are done; the others are still zero
+        lj, lk = L[j, :width], L[j + 1 if pair else j, :width]
+        s00, s10, s11 = S[j, j], 0.0, 0.0
+        if pair:
+            s10, s11 = S[j + 1, j], S[j + 1, j + 1]
         for k in range(width):
-            s -= lj[k] * lj[k]
-        if not s > 0.0:
+            s00 -= lj[k] * lj[k]
+            s10 -= lk[k] * lj[k]
+            s11 -= lk[k] * lk[k]
+        if not s00 > 0.0:
             return False
-        d = np.sqrt(s)
-        diag[j] = d
-        inv = 1.0 / d
-        i = j + 1
+        diag[j] = np.sqrt(s00)
+        inv0, l10, inv1 = 1.0 / diag[j], 0.0, 0.0
+        if pair:
+            l10 = s10 * inv0
+            s11 -= l10 * l10
+            if not s11 > 0.0:
+                return False
+            diag[j + 1] = np.sqrt(s11)
+            inv1 = 1.0 / diag[j + 1]
+            L[j + 1, j] = l10
+        i = j + 2  # (no rows below the last column: then j + 1 = n − 1 or j = n − 1)
         while i + 4 <= n:
-            l0, l1, l2, l3 = L[i, :width], L[i + 1, :width], L[i + 2, :width], L[i + 3, :width]
-            s0, s1, s2, s3 = S[i, j], S[i + 1, j], S[i + 2, j], S[i + 3, j]
+            a0, a1, a2, a3 = L[i, :width], L[i + 1, :width], L[i + 2, :width], L[i + 3, :width]
+            p0, p1, p2, p3 = S[i, j], S[i + 1, j], S[i + 2, j], S[i + 3, j]
+            q0, q1, q2, q3 = S[i, j + 1], S[i + 1, j + 1], S[i + 2, j + 1], S[i + 3, j + 1]
             for k in range(width):
-                x = lj[k]
-                s0 -= l0[k] * x
-                s1 -= l1[k] * x
-                s2 -= l2[k] * x
-                s3 -= l3[k] * x
-            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 * inv, s1 * inv, s2 * inv, s3 * inv
+                x, y = lj[k], lk[k]
+                p0 -= a0[k] * x
+                p1 -= a1[k] * x
+                p2 -= a2[k] * x
+                p3 -= a3[k] * x
+                q0 -= a0[k] * y
+                q1 -= a1[k] * y
+                q2 -= a2[k] * y
+                q3 -= a3[k] * y
+            p0, p1, p2, p3 = p0 * inv0, p1 * inv0, p2 * inv0, p3 * inv0
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = p0, p1, p2, p3
+            L[i, j + 1] = (q0 - p0 * l10) * inv1
+            L[i + 1, j + 1] = (q1 - p1 * l10) * inv1
+            L[i + 2, j + 1] = (q2 - p2 * l10) * inv1
+            L[i + 3, j + 1] = (q3 - p3 * l10) * inv1
             i += 4
         while i < n:
-            li = L[i, :width]
-            s0 = S[i, j]
+            a0 = L[i, :width]
+            p0, q0 = S[i, j], S[i, j + 1]
             for k in range(width):
-                s0 -= li[k] * lj[k]
-            L[i, j] = s0 * inv
+                p0 -= a0[k] * lj[k]
+                q0 -= a0[k] * lk[k]
+            p0 *= inv0
+            L[i, j] = p0
+            L[i, j + 1] = (q0 - p0 * l10) * inv1
             i += 1
     for i in range(n):
         li = L[i, :i]
@@ -358,10 +385,11 @@ def _cholesky_solve(S, g, out):
             s -= li[k] * out[k]
         out[i] = s / diag[i]
     for i in range(n - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * out[k]
-        out[i] = s / diag[i]
+        x = out[i] / diag[i]
+        out[i] = x
+        li, head = L[i, :i], out[:i]
+        for k in range(i):
+            head[k] -= x * li[k]
     return True
 
 

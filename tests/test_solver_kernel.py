@@ -92,9 +92,10 @@ def test_kernel_contact_state_equals_the_readable_one() -> None:
         np.testing.assert_array_equal(out, contact_state(contacts, gap))
 
 
-@pytest.mark.parametrize("n", [1, 3, 4, 5, 8, 9, 30, 81])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7, 8, 9, 30, 80, 81])
 def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
-    # Sizes around the blocks of four rows and the padding of the dot products to multiples of 8.
+    # Sizes around the pairs of columns, the blocks of four rows and the padding of the dot products to multiples
+    # of 8.
     rng = np.random.default_rng(n)
     A = rng.normal(size=(n, n))
     S = A @ A.T + n * np.eye(n)
@@ -107,6 +108,10 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
         indefinite = S.copy()
         indefinite[n - 1, n - 1] = -1.0  # fails only at the last column
         assert not kernel._cholesky_solve(indefinite, g, out)
+        for column in (0, 1, n // 2):  # the first or the second column of a pair
+            indefinite = S.copy()
+            indefinite[column, column] = -1.0
+            assert not kernel._cholesky_solve(indefinite, g, out)
 
 
 @pytest.mark.parametrize("w", [4, 6])
