@@ -650,7 +650,7 @@ def run_chunk(
     may_lift, bonded, is_vertical, vertical_of, max_iterations,
     # state, updated in place
     state, active, R, scratch_x0, scratch_load, scratch_r,
-    # recording: rows of the chunk's steps in the recorder's arrays
+    # recording: rows of the chunk's steps in the recorder's arrays (columns of the contact-major lam_out)
     record_from, probe_rows, u_probe, a_probe, lam_out, car_body_index, car_acc, sprung_acc,
     counters,
 ):
@@ -779,7 +779,7 @@ def run_chunk(
             u_probe[row, p] = u[probe_rows[p]]
             a_probe[row, p] = a[probe_rows[p]]
         for i in range(m):
-            lam_out[row, i] = lam[i]
+            lam_out[i, row] = lam[i]
         for c in range(car_body_index.shape[0]):
             for d in range(car_body_index.shape[1]):
                 car_acc[row, c, d] = a[n_s + car_body_index[c, d]]

@@ -200,7 +200,7 @@ class Recorder:
         self.u_probe = np.zeros((n, self.probe_dofs.size))
         self.a_probe = np.zeros((n, self.probe_dofs.size))
         m = train.contacts.size
-        self.lam = np.zeros((n, m))
+        self.lam = np.zeros((m, n))  # contact-major: the metrics read each contact's history as one row
         self.car_acc = np.zeros((n, train.cars, 2))
         self.sprung_acc = np.zeros((n, train.cars)) if train.car_dofs == 1 else None
         # Vehicle DOF numbers of every car body's (lateral, vertical) motion, (cars, 2).
@@ -213,11 +213,11 @@ class Recorder:
 
     @property
     def x(self) -> np.ndarray:
-        """(steps + 1, m) contact positions, m: computed from the times when first asked for (not recorded: a
-        converged run has hundreds of thousands of steps); settable for constructed records."""
+        """(m, steps + 1) contact positions, m, contact-major like `lam`: computed from the times when first asked
+        for (not recorded: a converged run has hundreds of thousands of steps); settable for constructed records."""
         if getattr(self, "_x", None) is None:
             lead = self.model.start_position() + self.model.train.speed * self.time
-            self._x = lead[:, None] - self.train.contacts.offset[None, :]
+            self._x = lead[None, :] - self.train.contacts.offset[:, None]
         return self._x
 
     @x.setter
@@ -230,7 +230,7 @@ class Recorder:
         self.u_probe[step] = state.u_s[self.probe_index]
         self.a_probe[step] = state.a_s[self.probe_index]
         if lam.size:
-            self.lam[step] = lam
+            self.lam[:, step] = lam
         if self.car_body_index is not None:
             self.car_acc[step] = state.a_v[self.car_body_index]
         if self.sprung_acc is not None:
@@ -261,18 +261,18 @@ class Recorder:
             c = c.wheel_contacts()
         wheels = self.wheels
         if c.size and train.car_dofs > 1:
-            self._wheel_metrics(peaks, series, keep, c, self.lam[:, :wheels], self.x[:, :wheels])
+            self._wheel_metrics(peaks, series, keep, c, self.lam[:wheels], self.x[:wheels])
         elif c.size:  # sprung masses: one bonded vertical contact each
-            force = -self.lam[:, :wheels]
+            force = -self.lam[:wheels]
             peaks["contact_force_vertical"] = float(np.max(np.abs(force)))
             if keep:
-                series["contact_force_vertical"] = force[:, 0]
+                series["contact_force_vertical"] = force[0]
         if train.car_body_dofs is not None:
             # While the car's centre is inside the section of interest (not the entry and exit kicks).
             lo, hi = section_of_interest(model)
             member = np.zeros((c.size, train.cars))
             member[np.arange(c.size), c.car] = 1.0
-            centre = (self.x[:, :wheels] @ member) / member.sum(axis=0)
+            centre = ((member.T @ self.x[:wheels]) / member.sum(axis=0)[:, None]).T  # (steps, cars)
             inside = (centre >= lo) & (centre <= hi)
             for k, word in ((1, "vertical"), (0, "lateral")):
                 peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k]), where=inside,
@@ -305,7 +305,7 @@ class Recorder:
             elif metric.kind == "acceleration":
                 value = acc[:, metric.probe]
             elif metric.contact >= 0:
-                value = -self.lam[:, metric.contact] * metric.scale
+                value = -self.lam[metric.contact] * metric.scale
             else:
                 value = -(metric.stiffness * disp[:, metric.probe] + metric.damping * rate[:, metric.probe]) * metric.scale
             peaks[metric.name] = float(np.max(np.abs(value)))
@@ -316,9 +316,9 @@ class Recorder:
         """Closures and openings of the gaps (a support's λ is nonzero exactly while it is closed). Both integrators
         count every vertical contact that opens as a lift-off; the gap openings are taken out of that count."""
         gaps = self.gap_supports
-        closed = self.lam[:, self.wheels :] != 0.0
-        closures = np.count_nonzero(~closed[:-1] & closed[1:], axis=0)
-        openings = np.count_nonzero(closed[:-1] & ~closed[1:], axis=0)
+        closed = self.lam[self.wheels :] != 0.0  # (gaps, steps)
+        closures = np.count_nonzero(~closed[:, :-1] & closed[:, 1:], axis=1)
+        openings = np.count_nonzero(closed[:, :-1] & ~closed[:, 1:], axis=1)
         dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.0
         meta["gap_closures"] = int(closures.sum())
         meta["gap_openings"] = int(openings.sum())
@@ -326,7 +326,7 @@ class Recorder:
             meta["lift_off_events"] = int(meta["lift_off_events"] - openings.sum())
         meta["gap_closures_per_seat"] = [
             {"void": int(gaps.void[c]) + 1, "side": SIDES[int(gaps.side[c])], "x": float(gaps.x[c]),
-             "closures": int(closures[c]), "closed_time": float(np.count_nonzero(closed[:, c]) * dt)}
+             "closures": int(closures[c]), "closed_time": float(np.count_nonzero(closed[c]) * dt)}
             for c in range(gaps.size)]
 
     def _deck_metrics(self, peaks: dict, series: dict, meta: dict, keep: bool) -> None:
@@ -382,35 +382,38 @@ class Recorder:
         forces λ and positions (default: the recorded ones)."""
         model, train = self.model, self.train
         c = train.contacts if c is None else c
-        force = -(self.lam if lam is None else lam)  # on the wheel: vertical upward = wheel load P, lateral leftward = Q
+        # Contact-major (contacts, steps), like the recorder's arrays: each contact's history is one row, read in
+        # place (selections and sign flips of the whole array took 0.25 s of a default run).
+        # λ = −(force on the wheel); the force: vertical upward = wheel load P, lateral leftward = Q.
+        lam = self.lam if lam is None else lam
         positions = self.x if positions is None else positions
         P0 = train.static_wheel_load
-        vertical = c.direction == 0
         lo, hi = section_of_interest(model)
+        half = model.output.force_window_half_width
         for side, word in ((0, "left"), (1, "right")):
             for d, dword in ((0, "vertical"), (1, "lateral")):
-                sel = (c.side == side) & (c.direction == d)
-                f = np.abs(force[:, sel])
-                x = positions[:, sel]
+                rows = np.flatnonzero((c.side == side) & (c.direction == d))
                 name = f"wheel_rail_force_{dword}_{word}"
                 # The section of interest only: the entry and exit kicks in the lead-in/lead-out are not results.
-                peaks[name] = float(np.max(f, where=(x >= lo) & (x <= hi), initial=0.0))
-                for point, xp in model.output.points.items():
-                    inside = np.abs(x - xp) <= model.output.force_window_half_width
-                    peaks[f"{name}_{point}"] = float(np.max(f, where=inside, initial=0.0))
+                windows = {name: (lo, hi), **{f"{name}_{p}": (xp - half, xp + half)
+                                              for p, xp in model.output.points.items()}}
+                found = dict.fromkeys(windows, 0.0)
+                for j in rows:
+                    f, x = np.abs(lam[j]), positions[j]
+                    for key, (a, b) in windows.items():
+                        found[key] = max(found[key], float(np.max(f, where=(x >= a) & (x <= b), initial=0.0)))
+                peaks.update(found)
                 if keep:
-                    series[name] = force[:, np.flatnonzero(sel)[0]]
+                    series[name] = -lam[rows[0]]
                     if model.output.per_wheel_forces:
-                        for j in np.flatnonzero(sel):
-                            series[f"{name}_wheel{c.wheel[j] // 2 + 1}"] = force[:, j]
+                        for j in rows:
+                            series[f"{name}_wheel{c.wheel[j] // 2 + 1}"] = -lam[j]
         # Safety indices as EN 14363 / UIC 518 evaluate (Y/Q)2m: 2 m sliding means along each wheel's travel.
-        # Columns of P and Q are the same wheels (each lateral contact follows its wheel's vertical one).
-        P = np.maximum(force[:, vertical], 0.0)
-        Q = force[:, ~vertical]
-        X = positions[:, vertical]
+        # The i-th lateral contact is the i-th vertical one's wheel (each lateral contact follows its wheel's).
         unloading, derailment = 0.0, 0.0
-        for w in range(P.shape[1]):
-            count, sum_p, sum_q = sliding_sums(X[:, w], np.stack([P[:, w], Q[:, w]], axis=1), lo, hi)
+        for jv, jl in zip(np.flatnonzero(c.direction == 0), np.flatnonzero(c.direction != 0), strict=True):
+            P, Q = np.maximum(-lam[jv], 0.0), -lam[jl]
+            count, sum_p, sum_q = sliding_sums(positions[jv], np.stack([P, Q], axis=1), lo, hi)
             has = count > 0
             if has.any():
                 unloading = max(unloading, float(np.max((P0 - sum_p[has] / count[has]) / P0)))
