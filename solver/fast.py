@@ -101,6 +101,7 @@ class FastIntegrator:
         self.active = np.ones(m, bool)
         self.counters = np.zeros(kernel.COUNTERS, np.int64)
         self.compile_seconds = 0.0  # spent compiling (or loading from numba's cache) the kernel in this run
+        self._first_chunk = True
         n = self.state.n
         self._x0, self._load = np.zeros(n_s), np.zeros(n_s)
         self._r = np.zeros(n)
@@ -124,7 +125,9 @@ class FastIntegrator:
         rows = slice(first_step, first_step + steps)
         rec.time[rows] = np.arange(first_step, first_step + steps) * dt
         # The first call in this process compiles or loads the kernel (with NUMBA_DISABLE_JIT it is plain Python).
-        compiling = not getattr(kernel.run_chunk, "signatures", True)
+        # Asked at the first chunk only: the dispatcher's `signatures` costs 0.15 ms a call.
+        compiling = self._first_chunk and not getattr(kernel.run_chunk, "signatures", True)
+        self._first_chunk = False
         started = time.perf_counter()
         irregularity = chunk.irregularity if self.rho_scale is None else chunk.irregularity * self.rho_scale
         done = kernel.run_chunk(

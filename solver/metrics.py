@@ -224,6 +224,18 @@ class Recorder:
     def x(self, value: np.ndarray) -> None:
         self._x = value
 
+    def position(self, contact: int) -> np.ndarray:
+        """(steps + 1,) positions of one contact, m: a row of `x`, computed alone unless `x` is (the full array
+        is 34 MB for a default run, and the metrics read it one contact at a time)."""
+        return self.mean_position(np.array([contact]))
+
+    def mean_position(self, contacts: np.ndarray) -> np.ndarray:
+        """(steps + 1,) mean position of the given contacts, m (a car's: its centre)."""
+        if getattr(self, "_x", None) is not None:
+            return self._x[contacts].mean(axis=0)
+        lead = self.model.start_position() + self.model.train.speed * self.time
+        return lead - float(np.mean(self.train.contacts.offset[contacts]))
+
     def record(self, step: int, t: float, state, inp, lam: np.ndarray) -> None:
         """`state` has the arrays u_s, a_s (structure) and a_v (vehicles) of this step."""
         self.time[step] = t
@@ -261,7 +273,7 @@ class Recorder:
             c = c.wheel_contacts()
         wheels = self.wheels
         if c.size and train.car_dofs > 1:
-            self._wheel_metrics(peaks, series, keep, c, self.lam[:wheels], self.x[:wheels])
+            self._wheel_metrics(peaks, series, keep, c, self.lam[:wheels])
         elif c.size:  # sprung masses: one bonded vertical contact each
             force = -self.lam[:wheels]
             peaks["contact_force_vertical"] = float(np.max(np.abs(force)))
@@ -270,9 +282,7 @@ class Recorder:
         if train.car_body_dofs is not None:
             # While the car's centre is inside the section of interest (not the entry and exit kicks).
             lo, hi = section_of_interest(model)
-            member = np.zeros((c.size, train.cars))
-            member[np.arange(c.size), c.car] = 1.0
-            centre = ((member.T @ self.x[:wheels]) / member.sum(axis=0)[:, None]).T  # (steps, cars)
+            centre = np.stack([self.mean_position(np.flatnonzero(c.car == car)) for car in range(train.cars)], axis=1)
             inside = (centre >= lo) & (centre <= hi)
             for k, word in ((1, "vertical"), (0, "lateral")):
                 peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k]), where=inside,
@@ -386,7 +396,7 @@ class Recorder:
         # place (selections and sign flips of the whole array took 0.25 s of a default run).
         # λ = −(force on the wheel); the force: vertical upward = wheel load P, lateral leftward = Q.
         lam = self.lam if lam is None else lam
-        positions = self.x if positions is None else positions
+        position = self.position if positions is None else positions.__getitem__
         P0 = train.static_wheel_load
         lo, hi = section_of_interest(model)
         half = model.output.force_window_half_width
@@ -399,7 +409,7 @@ class Recorder:
                                               for p, xp in model.output.points.items()}}
                 found = dict.fromkeys(windows, 0.0)
                 for j in rows:
-                    f, x = np.abs(lam[j]), positions[j]
+                    f, x = np.abs(lam[j]), position(j)
                     for key, (a, b) in windows.items():
                         found[key] = max(found[key], float(np.max(f, where=(x >= a) & (x <= b), initial=0.0)))
                 peaks.update(found)
@@ -413,7 +423,7 @@ class Recorder:
         unloading, derailment = 0.0, 0.0
         for jv, jl in zip(np.flatnonzero(c.direction == 0), np.flatnonzero(c.direction != 0), strict=True):
             P, Q = np.maximum(-lam[jv], 0.0), -lam[jl]
-            count, sum_p, sum_q = sliding_sums(positions[jv], np.stack([P, Q], axis=1), lo, hi)
+            count, sum_p, sum_q = sliding_sums(position(jv), np.stack([P, Q], axis=1), lo, hi)
             has = count > 0
             if has.any():
                 unloading = max(unloading, float(np.max((P0 - sum_p[has] / count[has]) / P0)))
