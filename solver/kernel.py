@@ -570,31 +570,47 @@ def _renew(flex, row_offset, local, dofs, moved, lo, hi, R):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _contract(R, c, S, lo, hi, out):
-    """S[i, j] += Σ_ab c[i, a] A⁻¹[i a, j b] c[j, b] for contacts lo ≤ i, j < hi: the triangle j ≥ i from row i.
+def _contract(R, c, S0, S, lo, hi, cT, out):
+    """S = S0 + the structural flexibility of the contacts lo ≤ i, j < hi: S[i, j] = S0[i, j] + Σ_ab c[i, a]
+    A⁻¹[i a, j b] c[j, b], computed on the triangle j ≥ i from row i (S0 elsewhere).
 
     The loops run along the contiguous rows R[i, a, b, i:hi] over j, with nothing to reduce, on views indexed
-    from 0 (with range(i, hi) numba's negative-index checks keep LLVM from vectorizing, measured 3× slower); the
-    usual width of 4 (two Hermite nodes × displacement and rotation) folds the sum over a into one pass per b
-    (measured 3.7× faster than w × w dot products per pair). `out` is (m,) scratch."""
+    from 0 (with range(i, hi) numba's negative-index checks keep LLVM from vectorizing, measured 3× slower). The
+    pass reads about half of R (410 kB for the default model, from L3): for the usual width of 4 (two Hermite
+    nodes × displacement and rotation) all sixteen rows of a contact are read in one sweep over j (measured 1.1×
+    faster than a sweep per b, which was 3.7× faster than w × w dot products per pair). `cT` (w, m) and `out`
+    (m,) are scratch."""
     w = c.shape[1]
     m = c.shape[0]
-    cT = np.empty((w, m))  # c read transposed, cT[b, j]
-    for j in range(lo, hi):
+    for i in range(m):  # S0 outside the block lo:hi × lo:hi
+        if i < lo or i >= hi:
+            _copy(S0[i], S[i])
+        else:
+            for j in range(lo):
+                S[i, j] = S0[i, j]
+            for j in range(hi, m):
+                S[i, j] = S0[i, j]
+    for j in range(lo, hi):  # c read transposed, cT[b, j]
         for b in range(w):
             cT[b, j] = c[j, b]
     for i in range(lo, hi):
         n = hi - i
         acc = out[i:hi]
-        acc[:] = 0.0
         if w == 4:
             c0, c1, c2, c3 = c[i, 0], c[i, 1], c[i, 2], c[i, 3]
-            for b in range(4):
-                r0, r1, r2, r3 = R[i, 0, b, i:hi], R[i, 1, b, i:hi], R[i, 2, b, i:hi], R[i, 3, b, i:hi]
-                weight = cT[b, i:hi]
-                for j in range(n):
-                    acc[j] += (c0 * r0[j] + c1 * r1[j] + c2 * r2[j] + c3 * r3[j]) * weight[j]
+            Ri = R[i]
+            r00, r10, r20, r30 = Ri[0, 0, i:hi], Ri[1, 0, i:hi], Ri[2, 0, i:hi], Ri[3, 0, i:hi]
+            r01, r11, r21, r31 = Ri[0, 1, i:hi], Ri[1, 1, i:hi], Ri[2, 1, i:hi], Ri[3, 1, i:hi]
+            r02, r12, r22, r32 = Ri[0, 2, i:hi], Ri[1, 2, i:hi], Ri[2, 2, i:hi], Ri[3, 2, i:hi]
+            r03, r13, r23, r33 = Ri[0, 3, i:hi], Ri[1, 3, i:hi], Ri[2, 3, i:hi], Ri[3, 3, i:hi]
+            w0, w1, w2, w3 = cT[0, i:hi], cT[1, i:hi], cT[2, i:hi], cT[3, i:hi]
+            for j in range(n):
+                acc[j] = ((c0 * r00[j] + c1 * r10[j] + c2 * r20[j] + c3 * r30[j]) * w0[j]
+                          + (c0 * r01[j] + c1 * r11[j] + c2 * r21[j] + c3 * r31[j]) * w1[j]
+                          + (c0 * r02[j] + c1 * r12[j] + c2 * r22[j] + c3 * r32[j]) * w2[j]
+                          + (c0 * r03[j] + c1 * r13[j] + c2 * r23[j] + c3 * r33[j]) * w3[j])
         else:
+            acc[:] = 0.0
             for a in range(w):
                 f = c[i, a]
                 if f != 0.0:
@@ -603,10 +619,10 @@ def _contract(R, c, S, lo, hi, out):
                         weight = cT[b, i:hi]
                         for j in range(n):
                             acc[j] += f * row[j] * weight[j]
-        S[i, i] += acc[0]
+        S[i, i] = S0[i, i] + acc[0]
         for j in range(1, n):
-            S[i, i + j] += acc[j]
-            S[i + j, i] += acc[j]
+            S[i, i + j] = S0[i, i + j] + acc[j]
+            S[i + j, i] = S0[i + j, i] + acc[j]
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -666,6 +682,7 @@ def run_chunk(
     lam = np.empty(m)
     g0 = np.empty(m)
     S = np.empty((m, m))
+    cT = np.empty((w, m))
     # The full passes start at row `top`, an int64 like the partial passes' `first`: a literal 0 would compile each
     # pass once more, specialized to it (1.2 s of cold compile, no faster).
     top = np.int64(0)
@@ -706,10 +723,8 @@ def run_chunk(
             # Structural flexibility between the contacts lo:hi: renew the rows of contacts that moved onto other
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
-            for i in range(m):
-                _copy(S0[i], S[i])
             _renew(flex, row_offset, local, dofs[step], moved[step], l0, l1, R)
-            _contract(R, coefs[step], S, l0, l1, pair_row)
+            _contract(R, coefs[step], S0, S, l0, l1, cT, pair_row)
             # The contact forces: the usual step (all closed, all compressed) is one solve; else Eq. (4)'s iteration.
             all_active = True
             for i in range(m):

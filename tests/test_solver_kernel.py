@@ -117,7 +117,8 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
 @pytest.mark.parametrize("w", [4, 6])
 def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int) -> None:
     # Contacts move onto other DOFs over a few steps, some at a time; after each step S must hold
-    # Σ_ab c[i, a] F[dof a of i, dof b of j] c[j, b] for the current DOFs (the rows of the others renewed by symmetry).
+    # S0 + Σ_ab c[i, a] F[dof a of i, dof b of j] c[j, b] for the current DOFs (the rows of the others renewed by
+    # symmetry).
     rng = np.random.default_rng(w)
     k, m, lo, hi = 40, 12, 2, 11
     A = rng.normal(size=(k, k))
@@ -133,10 +134,11 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
         c = rng.normal(size=(m, w))
         c[:lo] = c[hi:] = 0.0
         kernel._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
-        S = np.zeros((m, m))
-        kernel._contract(R, c, S, lo, hi, np.zeros(m))
+        S0 = rng.normal(size=(m, m))  # the vehicles' part and the compliances; every entry of S is written
+        S = np.full((m, m), np.nan)
+        kernel._contract(R, c, S0, S, lo, hi, np.zeros((w, m)), np.zeros(m))
         index = local[dofs]
-        expected = np.einsum("ia,iajb,jb->ij", c, F[index[:, :, None, None], index[None, None, :, :]], c)
+        expected = S0 + np.einsum("ia,iajb,jb->ij", c, F[index[:, :, None, None], index[None, None, :, :]], c)
         np.testing.assert_allclose(S, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
         moved = rng.random(m) < 0.3
         dofs = np.where(moved[:, None], rng.choice(cdofs, size=(m, w)), dofs)
