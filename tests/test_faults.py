@@ -231,14 +231,14 @@ def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_ur
                          TTBI_MAX_DELIVERIES="2")
     study = {"name": "poison", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0},
                       "solver": {"time_step": 1e-3}},
-             "axes": {"train.speed": [100.0, 90.0, 5.0], "train.cars": [1, 1, 5]}, "mode": "zip",
-             "baseline": "none"}  # 5 cars at 5 m/s: about 15 s of solver time
+             "axes": {"train.speed": [100.0, 90.0, 1.0], "train.cars": [1, 1, 5]}, "mode": "zip",
+             "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time (session 10's VM)
     study_id = _submit(base, study)
     summary = _wait(base, study_id, timeout=240)
     assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1
     bad = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"][0]
     detail = httpx.get(f"{base}/api/v1/cases/{bad['id']}").json()
-    assert bad["speed"] == 5.0 and "gave up after 2 deliveries" in detail["error"]
+    assert bad["speed"] == 1.0 and "gave up after 2 deliveries" in detail["error"]
     _check_results(postgres_url, study_id, channels=0)
 
 
