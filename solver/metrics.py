@@ -201,6 +201,7 @@ class Recorder:
         self.a_probe = np.zeros((n, self.probe_dofs.size))
         m = train.contacts.size
         self.lam = np.zeros((m, n))  # contact-major: the metrics read each contact's history as one row
+        self.x: np.ndarray | None = None  # contact positions, set only by constructed records (see position)
         self.car_acc = np.zeros((n, train.cars, 2))
         self.sprung_acc = np.zeros((n, train.cars)) if train.car_dofs == 1 else None
         # Vehicle DOF numbers of every car body's (lateral, vertical) motion, (cars, 2).
@@ -211,28 +212,16 @@ class Recorder:
         self.car_body_index_array = np.zeros((0, 2), np.int64) if body is None else self.car_body_index.astype(np.int64)
         self.sprung_acc_array = np.zeros((n, 0)) if self.sprung_acc is None else self.sprung_acc
 
-    @property
-    def x(self) -> np.ndarray:
-        """(m, steps + 1) contact positions, m, contact-major like `lam`: computed from the times when first asked
-        for (not recorded: a converged run has hundreds of thousands of steps); settable for constructed records."""
-        if getattr(self, "_x", None) is None:
-            lead = self.model.start_position() + self.model.train.speed * self.time
-            self._x = lead[None, :] - self.train.contacts.offset[:, None]
-        return self._x
-
-    @x.setter
-    def x(self, value: np.ndarray) -> None:
-        self._x = value
-
     def position(self, contact: int) -> np.ndarray:
-        """(steps + 1,) positions of one contact, m: a row of `x`, computed alone unless `x` is (the full array
-        is 34 MB for a default run, and the metrics read it one contact at a time)."""
+        """(steps + 1,) positions of one contact, m: computed from the times, one contact at a time (not recorded,
+        and not kept for all contacts: 34 MB for a default run), or a row of `x` when a constructed record sets
+        it ((m, steps + 1), contact-major like `lam`)."""
         return self.mean_position(np.array([contact]))
 
     def mean_position(self, contacts: np.ndarray) -> np.ndarray:
         """(steps + 1,) mean position of the given contacts, m (a car's: its centre)."""
-        if getattr(self, "_x", None) is not None:
-            return self._x[contacts].mean(axis=0)
+        if getattr(self, "x", None) is not None:
+            return self.x[contacts].mean(axis=0)
         lead = self.model.start_position() + self.model.train.speed * self.time
         return lead - float(np.mean(self.train.contacts.offset[contacts]))
 
