@@ -50,6 +50,21 @@ _SEGMENT_COST = 64
 UNIFORM_BAND_UP_TO = 2.0
 
 
+# Index arithmetic in the row loops is unsigned (uint64 constants below; numba would type int64 + uint64 as a float):
+# signed indices into flat arrays get a wraparound check each, and slicing a row or a stretch of the vector per row
+# compiled to clamping code and a dispatch on the dot product's length: about 75 instructions a row, which bound
+# the passes more than the chain between rows did (in-loop unsigned indexing measured 1.2-1.4× faster alone).
+_U1, _U2, _U3, _U4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
+def _chain_end(partial, weight, previous):
+    """partial − weight·previous as one fused multiply-add, the only link from one row's result to the next's.
+    Compiled without reassociation (and not inlined by numba, which would give it the caller's flags): with it
+    LLVM folded the product into the partial sum, two dependent FMAs between rows (measured 1.1× slower)."""
+    return partial - weight * previous
+
+
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def forward(table, data, inv_diag, b, start):
     """b[start:] ← L⁻¹ b[start:]; b before `start` is treated as zero (not read).
@@ -62,45 +77,42 @@ def forward(table, data, inv_diag, b, start):
         r1 = table[s + 1, 0]
         if r1 <= start:
             continue
-        base = max(0, r0 - kd)  # the first row the segment reads
-        block = data[offset : offset + (r1 - r0) * kd].reshape((r1 - r0, kd))
-        t1, t2, t3, t4 = _forward_segment(block, inv_diag[r0:r1], b[base:r1], r0 - base, max(0, start - base),
-                                          t1, t2, t3, t4)
+        t1, t2, t3, t4 = _forward_segment(data, offset, kd, r0, r1, inv_diag, b, start, t1, t2, t3, t4)
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _forward_segment(lower_left, inv_diag, b, shift, start, t1, t2, t3, t4):
-    """One segment of `forward` on views: row q of lower_left is entry shift + q of b, inv_diag[q] its 1/diagonal;
-    entries of b before `start` are zero (not read). Returns the last four results. (Indices local to the
-    views, so that numba's wraparound checks stay out of the inner loop.)"""
-    m, kd = lower_left.shape
+def _forward_segment(data, offset, kd, r0, r1, inv_diag, b, start, t1, t2, t3, t4):
+    """Rows max(r0, start) ≤ j < r1 of `forward`, of width kd ≥ _NEAR from data[offset:]; entries of b before
+    `start` are zero (not read). Returns the last four results."""
     far = kd - _NEAR
-    q0 = max(0, start - shift)
-    head = min(m, max(q0, start + kd - shift))
-    for q in range(q0, head):  # rows whose band reaches before `start`
-        j = shift + q
-        row = lower_left[q]
+    j0 = max(r0, start)
+    head = min(r1, max(j0, start + kd))
+    for j in range(j0, head):  # rows whose band reaches before `start` (signed: few rows)
+        o = offset + (j - r0) * kd
         lo = j - kd
         x = 0.0
         for k in range(start - lo, far):
-            x += row[k] * b[lo + k]
-        near = row[far:]
-        x = b[j] * inv_diag[q] - x - near[0] * t4 - near[1] * t3 - near[2] * t2
-        x -= near[3] * t1
+            x += data[o + k] * b[lo + k]
+        n = o + far
+        x = _chain_end(b[j] * inv_diag[j] - x - data[n] * t4 - data[n + 1] * t3 - data[n + 2] * t2, data[n + 3], t1)
         b[j] = x
         t1, t2, t3, t4 = x, t1, t2, t3
-    for q in range(head, m):
-        j = shift + q
-        seg = b[j - kd : j - _NEAR]
-        row = lower_left[q]
+    if head >= r1:
+        return t1, t2, t3, t4
+    width, span = np.uint64(kd), np.uint64(far)
+    o = np.uint64(offset + (head - r0) * kd)  # row j's elements data[o : o + kd] read b[j − kd : j]
+    for jj in range(head, r1):
+        j = np.uint64(jj)
+        lo = j - width
         x = 0.0
-        for k in range(far):
-            x += row[k] * seg[k]
-        near = row[far:]
-        x = b[j] * inv_diag[q] - x - near[0] * t4 - near[1] * t3 - near[2] * t2
-        x -= near[3] * t1
+        for k in range(span):
+            x += data[o + k] * b[lo + k]
+        n = o + span
+        x = _chain_end(b[j] * inv_diag[j] - x - data[n] * t4 - data[n + _U1] * t3 - data[n + _U2] * t2,
+                       data[n + _U3], t1)
         b[j] = x
         t1, t2, t3, t4 = x, t1, t2, t3
+        o += width
     return t1, t2, t3, t4
 
 
@@ -115,36 +127,39 @@ def backward(table, data, inv_diag, y, start):
         r1 = table[s + 1, 0]
         if r1 <= start:
             break
-        block = data[offset : offset + (r1 - r0) * kd].reshape((r1 - r0, kd))
-        t1, t2, t3, t4 = _backward_segment(block, inv_diag[r0:], y[r0:], max(0, start - r0), t1, t2, t3, t4)
+        t1, t2, t3, t4 = _backward_rows(data, offset, kd, r0, r1, inv_diag, y, start, t1, t2, t3, t4)
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _backward_segment(upper_right, inv_diag, y, start, t1, t2, t3, t4):
-    """One segment of `backward` on views that begin at its first row (y runs to the end of the vector)."""
-    m, kd = upper_right.shape
+def _backward_rows(data, offset, kd, r0, r1, inv_diag, y, start, t1, t2, t3, t4):
+    """Rows r1 − 1 down to max(r0, start) of a backward pass, of width kd ≥ _NEAR from data[offset:] (row i's
+    elements data[o : o + kd] multiply y[i + 1 : i + 1 + kd]). Returns the last four results."""
     n = y.size
-    tail = max(start, min(m, n - kd))
-    for i in range(m - 1, tail - 1, -1):  # rows whose band reaches past the end
-        row = upper_right[i]
+    i0 = max(r0, start)
+    tail = max(i0, min(r1, n - kd))
+    for i in range(r1 - 1, tail - 1, -1):  # rows whose band reaches past the end (signed: few rows)
+        o = offset + (i - r0) * kd
         x = 0.0
         for k in range(_NEAR, min(kd, n - 1 - i)):
-            x += row[k] * y[i + 1 + k]
-        x = y[i] * inv_diag[i] - x - row[3] * t4 - row[2] * t3 - row[1] * t2
-        x -= row[0] * t1
+            x += data[o + k] * y[i + 1 + k]
+        x = _chain_end(y[i] * inv_diag[i] - x - data[o + 3] * t4 - data[o + 2] * t3 - data[o + 1] * t2, data[o], t1)
         y[i] = x
         t1, t2, t3, t4 = x, t1, t2, t3
-    for i in range(tail - 1, start - 1, -1):
-        seg = y[i + 1 + _NEAR : i + 1 + kd]
-        row = upper_right[i]
-        far = row[_NEAR:]
+    if tail <= i0:
+        return t1, t2, t3, t4
+    width, span = np.uint64(kd), np.uint64(kd - _NEAR)
+    o = np.uint64(offset + (tail - 1 - r0) * kd)
+    for ii in range(tail - 1, i0 - 1, -1):
+        i = np.uint64(ii)
+        far, seg = o + _U4, i + _U1 + _U4
         x = 0.0
-        for k in range(kd - _NEAR):
-            x += far[k] * seg[k]
-        x = y[i] * inv_diag[i] - x - row[3] * t4 - row[2] * t3 - row[1] * t2
-        x -= row[0] * t1
+        for k in range(span):
+            x += data[far + k] * y[seg + k]
+        x = _chain_end(y[i] * inv_diag[i] - x - data[o + _U3] * t4 - data[o + _U2] * t3 - data[o + _U1] * t2,
+                       data[o], t1)
         y[i] = x
         t1, t2, t3, t4 = x, t1, t2, t3
+        o -= width
     return t1, t2, t3, t4
 
 
@@ -154,30 +169,18 @@ def backward_band(upper_right, inv_diag, y, start):
     upper_right[i, k] = U[i, i + 1 + k] / U[i, i] (k = 0..kd−1): the row's band right of the diagonal, divided by
     the diagonal (see UNIFORM_BAND_UP_TO).
 
-    The row loops are those of _backward_segment, kept apart on purpose: the same band run as one segment of the
-    segmented pass measured 1.7× slower in the kernel."""
+    The rows of a band narrower than the register chain take a plain loop; the others run as one segment of
+    `backward`, called from here and not from a loop over segments (which measured 1.7× slower in the kernel)."""
     n, kd = upper_right.shape
-    tail = max(start, n - kd) if kd >= _NEAR else start
-    for i in range(n - 1, tail - 1, -1):  # rows whose band reaches past the end (all rows for a narrow band)
+    if kd >= _NEAR:
+        _backward_rows(upper_right.ravel(), 0, kd, 0, n, inv_diag, y, start, 0.0, 0.0, 0.0, 0.0)
+        return
+    for i in range(n - 1, start - 1, -1):
         s = y[i] * inv_diag[i]
         row = upper_right[i]
         for k in range(min(kd, n - 1 - i)):
             s -= row[k] * y[i + 1 + k]
         y[i] = s
-    if tail <= start:
-        return
-    t1, t2, t3, t4 = y[tail], y[tail + 1], y[tail + 2], y[tail + 3]
-    for i in range(tail - 1, start - 1, -1):
-        seg = y[i + 1 + _NEAR : i + 1 + kd]
-        row = upper_right[i]
-        far = row[_NEAR:]
-        s = 0.0
-        for k in range(kd - _NEAR):
-            s += far[k] * seg[k]
-        x = y[i] * inv_diag[i] - s - row[3] * t4 - row[2] * t3 - row[1] * t2
-        x -= row[0] * t1
-        y[i] = x
-        t1, t2, t3, t4 = x, t1, t2, t3
 
 
 def band_upper_rows(lower: np.ndarray) -> np.ndarray:
