@@ -566,10 +566,10 @@ def _renew(flex, row_offset, local, dofs, moved, lo, hi, R):
                 base = row_offset[dofs[i, a]]
                 for b in range(w):
                     row = R[i, a, b]
-                    for j in range(lo, hi):
-                        value = flex[base + local[dofs[j, b]]]
-                        row[j] = value
-                        R[j, b, a, i] = value
+                    for j in range(i, hi):  # the row, from the diagonal block on
+                        row[j] = flex[base + local[dofs[j, b]]]
+                    for j in range(lo, i):  # the column above it
+                        R[j, b, a, i] = flex[base + local[dofs[j, b]]]
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
