@@ -314,7 +314,8 @@ def history_product(table, columns, values, r_const, carry, u, v, a, r):
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def _cholesky_solve(S, g, out):
-    """out = S⁻¹ g for SPD S (not modified); returns False if S is not positive definite.
+    """out = S⁻¹ g for SPD S (not modified; only its upper triangle j ≥ i is read); returns False if S is not
+    positive definite.
 
     Row-oriented (Cholesky–Crout): L[i, j] is a dot product along the contiguous rows i and j. The diagonal is
     kept apart, so that L[j, j:] = 0 and every dot product can run to a multiple of 8 columns (no scalar
@@ -332,7 +333,7 @@ def _cholesky_solve(S, g, out):
         lj, lk = L[j, :width], L[j + 1 if pair else j, :width]
         s00, s10, s11 = S[j, j], 0.0, 0.0
         if pair:
-            s10, s11 = S[j + 1, j], S[j + 1, j + 1]
+            s10, s11 = S[j, j + 1], S[j + 1, j + 1]
         for k in range(width):
             s00 -= lj[k] * lj[k]
             s10 -= lk[k] * lj[k]
@@ -352,8 +353,8 @@ def _cholesky_solve(S, g, out):
         i = j + 2  # (no rows below the last column: then j + 1 = n − 1 or j = n − 1)
         while i + 4 <= n:
             a0, a1, a2, a3 = L[i, :width], L[i + 1, :width], L[i + 2, :width], L[i + 3, :width]
-            p0, p1, p2, p3 = S[i, j], S[i + 1, j], S[i + 2, j], S[i + 3, j]
-            q0, q1, q2, q3 = S[i, j + 1], S[i + 1, j + 1], S[i + 2, j + 1], S[i + 3, j + 1]
+            p0, p1, p2, p3 = S[j, i], S[j, i + 1], S[j, i + 2], S[j, i + 3]
+            q0, q1, q2, q3 = S[j + 1, i], S[j + 1, i + 1], S[j + 1, i + 2], S[j + 1, i + 3]
             for k in range(width):
                 x, y = lj[k], lk[k]
                 p0 -= a0[k] * x
@@ -373,7 +374,7 @@ def _cholesky_solve(S, g, out):
             i += 4
         while i < n:
             a0 = L[i, :width]
-            p0, q0 = S[i, j], S[i, j + 1]
+            p0, q0 = S[j, i], S[j + 1, i]
             for k in range(width):
                 p0 -= a0[k] * lj[k]
                 q0 -= a0[k] * lk[k]
@@ -573,32 +574,30 @@ def _renew(flex, row_offset, local, dofs, moved, lo, hi, R):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _contract(R, c, S0, S, lo, hi, cT, out):
-    """S = S0 + the structural flexibility of the contacts lo ≤ i, j < hi: S[i, j] = S0[i, j] + Σ_ab c[i, a]
-    A⁻¹[i a, j b] c[j, b], computed on the triangle j ≥ i from row i (S0 elsewhere).
+def _contract(R, c, S0, S, lo, hi, cT):
+    """The upper triangle (j ≥ i) of S = S0 + the structural flexibility of the contacts lo ≤ i, j < hi: S[i, j] =
+    S0[i, j] + Σ_ab c[i, a] A⁻¹[i a, j b] c[j, b] (S0 outside the block). The lower triangle is not written: the
+    Cholesky reads the upper one, and `_mirror` completes S for the state iteration.
 
-    The loops run along the contiguous rows R[i, a, b, i:hi] over j, with nothing to reduce, on views indexed
-    from 0 (with range(i, hi) numba's negative-index checks keep LLVM from vectorizing, measured 3× slower). The
-    pass reads about half of R (410 kB for the default model, from L3): for the usual width of 4 (two Hermite
-    nodes × displacement and rotation) all sixteen rows of a contact are read in one sweep over j (measured 1.1×
-    faster than a sweep per b, which was 3.7× faster than w × w dot products per pair). `cT` (w, m) and `out`
-    (m,) are scratch."""
+    The loops run along the contiguous rows R[i, a, b, i:hi] over j and store into the row S[i, i:hi], with
+    nothing to reduce, on views indexed from 0 (with range(i, hi) numba's negative-index checks keep LLVM from
+    vectorizing, measured 3× slower). The pass reads about half of R (410 kB for the default model): for the usual
+    width of 4 (two Hermite nodes × displacement and rotation) all sixteen rows of a contact are read in one sweep
+    over j (measured 1.1× faster than a sweep per b, which was 3.7× faster than w × w dot products per pair).
+    Writing S's rows in that sweep, instead of mirroring every pair into both triangles afterwards with strided
+    column stores, measured 1.5× faster. `cT` (w, m) is scratch."""
     w = c.shape[1]
     m = c.shape[0]
     for i in range(m):  # S0 outside the block lo:hi × lo:hi
-        if i < lo or i >= hi:
-            _copy(S0[i], S[i])
-        else:
-            for j in range(lo):
-                S[i, j] = S0[i, j]
-            for j in range(hi, m):
-                S[i, j] = S0[i, j]
+        target, source = S[i], S0[i]
+        for j in range(max(i, hi) if lo <= i < hi else i, m):
+            target[j] = source[j]
     for j in range(lo, hi):  # c read transposed, cT[b, j]
         for b in range(w):
             cT[b, j] = c[j, b]
     for i in range(lo, hi):
         n = hi - i
-        acc = out[i:hi]
+        out, base = S[i, i:hi], S0[i, i:hi]
         if w == 4:
             c0, c1, c2, c3 = c[i, 0], c[i, 1], c[i, 2], c[i, 3]
             Ri = R[i]
@@ -608,12 +607,13 @@ def _contract(R, c, S0, S, lo, hi, cT, out):
             r03, r13, r23, r33 = Ri[0, 3, i:hi], Ri[1, 3, i:hi], Ri[2, 3, i:hi], Ri[3, 3, i:hi]
             w0, w1, w2, w3 = cT[0, i:hi], cT[1, i:hi], cT[2, i:hi], cT[3, i:hi]
             for j in range(n):
-                acc[j] = ((c0 * r00[j] + c1 * r10[j] + c2 * r20[j] + c3 * r30[j]) * w0[j]
-                          + (c0 * r01[j] + c1 * r11[j] + c2 * r21[j] + c3 * r31[j]) * w1[j]
-                          + (c0 * r02[j] + c1 * r12[j] + c2 * r22[j] + c3 * r32[j]) * w2[j]
-                          + (c0 * r03[j] + c1 * r13[j] + c2 * r23[j] + c3 * r33[j]) * w3[j])
+                out[j] = base[j] + ((c0 * r00[j] + c1 * r10[j] + c2 * r20[j] + c3 * r30[j]) * w0[j]
+                                    + (c0 * r01[j] + c1 * r11[j] + c2 * r21[j] + c3 * r31[j]) * w1[j]
+                                    + (c0 * r02[j] + c1 * r12[j] + c2 * r22[j] + c3 * r32[j]) * w2[j]
+                                    + (c0 * r03[j] + c1 * r13[j] + c2 * r23[j] + c3 * r33[j]) * w3[j])
         else:
-            acc[:] = 0.0
+            for j in range(n):
+                out[j] = base[j]
             for a in range(w):
                 f = c[i, a]
                 if f != 0.0:
@@ -621,11 +621,15 @@ def _contract(R, c, S0, S, lo, hi, cT, out):
                         row = R[i, a, b, i:hi]
                         weight = cT[b, i:hi]
                         for j in range(n):
-                            acc[j] += f * row[j] * weight[j]
-        S[i, i] = S0[i, i] + acc[0]
-        for j in range(1, n):
-            S[i, i + j] = S0[i, i + j] + acc[j]
-            S[i + j, i] = S0[i + j, i] + acc[j]
+                            out[j] += f * row[j] * weight[j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mirror(S):
+    """S[i, j] = S[j, i] for j < i: the full symmetric matrix from its upper triangle (`_contract`)."""
+    for i in range(S.shape[0]):
+        for j in range(i):
+            S[i, j] = S[j, i]
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -681,7 +685,6 @@ def run_chunk(
     w = dofs.shape[2] if m else 0
     u, v, a = state[0], state[1], state[2]
     rows = np.empty((m, w), np.int64)
-    pair_row = np.empty(m)
     lam = np.empty(m)
     g0 = np.empty(m)
     S = np.empty((m, m))
@@ -727,7 +730,7 @@ def run_chunk(
             # DOFs, then contract with the interpolation coefficients (symmetric: one triangle).
             l0, l1 = lo[step], hi[step]
             _renew(flex, row_offset, local, dofs[step], moved[step], l0, l1, R)
-            _contract(R, coefs[step], S0, S, l0, l1, cT, pair_row)
+            _contract(R, coefs[step], S0, S, l0, l1, cT)
             # The contact forces: the usual step (all closed, all compressed) is one solve; else Eq. (4)'s iteration.
             all_active = True
             for i in range(m):
@@ -744,6 +747,7 @@ def run_chunk(
                     counters[ITERATIONS_MAX] = 1
                 done = _all_compressed(lam, may_lift)
             if not done:
+                _mirror(S)  # the state iteration's solves read all of S
                 before = active.copy()
                 if not settle(S, g0, compliance, active, may_lift, bonded, is_vertical, vertical_of, max_iterations,
                               lam, counters):

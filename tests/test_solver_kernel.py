@@ -101,7 +101,9 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
     S = A @ A.T + n * np.eye(n)
     g = rng.normal(size=n)
     out = np.zeros(n)
-    assert kernel._cholesky_solve(S, g, out)
+    upper = S.copy()
+    upper[np.tril_indices(n, -1)] = np.nan  # only the upper triangle is read (the contraction writes only that)
+    assert kernel._cholesky_solve(upper, g, out)
     np.testing.assert_allclose(out, np.linalg.solve(S, g), rtol=1e-10)
     assert not kernel._cholesky_solve(-S, g, out)
     if n > 1:
@@ -134,12 +136,16 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
         c = rng.normal(size=(m, w))
         c[:lo] = c[hi:] = 0.0
         kernel._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
-        S0 = rng.normal(size=(m, m))  # the vehicles' part and the compliances; every entry of S is written
+        S0 = rng.normal(size=(m, m))  # the vehicles' part and the compliances; every upper entry of S is written
         S = np.full((m, m), np.nan)
-        kernel._contract(R, c, S0, S, lo, hi, np.zeros((w, m)), np.zeros(m))
+        kernel._contract(R, c, S0, S, lo, hi, np.zeros((w, m)))
         index = local[dofs]
         expected = S0 + np.einsum("ia,iajb,jb->ij", c, F[index[:, :, None, None], index[None, None, :, :]], c)
-        np.testing.assert_allclose(S, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        upper = np.triu_indices(m)
+        np.testing.assert_allclose(S[upper], expected[upper], rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        assert np.isnan(S[np.tril_indices(m, -1)]).all()  # the lower triangle is left to _mirror
+        kernel._mirror(S)
+        np.testing.assert_array_equal(S, np.triu(S) + np.triu(S, 1).T)
         moved = rng.random(m) < 0.3
         dofs = np.where(moved[:, None], rng.choice(cdofs, size=(m, w)), dofs)
 
