@@ -105,6 +105,7 @@ class FastIntegrator:
         n = self.state.n
         self._x0, self._load = np.zeros(n_s), np.zeros(n_s)
         self._r = np.zeros(n)
+        self._packed_state = kernel.aligned_zeros(4 * n)  # (u, v, a, 0) per DOF for the history product
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray, active: np.ndarray, inp, lam: np.ndarray) -> None:
         """Start from the static state; `inp` and `lam` (its contact forces) at t = 0 for generalized-α's carry."""
@@ -140,7 +141,7 @@ class FastIntegrator:
             self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, *self.gv_csr,
             self.vehicle_dofs,
             self.vehicle_coefs, self.may_lift, self.bonded, self.is_vertical, self.vertical_of, self.max_iterations,
-            self.state.array, self.active, self.R, self._x0, self._load, self._r,
+            self.state.array, self.active, self.R, self._x0, self._load, self._r, self._packed_state,
             first_step, rec.probe_index, rec.u_probe, rec.a_probe, rec.lam,
             rec.car_body_index_array, rec.car_acc, rec.sprung_acc_array, self.counters,
         )

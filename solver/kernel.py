@@ -13,7 +13,10 @@ Error codes returned in `counters[STATUS]`: 0 ok, 1 contact system not positive 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import config, njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # Slots of the int64 counters array shared with the integrator.
 ITERATIONS_MAX, LIMIT_HITS, GRAZING, LIFT_OFFS, STATUS, FAILED_STEP = range(6)
@@ -275,41 +278,104 @@ def _segment_table(firsts: np.ndarray, widths: np.ndarray, n: int) -> tuple[np.n
 def history_segments(indptr: np.ndarray, indices: np.ndarray, values: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The history product's CSR matrix (values (nnz, 3): the weights of u, v, a) as segments of consecutive rows
-    padded to a common number of entries (`history_product`): (table, columns, values (3, entries)). Padding
-    entries point at the row's own column with weight zero. Rows of one segment share their trip count, so the
-    row loop's exit is predicted (measured 1.3-1.5× faster than the plain CSR loop, whose rows hold 2 to 43
+    padded to a common number of entries (`history_product`): (table, columns, packed weights). Entry k's weights
+    are packed[4k : 4k + 3] with a zero fourth, to meet the state packed as (u, v, a, 0) per DOF (`pack_state`).
+    Padding entries point at the row's own column with weight zero. Rows of one segment share their trip count,
+    so the row loop's exit is predicted (measured 1.3-1.5× faster than the plain CSR loop, whose rows hold 2 to 43
     entries)."""
     n = indptr.size - 1
     count = np.diff(indptr)
     table, row_width, row_base = _segment_table(*_segments(count, narrowest=1, cost_per_segment=16), n)
     columns = np.repeat(np.arange(n, dtype=np.uint32), row_width)  # padding: the row's own column, weight 0
-    padded = np.zeros((3, table[-1, 2]))
+    packed = aligned_zeros(4 * int(table[-1, 2])).reshape(-1, 4)
     row_of = np.repeat(np.arange(n), count)
     slot = row_base[row_of] + np.arange(indices.size) - indptr[row_of]
     columns[slot] = indices
-    padded[:, slot] = values.T
-    return table, columns, padded
+    packed[slot, :3] = values
+    return table, columns, packed.ravel()
+
+
+def aligned_zeros(size: int) -> np.ndarray:
+    """Zeros on a 64-byte boundary: the history product's 32-byte loads then never straddle a cache line."""
+    buffer = np.zeros(size + 8)
+    first = (-buffer.ctypes.data % 64) // 8
+    return buffer[first : first + size]
+
+
+@intrinsic
+def _packed_dot_compiled(typingctx, weights, state, columns, first, count):
+    """Σ_{p < count} Σ_l weights[4k + l] · state[4 columns[k] + l], k = first + p, as one 4-wide load of each and
+    a fused multiply-add per entry (two accumulators, alternate entries). LLVM does not find this on its own: it
+    vectorizes over the entries instead, and gathers u, v and a one element at a time (seven loads an entry
+    against three here; the product measured 1.65× faster alone on the default model, 1.75× on 0.6 m sleepers)."""
+    signature = types.float64(weights, state, columns, first, count)
+
+    def codegen(context, builder, sig, args):
+        w_data = context.make_array(sig.args[0])(context, builder, args[0]).data
+        x_data = context.make_array(sig.args[1])(context, builder, args[1]).data
+        c_data = context.make_array(sig.args[2])(context, builder, args[2]).data
+        first, count = args[3], args[4]
+        i64, v4 = ir.IntType(64), ir.VectorType(ir.DoubleType(), 4)
+        fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4, v4, v4]), "llvm.fma.v4f64")
+        one, four = ir.Constant(i64, 1), ir.Constant(i64, 4)
+        zero = ir.Constant(v4, [0.0] * 4)
+        accumulators = [cgutils.alloca_once_value(builder, zero) for _ in range(2)]
+
+        def entry(k, accumulator):
+            column = builder.zext(builder.load(builder.gep(c_data, [k])), i64)
+            w = builder.load(builder.bitcast(builder.gep(w_data, [builder.mul(k, four)]), v4.as_pointer()),
+                             align=8, typ=v4)
+            x = builder.load(builder.bitcast(builder.gep(x_data, [builder.mul(column, four)]), v4.as_pointer()),
+                             align=8, typ=v4)
+            builder.store(builder.call(fma, [w, x, builder.load(accumulator, typ=v4)]), accumulator)
+
+        with cgutils.for_range(builder, builder.lshr(count, one)) as loop:
+            k = builder.add(first, builder.shl(loop.index, one))
+            entry(k, accumulators[0])
+            entry(builder.add(k, one), accumulators[1])
+        with builder.if_then(builder.icmp_unsigned("!=", builder.and_(count, one), ir.Constant(i64, 0))):
+            entry(builder.add(first, builder.sub(count, one)), accumulators[0])
+        total = builder.fadd(builder.load(accumulators[0], typ=v4), builder.load(accumulators[1], typ=v4))
+        lanes = [builder.extract_element(total, ir.Constant(ir.IntType(32), lane)) for lane in range(4)]
+        return builder.fadd(builder.fadd(lanes[0], lanes[1]), builder.fadd(lanes[2], lanes[3]))
+
+    return signature, codegen
+
+
+def _packed_dot_python(weights, state, columns, first, count):
+    """The same sum in plain Python, for NUMBA_DISABLE_JIT=1 (an intrinsic has no Python body)."""
+    total = 0.0
+    for k in range(first, first + count):
+        j = 4 * int(columns[k])
+        total += float(np.dot(weights[4 * k : 4 * k + 4], state[j : j + 4]))
+    return total
+
+
+_packed_dot = _packed_dot_python if config.DISABLE_JIT else _packed_dot_compiled
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def pack_state(u, v, a, packed):
+    """packed[4i : 4i + 4] = (u[i], v[i], a[i], 0): the state as the history product reads it."""
+    for i in range(u.size):
+        packed[4 * i] = u[i]
+        packed[4 * i + 1] = v[i]
+        packed[4 * i + 2] = a[i]
+        packed[4 * i + 3] = 0.0
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def history_product(table, columns, values, r_const, carry, u, v, a, r):
-    """r = r_const + carry + Σ_c H_c x_c over x = u, v, a (history_segments' layout), one segment at a time.
-    Column indices are unsigned: with signed ones numba checks every gathered index for wraparound (measured
-    1.7× slower)."""
+def history_product(table, columns, weights, r_const, carry, packed_state, r):
+    """r = r_const + carry + Σ_c H_c x_c over x = u, v, a (history_segments' layout; the state packed by
+    `pack_state`), one segment at a time. Column indices are unsigned: with signed ones numba checks every
+    gathered index for wraparound (measured 1.7× slower)."""
     for s in range(table.shape[0] - 1):
         r0, width, offset = table[s, 0], table[s, 1], table[s, 2]
         r1 = table[s + 1, 0]
-        end = offset + (r1 - r0) * width
-        cols = columns[offset:end]
-        wu, wv, wa = values[0, offset:end], values[1, offset:end], values[2, offset:end]
-        out, rc, ca = r[r0:r1], r_const[r0:r1], carry[r0:r1]
-        for q in range(r1 - r0):
-            x = rc[q] + ca[q]
-            o = q * width
-            for p in range(width):
-                j = cols[o + p]
-                x += wu[o + p] * u[j] + wv[o + p] * v[j] + wa[o + p] * a[j]
-            out[q] = x
+        k = offset
+        for q in range(r0, r1):
+            r[q] = r_const[q] + carry[q] + _packed_dot(weights, packed_state, columns, k, width)
+            k += width
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
@@ -672,7 +738,7 @@ def run_chunk(
     vehicle_coefs,
     may_lift, bonded, is_vertical, vertical_of, max_iterations,
     # state, updated in place
-    state, active, R, scratch_x0, scratch_load, scratch_r,
+    state, active, R, scratch_x0, scratch_load, scratch_r, packed_state,
     # recording: rows of the chunk's steps in the recorder's arrays (columns of the contact-major lam_out)
     record_from, probe_rows, u_probe, a_probe, lam_out, car_body_index, car_acc, sprung_acc,
     counters,
@@ -684,6 +750,7 @@ def run_chunk(
     m = compliance.size
     w = dofs.shape[2] if m else 0
     u, v, a = state[0], state[1], state[2]
+    pack_state(u, v, a, packed_state)  # kept with the state by the Newmark update below
     rows = np.empty((m, w), np.int64)
     lam = np.empty(m)
     g0 = np.empty(m)
@@ -696,7 +763,7 @@ def run_chunk(
         # Effective load of the incremental Newmark formulation (solved for Δu) and the vehicles' free increments:
         # one sparse product r = Σ_c H_c x_c over x = u, v, a (the history weights folded into H_c).
         r = scratch_r
-        history_product(h_table, h_columns, h_values, r_const, carry, u, v, a, r)
+        history_product(h_table, h_columns, h_values, r_const, carry, packed_state, r)
         for f in range(force_dofs.shape[1]):
             for b in range(force_dofs.shape[2]):
                 r[storage[force_dofs[step, f, b]]] += force_weights[step, f, b]
@@ -789,6 +856,7 @@ def run_chunk(
             u[i] = w_update[0, 0] * x[0] + w_update[0, 1] * x[1] + w_update[0, 2] * x[2] + w_update[0, 3] * du
             v[i] = w_update[1, 0] * x[0] + w_update[1, 1] * x[1] + w_update[1, 2] * x[2] + w_update[1, 3] * du
             a[i] = w_update[2, 0] * x[0] + w_update[2, 1] * x[1] + w_update[2, 2] * x[2] + w_update[2, 3] * du
+            packed_state[4 * i], packed_state[4 * i + 1], packed_state[4 * i + 2] = u[i], v[i], a[i]
             if not np.isfinite(du):
                 finite = False
         if not finite:

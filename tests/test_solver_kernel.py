@@ -230,6 +230,16 @@ def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
     u, v, a = rng.normal(size=(3, n))
     r_const, carry = rng.normal(size=(2, n))
     r = np.full(n, np.nan)
-    kernel.history_product(table, columns, padded, r_const, carry, u, v, a, r)
+    state = np.full(4 * n, np.nan)
+    kernel.pack_state(u, v, a, state)
+    kernel.history_product(table, columns, padded, r_const, carry, state, r)
     H = [sp.csr_matrix((values[:, c], indices.astype(np.int64), indptr), shape=(n, n)) for c in range(3)]
-    np.testing.assert_allclose(r, r_const + carry + H[0] @ u + H[1] @ v + H[2] @ a, rtol=1e-12, atol=1e-12)
+    expected = r_const + carry + H[0] @ u + H[1] @ v + H[2] @ a
+    np.testing.assert_allclose(r, expected, rtol=1e-12, atol=1e-12)
+    # The plain-Python body that NUMBA_DISABLE_JIT runs instead of the intrinsic gives the same sums.
+    for s in range(table.shape[0] - 1):
+        r0, width, offset = table[s]
+        for q in range(r0, table[s + 1, 0]):
+            k = offset + (q - r0) * width
+            assert kernel._packed_dot_python(padded, state, columns, k, width) == pytest.approx(
+                expected[q] - r_const[q] - carry[q], rel=1e-12, abs=1e-12)
