@@ -226,7 +226,7 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
         right[: n - d][hit] = d
     layouts = []
     for width, is_left in ((left, True), (right, False)):
-        table, row_width, row_base = _segment_table(*_segments(width), n)
+        table, row_width, row_base = _segment_table(*_segments(width, round_width=pass_width), n)
         data = np.zeros(table[-1, 2])
         for d in range(1, min(kd, n - 1) + 1):
             i = np.flatnonzero(lower[d, : n - d] != 0.0)  # L[i + d, i]
@@ -239,15 +239,43 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
     return layouts[0], layouts[1], inv_diag
 
 
-def _segments(width: np.ndarray, narrowest: int = _NEAR, cost_per_segment: int = _SEGMENT_COST
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """First rows and widths (≥ narrowest) of the segments that minimise Σ rows × width + cost_per_segment,
-    boundaries on multiples of _SEGMENT_GRID (dynamic programming over the boundaries)."""
+# ns per row of the forward pass alone by the length of its vector part (width − _NEAR = 0, 1, …, 40), measured on
+# a Zen 2 VM (2026-12-17). Lengths that are multiples of 4, and most of all of 16, run without the scalar or the
+# short-vector remainder of LLVM's vectorized dot product (16 elements a main-loop iteration).
+_PASS_ROW_NS = (4.93, 5.31, 5.31, 5.33, 5.33, 5.41, 5.76, 6.47, 5.55, 5.91, 6.59, 7.1, 5.84, 6.71, 7.18, 7.77, 6.39,
+                7.42, 7.8, 8.36, 8.64, 9.89, 10.59, 11.06, 9.72, 10.66, 11.23, 11.82, 10.66, 11.44, 12.04, 12.58, 8.72,
+                9.7, 10.3, 10.91, 11.14, 12.27, 12.69, 13.08, 11.52)
+
+
+def pass_width(width: np.ndarray) -> np.ndarray:
+    """The width a band pass stores for rows that reach `width` (≥ _NEAR) columns: the cheapest by _PASS_ROW_NS
+    within 16 more columns (zeros in the added ones), past the table periodic in 16 columns. The 0.6 m sleepers'
+    bridge rows reach 35 columns (12.6 ns a row), stored as 36 (8.7 ns); the plain track's 9 stay 9."""
+    table = np.asarray(_PASS_ROW_NS)
+    last = table.size - 1
+
+    def cost(far):  # past the table: its last 16 columns again, plus a main-loop iteration per 16 columns
+        extra = np.maximum(0, far - last + 15) // 16
+        return table[far - 16 * extra] + extra * (table[32] - table[16])
+
+    far = np.asarray(width, np.int64) - _NEAR
+    candidates = far[..., None] + np.arange(16)
+    best = np.argmin(cost(candidates), axis=-1)  # the first of equal costs: the narrowest
+    return _NEAR + np.take_along_axis(candidates, best[..., None], axis=-1)[..., 0]
+
+
+def _segments(width: np.ndarray, narrowest: int = _NEAR, cost_per_segment: int = _SEGMENT_COST,
+              round_width=None) -> tuple[np.ndarray, np.ndarray]:
+    """First rows and widths (≥ narrowest, rounded up by `round_width` if given) of the segments that minimise
+    Σ rows × width + cost_per_segment, boundaries on multiples of _SEGMENT_GRID (dynamic programming over the
+    boundaries)."""
     n = width.size
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     points = np.r_[np.arange(0, n, _SEGMENT_GRID), n]
     block = np.maximum(narrowest, np.maximum.reduceat(width, points[:-1]))
+    if round_width is not None:
+        block = round_width(block)  # monotonic: the widest of rounded blocks is the rounded widest
     cost = np.full(points.size, np.inf)
     cost[0] = 0.0
     previous = np.zeros(points.size, np.int64)
