@@ -415,23 +415,28 @@ def _cholesky_solve(S, g, out):
     kept apart, so that L[j, j:] = 0 and every dot product can run to a multiple of 8 columns (no scalar
     remainder loop). Two columns j, j + 1 at a time against four rows i: eight sums share the loads of six rows
     (measured 1.2× faster than one column against four rows, which was 1.3× faster than one row at a time). The
-    solve with Lᵀ runs along the rows of L (column-oriented substitution), not down its columns."""
+    solve with Lᵀ runs along the rows of L (column-oriented substitution), not down its columns. L is flat with
+    unsigned offsets (no wraparound checks or per-row slices: measured 1.08× faster alone)."""
     n = g.size
     if n == 0:
         return True
-    L = np.zeros((n, ((n + 7) // 8) * 8))  # L[i, k] for k < i; zero elsewhere
+    stride = np.uint64(((n + 7) // 8) * 8)
+    L = np.zeros(n * ((n + 7) // 8) * 8)  # L[i, k] = L[i·stride + k] for k < i; zero elsewhere
     diag = np.empty(n)
     for j in range(0, n, 2):
         pair = j + 1 < n
-        width = ((j + 7) // 8) * 8  # the columns < j of rows ≥ j are done; the others are still zero
-        lj, lk = L[j, :width], L[j + 1 if pair else j, :width]
+        width = np.uint64(((j + 7) // 8) * 8)  # the columns < j of rows ≥ j are done; the others are still zero
+        uj = np.uint64(j)
+        lj = uj * stride
+        lk = (uj + _U1) * stride if pair else lj
         s00, s10, s11 = S[j, j], 0.0, 0.0
         if pair:
             s10, s11 = S[j, j + 1], S[j + 1, j + 1]
         for k in range(width):
-            s00 -= lj[k] * lj[k]
-            s10 -= lk[k] * lj[k]
-            s11 -= lk[k] * lk[k]
+            x, y = L[lj + k], L[lk + k]
+            s00 -= x * x
+            s10 -= y * x
+            s11 -= y * y
         if not s00 > 0.0:
             return False
         diag[j] = np.sqrt(s00)
@@ -443,51 +448,55 @@ def _cholesky_solve(S, g, out):
                 return False
             diag[j + 1] = np.sqrt(s11)
             inv1 = 1.0 / diag[j + 1]
-            L[j + 1, j] = l10
+            L[lk + uj] = l10
         i = j + 2  # (no rows below the last column: then j + 1 = n − 1 or j = n − 1)
         while i + 4 <= n:
-            a0, a1, a2, a3 = L[i, :width], L[i + 1, :width], L[i + 2, :width], L[i + 3, :width]
+            r0 = np.uint64(i) * stride
+            r1, r2, r3 = r0 + stride, r0 + _U2 * stride, r0 + _U3 * stride
             p0, p1, p2, p3 = S[j, i], S[j, i + 1], S[j, i + 2], S[j, i + 3]
             q0, q1, q2, q3 = S[j + 1, i], S[j + 1, i + 1], S[j + 1, i + 2], S[j + 1, i + 3]
             for k in range(width):
-                x, y = lj[k], lk[k]
-                p0 -= a0[k] * x
-                p1 -= a1[k] * x
-                p2 -= a2[k] * x
-                p3 -= a3[k] * x
-                q0 -= a0[k] * y
-                q1 -= a1[k] * y
-                q2 -= a2[k] * y
-                q3 -= a3[k] * y
+                x, y = L[lj + k], L[lk + k]
+                a0, a1, a2, a3 = L[r0 + k], L[r1 + k], L[r2 + k], L[r3 + k]
+                p0 -= a0 * x
+                p1 -= a1 * x
+                p2 -= a2 * x
+                p3 -= a3 * x
+                q0 -= a0 * y
+                q1 -= a1 * y
+                q2 -= a2 * y
+                q3 -= a3 * y
             p0, p1, p2, p3 = p0 * inv0, p1 * inv0, p2 * inv0, p3 * inv0
-            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = p0, p1, p2, p3
-            L[i, j + 1] = (q0 - p0 * l10) * inv1
-            L[i + 1, j + 1] = (q1 - p1 * l10) * inv1
-            L[i + 2, j + 1] = (q2 - p2 * l10) * inv1
-            L[i + 3, j + 1] = (q3 - p3 * l10) * inv1
+            L[r0 + uj], L[r1 + uj], L[r2 + uj], L[r3 + uj] = p0, p1, p2, p3
+            uj1 = uj + _U1
+            L[r0 + uj1] = (q0 - p0 * l10) * inv1
+            L[r1 + uj1] = (q1 - p1 * l10) * inv1
+            L[r2 + uj1] = (q2 - p2 * l10) * inv1
+            L[r3 + uj1] = (q3 - p3 * l10) * inv1
             i += 4
         while i < n:
-            a0 = L[i, :width]
+            r0 = np.uint64(i) * stride
             p0, q0 = S[j, i], S[j + 1, i]
             for k in range(width):
-                p0 -= a0[k] * lj[k]
-                q0 -= a0[k] * lk[k]
+                a0 = L[r0 + k]
+                p0 -= a0 * L[lj + k]
+                q0 -= a0 * L[lk + k]
             p0 *= inv0
-            L[i, j] = p0
-            L[i, j + 1] = (q0 - p0 * l10) * inv1
+            L[r0 + uj] = p0
+            L[r0 + uj + _U1] = (q0 - p0 * l10) * inv1
             i += 1
     for i in range(n):
-        li = L[i, :i]
+        ri = np.uint64(i) * stride
         s = g[i]
-        for k in range(i):
-            s -= li[k] * out[k]
+        for k in range(np.uint64(i)):
+            s -= L[ri + k] * out[k]
         out[i] = s / diag[i]
     for i in range(n - 1, -1, -1):
         x = out[i] / diag[i]
         out[i] = x
-        li, head = L[i, :i], out[:i]
-        for k in range(i):
-            head[k] -= x * li[k]
+        ri = np.uint64(i) * stride
+        for k in range(np.uint64(i)):
+            out[k] -= x * L[ri + k]
     return True
 
 
