@@ -46,7 +46,7 @@ class FastIntegrator:
         # The full backward pass of a band whose rows are mostly as wide as its widest (the default track: 1.6 times
         # the segments' work) runs faster in the uniform layout; one with a few wide stretches (0.6 m sleepers:
         # 2.8 times) on segments.
-        if lu.lower[0].size * (lu.lower.shape[0] - 1) <= kernel.UNIFORM_BAND_UP_TO * self.upper_data.size:
+        if kernel.backward_runs_uniform(lu.lower):
             self.upper_right = kernel.band_upper_rows(lu.lower)
         else:
             self.upper_right = np.zeros((0, 1))

@@ -31,18 +31,18 @@ FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
 # 1/diag, so that a row's result is b_j/d_j minus a dot product, and the last `_NEAR` results stay in registers:
 # the vector part of the dot product reads only values stored `_NEAR` rows earlier and can run ahead, leaving a
 # short chain from row to row (measured 1.9-2.8× faster than a plain row dot product). The dot products run over
-# contiguous slices with indices that cannot be negative: with `b[j - d]` numba adds a wraparound check per
-# element, which keeps LLVM from vectorizing (measured 3× slower).
+# contiguous stretches of flat arrays at unsigned offsets (see _U1): with `b[j - d]` numba adds a wraparound check
+# per element, which keeps LLVM from vectorizing (measured 3× slower).
 #
-# The factor's rows are stored in segments of consecutive rows, each with the width its widest row needs
-# (band_segments): the band order runs along the track, and the rows of the bridge, where rails and deck couple,
-# are two to four times wider than those of the plain track (0.6 m sleepers: 35 against 9). A segment's width is
-# constant over its rows, so that the inner loops keep a trip count the branch predictor knows. Each segment runs
-# in a function of its own on views indexed from its first row: with the row loops inline in the loop over
-# segments the passes measured 10-20 % slower per row.
+# The factor's rows are stored in segments of consecutive rows, each with the width its widest row needs, rounded
+# up by pass_width (band_segments): the band order runs along the track, and the rows of the bridge, where rails
+# and deck couple, are two to four times wider than those of the plain track (0.6 m sleepers: 35 against 9). A
+# segment's width is constant over its rows, so that the inner loops keep a trip count the branch predictor knows.
+# Each segment runs in a function of its own: with the row loops inline in the loop over segments the passes
+# measured 10-20 % slower per row.
 _NEAR = 4
 # Segment boundaries fall on multiples of this many rows; a new segment costs about as much as this many row
-# elements (the loop set-up), which keeps the segments few (measured: 5 for the default model, 27 for 0.6 m).
+# elements (the loop set-up), which keeps the segments few (5 for the default model, 26 for 0.6 m sleepers).
 _SEGMENT_GRID = 8
 _SEGMENT_COST = 64
 # In the kernel the uniform full backward pass (backward_band) costs less per row than the segmented one (the
@@ -151,9 +151,10 @@ def _backward_rows(data, offset, kd, r0, r1, inv_diag, y, start, t1, t2, t3, t4)
     if tail <= i0:
         return t1, t2, t3, t4
     width, span = np.uint64(kd), np.uint64(kd - _NEAR)
-    o = np.uint64(offset + (tail - 1 - r0) * kd)
+    o = np.uint64(offset + (tail - r0) * kd)  # one row past; stepped back before each row (never below `offset`)
     for ii in range(tail - 1, i0 - 1, -1):
         i = np.uint64(ii)
+        o -= width
         far, seg = o + _U4, i + _U1 + _U4
         x = 0.0
         for k in range(span):
@@ -162,7 +163,6 @@ def _backward_rows(data, offset, kd, r0, r1, inv_diag, y, start, t1, t2, t3, t4)
                        data[o], t1)
         y[i] = x
         t1, t2, t3, t4 = x, t1, t2, t3
-        o -= width
     return t1, t2, t3, t4
 
 
@@ -176,7 +176,8 @@ def backward_band(upper_right, inv_diag, y, start):
     `backward`, called from here and not from a loop over segments (which measured 1.7× slower in the kernel)."""
     n, kd = upper_right.shape
     if kd >= _NEAR:
-        _backward_rows(upper_right.ravel(), 0, kd, 0, n, inv_diag, y, start, 0.0, 0.0, 0.0, 0.0)
+        zero = np.int64(0)  # not a literal 0, which would compile _backward_rows once more (see run_chunk's `top`)
+        _backward_rows(upper_right.ravel(), zero, kd, zero, n, inv_diag, y, start, 0.0, 0.0, 0.0, 0.0)
         return
     for i in range(n - 1, start - 1, -1):
         s = y[i] * inv_diag[i]
@@ -217,13 +218,7 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
     kd = lower.shape[0] - 1
     n = lower.shape[1]
     inv_diag = 1.0 / lower[0]
-    # Row j of L reaches d to the left where L[j, j − d] ≠ 0; column i of L (row i of U) d below where L[i + d, i] ≠ 0.
-    # Outside the envelope the factor is exactly zero (no fill-in before a row's first non-zero).
-    left, right = np.zeros(n, np.int64), np.zeros(n, np.int64)
-    for d in range(1, min(kd, n - 1) + 1):
-        hit = lower[d, : n - d] != 0.0
-        left[d:][hit] = d
-        right[: n - d][hit] = d
+    left, right = _row_reach(lower)
     layouts = []
     for width, is_left in ((left, True), (right, False)):
         table, row_width, row_base = _segment_table(*_segments(width, round_width=pass_width), n)
@@ -239,6 +234,29 @@ def band_segments(lower: np.ndarray) -> tuple[BandLayout, BandLayout, np.ndarray
     return layouts[0], layouts[1], inv_diag
 
 
+def _row_reach(lower: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far each row of L reaches left of the diagonal and each row of U = Lᵀ right of it: row j of L reaches d
+    where L[j, j − d] ≠ 0, column i of L (row i of U) d below where L[i + d, i] ≠ 0. Outside this envelope the factor
+    is exactly zero (no fill-in before a row's first non-zero)."""
+    kd, n = lower.shape[0] - 1, lower.shape[1]
+    left, right = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for d in range(1, min(kd, n - 1) + 1):
+        hit = lower[d, : n - d] != 0.0
+        left[d:][hit] = d
+        right[: n - d][hit] = d
+    return left, right
+
+
+def backward_runs_uniform(lower: np.ndarray) -> bool:
+    """Whether the full backward pass takes the uniform layout (band_upper_rows): unless that does more than
+    UNIFORM_BAND_UP_TO times the work of segments at their rows' own widths, the measure the factor was calibrated
+    on (before pass_width's padding, which would move the choice: two elements per sleeper bay 2.1 → 1.9)."""
+    kd, n = lower.shape[0] - 1, lower.shape[1]
+    firsts, widths = _segments(_row_reach(lower)[1])
+    segmented = int(np.sum(np.diff(np.r_[firsts, n]) * widths))
+    return n * kd <= UNIFORM_BAND_UP_TO * segmented
+
+
 # ns per row of the forward pass alone by the length of its vector part (width − _NEAR = 0, 1, …, 40), measured on
 # a Zen 2 VM (2026-12-17). Lengths that are multiples of 4, and most of all of 16, run without the scalar or the
 # short-vector remainder of LLVM's vectorized dot product (16 elements a main-loop iteration).
@@ -249,7 +267,7 @@ _PASS_ROW_NS = (4.93, 5.31, 5.31, 5.33, 5.33, 5.41, 5.76, 6.47, 5.55, 5.91, 6.59
 
 def pass_width(width: np.ndarray) -> np.ndarray:
     """The width a band pass stores for rows that reach `width` (≥ _NEAR) columns: the cheapest by _PASS_ROW_NS
-    within 16 more columns (zeros in the added ones), past the table periodic in 16 columns. The 0.6 m sleepers'
+    within 15 more columns (zeros in the added ones), past the table periodic in 16 columns. The 0.6 m sleepers'
     bridge rows reach 35 columns (12.6 ns a row), stored as 36 (8.7 ns); the plain track's 9 stay 9."""
     table = np.asarray(_PASS_ROW_NS)
     last = table.size - 1
@@ -336,6 +354,11 @@ def _packed_dot_compiled(typingctx, weights, state, columns, first, count):
     a fused multiply-add per entry (two accumulators, alternate entries). LLVM does not find this on its own: it
     vectorizes over the entries instead, and gathers u, v and a one element at a time (seven loads an entry
     against three here; the product measured 1.65× faster alone on the default model, 1.75× on 0.6 m sleepers)."""
+    flat = types.Array(types.float64, 1, "C")
+    if not (weights == flat and state == flat and isinstance(columns, types.Array) and columns.ndim == 1
+            and columns.layout == "C" and columns.dtype == types.uint32 and first == types.int64
+            and count == types.int64):
+        return None  # it reads raw data pointers: only contiguous float64 data, uint32 columns, int64 bounds
     signature = types.float64(weights, state, columns, first, count)
 
     def codegen(context, builder, sig, args):
@@ -660,9 +683,10 @@ def _graze(S, g0, compliance, cycle, is_vertical, vertical_of, active, lam, gap)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _renew(flex, row_offset, local, dofs, moved, lo, hi, R):
-    """R[i, a, b, j] = A_s⁻¹[DOF a of contact i, DOF b of contact j] for the contacts i that moved onto other DOFs:
-    their row (j in lo:hi) and, by symmetry, their column in the rows of the others, so that every row of
-    lo:hi holds the current values (contacts outside lo:hi have zero coefficients; one that enters has moved)."""
+    """R[i, a, b, j] = A_s⁻¹[DOF a of contact i, DOF b of contact j] for the contacts i that moved onto other DOFs,
+    on the half the contraction reads (j ≥ i): their row from the diagonal block on and, by symmetry, their column
+    in the rows above, so that every pair i ≤ j of lo:hi holds current values (contacts outside lo:hi have zero
+    coefficients; one that enters has moved). The other half is not kept."""
     w = dofs.shape[1]
     for i in range(lo, hi):
         if moved[i]:

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.signal import butter, sosfiltfilt
 
 from . import beam
 from .contact import SurfaceMap, point_probe
@@ -579,6 +578,11 @@ def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, order: int =
     cutoff = f_max * (np.sqrt(2.0) - 1.0) ** (-1.0 / (2 * order))
     if cutoff >= 0.9 * nyquist or signal.size <= 3 * (2 * order + 1):
         return np.array(signal, dtype=float)
+    # Imported where a case filters its series, not with the solver: scipy.signal pulls in scipy.stats, about half of
+    # the solver's import time (0.65 s), which the API, the CLI and a process about to start its first case need not
+    # pay first (that case then pays it once, when it filters).
+    from scipy.signal import butter, sosfiltfilt
+
     sos = butter(order, cutoff, btype="low", fs=1.0 / dt, output="sos")
     return sosfiltfilt(sos, signal)
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver import kernel
+from solver import Model, kernel
 from solver.contact_law import ContactLaw, contact_state
 
 
@@ -132,7 +132,10 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
     R = np.zeros((m, w, w, m))
     dofs = rng.choice(cdofs, size=(m, w))
     moved = np.ones(m, bool)
-    for step in range(5):
+    for step in range(8):
+        if step >= 5:  # contacts leave and enter the flexible range: one that enters has moved (loads.py)
+            lo, hi = lo + 1, hi - 1 if step == 5 else hi + 1
+            moved[lo - 1 : lo + 1] = moved[hi - 1 : min(hi + 1, m)] = True
         c = rng.normal(size=(m, w))
         c[:lo] = c[hi:] = 0.0
         kernel._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
@@ -243,3 +246,31 @@ def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
             k = offset + (q - r0) * width
             assert kernel._packed_dot_python(padded, state, columns, k, width) == pytest.approx(
                 expected[q] - r_const[q] - carry[q], rel=1e-12, abs=1e-12)
+
+
+def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
+    # Never narrower, at most 15 columns of padding, monotonic (the segments' dynamic programming relies on it), and
+    # the measured cases: the 0.6 m sleepers' bridge rows (35) and the plain track's (9).
+    width = np.arange(kernel._NEAR, 120)
+    padded = kernel.pass_width(width)
+    assert np.all(padded >= width) and np.all(padded - width <= 15) and np.all(np.diff(padded) >= 0)
+    chosen = dict(zip(width.tolist(), padded.tolist(), strict=True))
+    assert [chosen[w] for w in (9, 16, 25, 35, 36)] == [9, 16, 36, 36, 36]
+
+
+@pytest.mark.parametrize(("data", "uniform"), [({}, True), ({"track": {"sleeper_spacing": 0.6}}, False),
+                                               ({"track": {"elements_per_sleeper_bay": 2}}, False)])
+def test_full_backward_layout_choice_is_measured_on_unpadded_segments(data: dict, uniform: bool) -> None:
+    # The choices docs/model.md gives (Band layouts): the padding of pass_width must not move them.
+    from solver.linalg import BandedCholesky
+    from solver.loads import MovingLoads
+    from solver.newmark import Newmark
+    from solver.structure import build_structure
+    from solver.vehicle import build_train
+
+    model = Model.model_validate(data)
+    structure = build_structure(model)
+    loads = MovingLoads(model, structure, build_train(model))
+    nm = Newmark(model.time_step)
+    A = structure.K + nm.mass_coefficient * structure.M + nm.damping_coefficient * structure.C
+    assert kernel.backward_runs_uniform(BandedCholesky(A, last=loads.surface.entry_dofs()).lower) is uniform
