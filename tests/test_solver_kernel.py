@@ -261,16 +261,17 @@ def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
 @pytest.mark.parametrize(("data", "uniform"), [({}, True), ({"track": {"sleeper_spacing": 0.6}}, False),
                                                ({"track": {"elements_per_sleeper_bay": 2}}, False)])
 def test_full_backward_layout_choice_is_measured_on_unpadded_segments(data: dict, uniform: bool) -> None:
-    # The choices docs/model.md gives (Band layouts): the padding of pass_width must not move them.
-    from solver.linalg import BandedCholesky
+    # The choices docs/model.md gives (Band layouts), as the fast integrator makes them: the padding of pass_width
+    # must not move them.
+    from solver.fast import FastIntegrator
     from solver.loads import MovingLoads
     from solver.newmark import Newmark
     from solver.structure import build_structure
     from solver.vehicle import build_train
 
     model = Model.model_validate(data)
-    structure = build_structure(model)
-    loads = MovingLoads(model, structure, build_train(model))
-    nm = Newmark(model.time_step)
-    A = structure.K + nm.mass_coefficient * structure.M + nm.damping_coefficient * structure.C
-    assert kernel.backward_runs_uniform(BandedCholesky(A, last=loads.surface.entry_dofs()).lower) is uniform
+    structure, train = build_structure(model), build_train(model)
+    loads = MovingLoads(model, structure, train)
+    integrator = FastIntegrator(structure, train, Newmark(model.time_step), model.solver.max_contact_iterations,
+                                loads.surface)
+    assert (integrator.upper_right.shape[0] > 0) is uniform  # an empty uniform layout: the segments
