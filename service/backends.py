@@ -32,6 +32,7 @@ class Backend(Protocol):
     def cases(self, study_id: str, state: str | None = None) -> list[dict]: ...
     def peaks(self, study_id: str, metrics: list[str] | None = None) -> dict[str, dict[str, float]]: ...
     def amplification(self, study_id: str, metric: str) -> list[dict]: ...
+    def amplification_summary(self, study_id: str) -> dict: ...
     def warnings(self, study_id: str) -> Counter: ...
     def cancel(self, study_id: str) -> None: ...
     def retry(self, study_id: str) -> int: ...
@@ -107,6 +108,12 @@ class LocalBackend:
 
         with session_scope(self.url) as session:
             return amplification(session, self._study(session, study_id).id, metric)
+
+    def amplification_summary(self, study_id: str) -> dict:
+        from .db.queries import amplification_summary
+
+        with session_scope(self.url) as session:
+            return amplification_summary(session, self._study(session, study_id).id)
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))
@@ -186,6 +193,9 @@ class ServerBackend:
 
     def amplification(self, study_id: str, metric: str) -> list[dict]:
         return self._get(f"/api/v1/studies/{study_id}/amplification", metric=metric)["items"]
+
+    def amplification_summary(self, study_id: str) -> dict:
+        return self._get(f"/api/v1/studies/{study_id}/amplification-summary")
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))

@@ -364,29 +364,50 @@ def _axis_title(axis: str) -> str:
     return {"train.speed": "speed (m/s)", "unsupported_sleepers": "defect"}.get(axis, axis)
 
 
+class WarningMarks:
+    """Numbers the distinct warnings of a table (⚠1, ⚠2, ...) for its rows; `print` lists them below it."""
+
+    def __init__(self) -> None:
+        self.numbers: dict[str, int] = {}
+
+    def __call__(self, warnings: list[dict] | None) -> str:
+        marks = []
+        for warning in warnings or []:
+            message = warning.get("message", "")
+            marks.append(f"⚠{self.numbers.setdefault(message, len(self.numbers) + 1)}")
+        return " ".join(marks)
+
+    def print(self) -> None:
+        for message, n in self.numbers.items():
+            console.print(f"[bold yellow]⚠{n}[/] {message}", highlight=False, soft_wrap=True)
+
+
 def print_amplification(rows: list[dict], metric: str, title: str | None = None) -> None:
     if not rows:
         console.print(f"no amplification factors of {metric} yet (defect cases and their intact baselines must "
                       "have succeeded)")
         return
     axes = _axes_of(rows)
-    table = Table(*(_axis_title(a) for a in axes), "peak", "intact peak", "amplification (-)",
+    marks = WarningMarks()
+    table = Table(*(_axis_title(a) for a in axes), "peak", "intact peak", "amplification (-)", "warnings",
                   title=title or f"Amplification of {quantity(metric)} [{metric}]", title_justify="left")
     for r in rows:
         amp = r["amplification"]
         table.add_row(*(_short(r["params"].get(a, "")) for a in axes), with_unit(metric, r["peak"]),
                       with_unit(metric, r["baseline_peak"]),
-                      "- (intact peak 0)" if amp is None else f"{amp:.3f}")
+                      "- (intact peak 0)" if amp is None else f"{amp:.3f}", marks(r.get("warnings")))
     console.print(table)
+    marks.print()
 
 
 def amplification_csv(rows: list[dict], metric: str) -> str:
     axes = _axes_of(rows)
     unit = si_header(metric).rsplit(" ", 1)[1]
     return _csv(["case_id", "baseline_case_id", *axes, "metric", f"peak {unit}", f"baseline_peak {unit}",
-                 "amplification [-]"],
+                 "amplification [-]", "warnings"],
                 [[r["case_id"], r["baseline_case_id"], *(r["params"].get(a, "") for a in axes), metric, r["peak"],
-                  r["baseline_peak"], r["amplification"]] for r in rows])
+                  r["baseline_peak"], r["amplification"], "; ".join(w.get("message", "") for w in r.get("warnings")
+                                                                    or [])] for r in rows])
 
 
 def _short(label: str) -> str:
@@ -401,24 +422,59 @@ def worst_amplifications(store: Backend, study_id: str, metrics: list[str]) -> l
     return out
 
 
-def print_summary(store: Backend, study_id: str, metrics: list[str], tables: bool) -> None:
-    """Worst amplification per metric with its case, the warnings of the study's results; every table if asked."""
+def _case_text(row: dict) -> str:
+    """'pier at 90.0 m/s (seed=2)': the defect, the speed and the other axes of an amplification row."""
+    other = ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(row["params"].items())
+                      if k not in ("train.speed", "unsupported_sleepers"))
+    return f"{row['defect']} at {number(row['speed'])} m/s" + (f" ({other})" if other else "")
+
+
+def print_summary(store: Backend, study_id: str, metrics: list[str] | None, tables: bool) -> None:
+    """Per quantity the worst amplification over every span, point, side and void (service/db/queries.py:
+    amplification_summary), the governing one and the factors' warnings; with `metrics`, the worst of each of
+    those metrics instead; every table if asked."""
+    summary = store.amplification_summary(study_id) if metrics is None else None
     if tables:
-        for metric in metrics:
+        for metric in metrics or [r["metric"] for r in summary["quantities"]]:
             print_amplification(store.amplification(study_id, metric), metric)
         return
-    table = Table("quantity", "worst amplification", "case", "peak", "intact peak",
-                  title="Worst amplification (defect peak / intact baseline peak) per metric", title_justify="left")
-    for metric, row in worst_amplifications(store, study_id, metrics):
-        if row is None:
-            table.add_row(quantity(metric), "-", "no defect case with a non-zero intact peak", "", "")
-            continue
-        other = ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(row["params"].items())
-                          if k not in ("train.speed", "unsupported_sleepers"))
-        where = f"{row['defect']} at {number(row['speed'])} m/s" + (f" ({other})" if other else "")
-        table.add_row(quantity(metric), f"{row['amplification']:.3f}", where, with_unit(metric, row["peak"]),
-                      with_unit(metric, row["baseline_peak"]))
-    console.print(table)
+    marks = WarningMarks()
+    if summary is None:
+        table = Table("quantity", "worst amplification", "case", "peak", "intact peak", "warnings",
+                      title="Worst amplification (defect peak / intact baseline peak) per metric", title_justify="left")
+        for metric, row in worst_amplifications(store, study_id, metrics or []):
+            if row is None:
+                table.add_row(quantity(metric), "-", "no defect case with a non-zero intact peak", "", "", "")
+                continue
+            table.add_row(quantity(metric), f"{row['amplification']:.3f}", _case_text(row),
+                          with_unit(metric, row["peak"]), with_unit(metric, row["baseline_peak"]),
+                          marks(row.get("warnings")))
+        console.print(table)
+        marks.print()
+        return
+    if not summary["quantities"]:
+        console.print("no amplification factors yet (defect cases and their intact baselines must have succeeded "
+                      "with a non-zero intact peak)")
+    else:
+        table = Table("quantity", "worst amplification", "where (metric)", "case", "peak", "intact peak", "warnings",
+                      title="Worst amplification (defect peak / intact baseline peak) per quantity, over every span, "
+                            "point, side and void", title_justify="left")
+        for row in summary["quantities"]:
+            metric = row["metric"]
+            unit = metric_label(metric)[1]
+            where = f"{row['location']} ({metric})" if row["location"] else metric
+            table.add_row(f"{row['quantity']} ({unit})", f"{row['amplification']:.3f}", where, _case_text(row),
+                          with_unit(metric, row["peak"]), with_unit(metric, row["baseline_peak"]),
+                          marks(row.get("warnings")))
+        console.print(table)
+        g = summary["governing"]
+        console.print(f"governing: {g['quantity'].lower()}" + (f", {g['location']}" if g["location"] else "")
+                      + f" ({g['metric']}), {g['amplification']:.3f} × the intact peak in {_case_text(g)}",
+                      highlight=False, soft_wrap=True)
+        marks.print()
+    if summary["without_factor"]:
+        console.print(f"no factor (intact peaks 0 or not recorded): {', '.join(summary['without_factor'])}",
+                      highlight=False, soft_wrap=True)
 
 
 def _follow(settings, study_id: str, label: str) -> dict:
@@ -506,7 +562,7 @@ def run(
             check_names(metric, valid, "metric")
         except UnknownMetricError as error:
             fail(f"--metric: {error}")
-    metrics = metric or [m for m in SUMMARY_METRICS if m in valid]
+    metrics = metric or None  # None: every quantity of the study (amplification_summary)
     migrations.upgrade(settings.database_url)
     with session_scope(settings.database_url) as session:
         previous = None if new else same_study(session, definition)

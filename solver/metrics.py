@@ -528,13 +528,19 @@ def section_of_interest(model: Model) -> tuple[float, float]:
     return (0.0, model.track.length) if model.track is not None else model.section()
 
 
+def floors(peaks: dict[str, float], static_wheel_load: float) -> dict[str, float]:
+    """SI unit -> the level below which a value of one case is round-off of an unexcited quantity, not a response
+    (docs/metrics.md, 'Floor'); `peaks` are the case's own (its largest displacement sets the displacement floor)."""
+    displacement_scale = max((v for n, v in peaks.items() if describe(n).unit == "m"), default=0.0)
+    return {"N": LOAD_FLOOR * static_wheel_load, "m": RELATIVE_FLOOR * displacement_scale,
+            "m/s²": ACCELERATION_FLOOR, "-": RELATIVE_FLOOR, "Pa": LOAD_FLOOR * static_wheel_load,  # Pa: per m²
+            "N·m": LOAD_FLOOR * static_wheel_load}  # N·m: per m of lever arm
+
+
 def apply_floors(peaks: dict[str, float], static_wheel_load: float) -> None:
     """Report peaks below a physically meaningless level (round-off of an unexcited quantity) as 0, in place."""
     units = {name: describe(name).unit for name in peaks}
-    displacement_scale = max((v for n, v in peaks.items() if units[n] == "m"), default=0.0)
-    floor = {"N": LOAD_FLOOR * static_wheel_load, "m": RELATIVE_FLOOR * displacement_scale,
-             "m/s²": ACCELERATION_FLOOR, "-": RELATIVE_FLOOR, "Pa": LOAD_FLOOR * static_wheel_load,  # Pa: per m²
-             "N·m": LOAD_FLOOR * static_wheel_load}  # N·m: per m of lever arm
+    floor = floors(peaks, static_wheel_load)
     for name, value in peaks.items():
         if abs(value) < floor[units[name]]:
             peaks[name] = 0.0

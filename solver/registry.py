@@ -251,6 +251,38 @@ def metric_label(name: str) -> tuple[str, str, float]:
     return spec.quantity, spec.display_unit, spec.display_factor
 
 
+# The parts of a name that say where it is measured (not what): dropping them leaves the quantity's family.
+_LOCATION_PART = re.compile(r"_(?:\{side\}|\{point\}|span\{i\}|void\{n\}\{adjacent\}|wheel\{k\})")
+_ADJACENT_TEXT = {"_prev": "the sleeper before it", "_next": "the sleeper after it"}
+
+
+@dataclass(frozen=True)
+class MetricFamily:
+    """A metric's quantity without its location: every span, point, side and void of one kind of response."""
+
+    key: str  # e.g. rail_acceleration_vertical (the pattern without location placeholders, direction filled in)
+    quantity: str  # e.g. "Rail vertical acceleration"
+    location: str  # e.g. "left rail at P1", "span 2", "left rail seat, void 1, the sleeper after it"; "" if none
+    unit: str  # SI unit of the stored value
+    display_unit: str
+    display_factor: float
+
+
+def metric_family(name: str) -> MetricFamily:
+    """The family of a concrete metric name: rail_acceleration_vertical_left_P1 -> rail_acceleration_vertical,
+    'Rail vertical acceleration', at 'left rail at P1'."""
+    for regex, spec in _REGEX:
+        match = regex.match(name)
+        if match:
+            values = {k: v for k, v in match.groupdict().items() if v is not None}
+            key = _fill(_LOCATION_PART.sub("", spec.pattern), values)
+            quantity, _, location = _fill(spec.quantity, values).partition(", ")
+            if values.get("adjacent"):
+                location += ", " + _ADJACENT_TEXT[values["adjacent"]]
+            return MetricFamily(key, quantity, location, spec.unit, spec.display_unit, spec.display_factor)
+    raise UnknownMetricError([name], [s.pattern for s in _CATALOGUE], "metric name")
+
+
 def _names(model: Model, series: bool) -> list[str]:
     """Concrete names in the order simulate() produces them (peaks, or time histories)."""
     names: list[str] = []

@@ -76,7 +76,8 @@ class ResultWarning(BaseModel):
     code: str = Field(description="e.g. time_step_coarser_than_recommended")
     field: str | None = Field(None, description="The model field to change, e.g. solver.time_step")
     value: Any = Field(None, description="Its value in the case (SI units)")
-    recommended: Any = Field(None, description="The recommended value (SI units)")
+    recommended: Any = Field(None, description="The recommended value, or the threshold the value is compared with "
+                             "(SI units)")
     metrics: list[str] = Field(default_factory=list, description="Metric name patterns the warning concerns")
     message: str
 
@@ -130,6 +131,33 @@ class Amplification(BaseModel):
     study_id: str
     metric: str
     items: list[AmplificationRow]
+
+
+class QuantityAmplification(AmplificationRow):
+    """The worst amplification of one quantity over every span, point, side and void of the study."""
+
+    quantity_key: str = Field(description="The quantity: the metric's name without its location, e.g. "
+                              "rail_acceleration_vertical")
+    quantity: str = Field(description="Readable quantity, e.g. 'Rail vertical acceleration'")
+    location: str = Field(description="Where the worst factor is: side, point, span or void, e.g. 'left rail at P1'")
+    small_baseline: bool = Field(description="Every factor of this quantity has a small intact peak "
+                                 "(small_baseline_fraction): this one is the largest of them")
+
+
+class AmplificationSummary(BaseModel):
+    """The answer of a study: per quantity the worst amplification, and the governing quantity (as `ttbi run`)."""
+
+    study_id: str
+    small_baseline_fraction: float = Field(description="A factor whose intact peak is below this fraction of the "
+                                           "study's largest intact peak of the metric is warned of (small_baseline) "
+                                           "and speaks for its quantity only if the quantity has no other, -")
+    wheel_unloading_limit: float = Field(description="ΔP/P0 at or above it is warned of (wheel_off_rail), -")
+    metric: str | None = Field(description="The study's default metric (dashboard, figures): the governing one, or "
+                               "without any factor its first rail (else bridge) vertical acceleration")
+    governing: QuantityAmplification | None = Field(description="The quantity with the largest worst factor")
+    quantities: list[QuantityAmplification] = Field(description="Per quantity, largest factor first")
+    without_factor: list[str] = Field(description="Quantities the study stores without any factor (intact peaks 0 "
+                                      "or not recorded, defect cases or baselines not finished)")
 
 
 class ResultRow(BaseModel):

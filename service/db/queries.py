@@ -304,29 +304,184 @@ def case_filters(params: dict[str, str] | None = None, state: str | None = None,
     return clauses
 
 
-def amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
-    """Peak of every defect case over the peak of its baseline, by one SQL join."""
+# Warnings of an amplification factor (docs/study.md, 'Reading the answer'): the one rule, used by the CLI, the
+# API, the CSV files and the dashboard.
+SMALL_BASELINE_FRACTION = 0.1  # an intact peak below this fraction of the study's largest intact peak of the metric
+WHEEL_UNLOADING_LIMIT = 0.9  # ΔP/P0 at or above it: a wheel (nearly) off the rail over a 2 m window
+UNLOADING_METRIC = "wheel_unloading_ratio"
+
+
+def _display(metric: str, si_value: float) -> str:
+    from solver.registry import metric_label
+
+    _, unit, factor = metric_label(metric)
+    return f"{si_value * factor:.3g}" + ("" if unit == "-" else f" {unit}")
+
+
+def amplification_warnings(metric: str, baseline_peak: float, largest_intact: float | None,
+                           cases: list[tuple[str, float | None, dict | None]]) -> list[dict]:
+    """Why a factor may mislead: its intact peak is small against the study's largest intact peak of the metric, or
+    a wheel of the defect case or of its baseline (`cases`: (which, ΔP/P0 peak, meta)) left the rail."""
+    found = []
+    if largest_intact and baseline_peak < SMALL_BASELINE_FRACTION * largest_intact:
+        found.append({
+            "code": "small_baseline", "field": "baseline_peak", "value": baseline_peak,
+            "recommended": SMALL_BASELINE_FRACTION * largest_intact, "metrics": [metric],
+            "message": f"{metric}: the intact peak is below {SMALL_BASELINE_FRACTION:.0%} of the study's largest "
+                       f"intact peak of this metric ({_display(metric, largest_intact)}), so the factor divides by a "
+                       "small number; judge by the peak itself (column peak) and by the larger factors of other "
+                       "speeds, points and spans"})
+    for which, unloading, meta in cases:
+        lift_offs = int((meta or {}).get("lift_off_events") or 0)
+        unloaded = unloading is not None and unloading >= WHEEL_UNLOADING_LIMIT
+        if not (unloaded or lift_offs):
+            continue
+        seen = " and ".join(part for part, on in ((f"ΔP/P0 ≥ {WHEEL_UNLOADING_LIMIT:g}", unloaded),
+                                                  ("wheel lift-offs in the section of interest", lift_offs)) if on)
+        found.append({
+            "code": "wheel_off_rail", "field": UNLOADING_METRIC if unloaded else "meta.lift_off_events",
+            "value": unloading if unloaded else lift_offs, "recommended": WHEEL_UNLOADING_LIMIT if unloaded else 0,
+            "metrics": ["*"],
+            "message": f"{seen} in the {which}: a wheel left the rail, so its peaks include the wheel landing again "
+                       f"(outside the rolling contact the comparison assumes); look at {UNLOADING_METRIC} and "
+                       "meta.lift_off_events of that case (ttbi results, GET /cases/{id}) and at its "
+                       "wheel_rail_force series"})
+    return found
+
+
+def _largest_intact(study_id: str, metric: str | None):
+    """metric -> the largest peak of it over the study's baselines (the cases defect cases are compared with), over
+    the whole study whatever the filters of the rows."""
+    baselines = select(Case.baseline_case_id).where(Case.study_id == study_id, Case.baseline_case_id.is_not(None))
+    stmt = (select(Peak.metric.label("metric"), func.max(Peak.value).label("largest"))
+            .join(Case, Case.result_case_id == Peak.case_id).where(Case.id.in_(baselines)))
+    if metric is not None:
+        stmt = stmt.where(Peak.metric == metric)
+    return stmt.group_by(Peak.metric).subquery("largest_intact")
+
+
+def _pairs(study_id: str, filters: list, metric: str | None = None):
+    """Every (defect case, baseline, metric) with both peaks, and what the warnings need, as one SQL join; one
+    metric's only if `metric` is given."""
     baseline = aliased(Case)
-    defect_peak = aliased(Peak)
-    base_peak = aliased(Peak)
-    stmt = (
-        select(Case.id, Case.params, Case.speed, Case.defect, Case.state, baseline.id, defect_peak.value,
-               base_peak.value, Case.meta, baseline.meta)
+    defect_peak, base_peak = aliased(Peak), aliased(Peak)
+    defect_unloading, base_unloading = aliased(Peak), aliased(Peak)
+    largest = _largest_intact(study_id, metric)
+    return (
+        select(Case.id.label("case_id"), Case.params, Case.speed, Case.defect, Case.position,
+               baseline.id.label("baseline_case_id"), defect_peak.metric, defect_peak.value.label("peak"),
+               base_peak.value.label("baseline_peak"), Case.meta.label("meta"), baseline.meta.label("baseline_meta"),
+               largest.c.largest, defect_unloading.value.label("unloading"),
+               base_unloading.value.label("baseline_unloading"))
         .join(baseline, baseline.id == Case.baseline_case_id)
-        .join(defect_peak, and_(defect_peak.case_id == Case.result_case_id, defect_peak.metric == metric))
-        .join(base_peak, and_(base_peak.case_id == baseline.result_case_id, base_peak.metric == metric))
-        .where(Case.study_id == study_id, *(filters or []))
-        .order_by(Case.position)
-    )
-    rows = []
-    for case_id, params, speed, defect, _state, base_id, value, base_value, meta, base_meta in session.execute(stmt):
-        # A warning of either case that concerns this metric (the same one twice only once).
-        warnings = {w.get("message", ""): w for w in warnings_of(meta, metric) + warnings_of(base_meta, metric)}
-        rows.append({"case_id": case_id, "baseline_case_id": base_id, "params": params, "speed": speed,
-                     "defect": defect, "metric": metric, "peak": value, "baseline_peak": base_value,
-                     "amplification": value / base_value if base_value else None,
-                     "warnings": list(warnings.values())})
-    return rows
+        .join(defect_peak, defect_peak.case_id == Case.result_case_id)
+        .join(base_peak, and_(base_peak.case_id == baseline.result_case_id, base_peak.metric == defect_peak.metric))
+        .outerjoin(largest, largest.c.metric == defect_peak.metric)
+        .outerjoin(defect_unloading, and_(defect_unloading.case_id == Case.result_case_id,
+                                          defect_unloading.metric == UNLOADING_METRIC))
+        .outerjoin(base_unloading, and_(base_unloading.case_id == baseline.result_case_id,
+                                        base_unloading.metric == UNLOADING_METRIC))
+        .where(Case.study_id == study_id, *filters, *([defect_peak.metric == metric] if metric is not None else []))
+    ), defect_peak, base_peak
+
+
+def _amplification_row(r) -> dict:
+    metric = r.metric
+    cases = [("defect case", r.unloading, r.meta), ("intact baseline", r.baseline_unloading, r.baseline_meta)]
+    # A warning of either case that concerns this metric (the same one twice only once), then the factor's own.
+    warnings = {w.get("message", ""): w for w in warnings_of(r.meta, metric) + warnings_of(r.baseline_meta, metric)
+                + amplification_warnings(metric, r.baseline_peak, r.largest, cases)}
+    return {"case_id": r.case_id, "baseline_case_id": r.baseline_case_id, "params": r.params, "speed": r.speed,
+            "defect": r.defect, "metric": metric, "peak": r.peak, "baseline_peak": r.baseline_peak,
+            "amplification": r.peak / r.baseline_peak if r.baseline_peak else None,
+            "warnings": list(warnings.values())}
+
+
+def amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
+    """Peak of every defect case over the peak of its baseline, by one SQL join, with the warnings of each factor."""
+    stmt, _, _ = _pairs(study_id, filters or [], metric)
+    stmt = stmt.order_by(Case.position)
+    return [_amplification_row(r) for r in session.execute(stmt)]
+
+
+def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
+    """The answer of a study in one place, for `ttbi run`, GET /studies/{id}/amplification-summary, the dashboard and
+    the standard figures: per quantity (a metric family: rail vertical acceleration, wheel–rail vertical force, ...)
+    the worst amplification over every span, point, side and void, and the governing one of them.
+
+    Rules: a factor whose intact peak is small (SMALL_BASELINE_FRACTION) speaks for a quantity only when the
+    quantity has no other, and governs only when no quantity has another; dimensionless metrics (φ'_dyn,
+    utilisation, ΔP/P0, Q/P: already ratios) are left out; the governing quantity is the one with the largest worst
+    factor. `metric` is the study's default metric (dashboard, plots): the governing one, or without any factor the
+    first rail (else bridge) vertical acceleration the study stores.
+    """
+    from solver.registry import UnknownMetricError, metric_family
+
+    stmt, _, base_peak = _pairs(study_id, [])
+    pairs = stmt.where(base_peak.value > 0).subquery("pairs")
+    significant = (pairs.c.largest.is_(None) | (pairs.c.baseline_peak >= SMALL_BASELINE_FRACTION * pairs.c.largest))
+    ratio = pairs.c.peak / pairs.c.baseline_peak
+    rank = func.row_number().over(partition_by=(pairs.c.metric, significant),
+                                  order_by=(ratio.desc(), pairs.c.position)).label("rank")
+    ranked = select(pairs.c.metric, pairs.c.case_id, significant.label("significant"), ratio.label("ratio"),
+                    rank).subquery("ranked")
+    best = session.execute(select(ranked.c.metric, ranked.c.case_id, ranked.c.significant, ranked.c.ratio)
+                           .where(ranked.c.rank == 1)).all()
+    stored = _study_metrics(session, study_id)
+    # Per family: the worst significant factor; the worst of any kind only when it has no significant one.
+    chosen: dict[str, tuple[bool, float, str, str]] = {}
+    for metric, case_id, is_significant, ratio_value in best:
+        try:
+            family = metric_family(metric)
+        except UnknownMetricError:
+            continue
+        if family.unit == "-":
+            continue
+        candidate = (bool(is_significant), float(ratio_value), metric, case_id)
+        current = chosen.get(family.key)
+        if current is None or candidate[:2] > current[:2] or (candidate[:2] == current[:2] and metric < current[2]):
+            chosen[family.key] = candidate
+    rows: list[dict] = []
+    if chosen:
+        detail, detail_peak, _ = _pairs(study_id, [])
+        wanted = {(metric, case_id) for _, _, metric, case_id in chosen.values()}
+        found = {(r.metric, r.case_id): r for r in session.execute(
+            detail.where(detail_peak.metric.in_({m for m, _ in wanted}), Case.id.in_({c for _, c in wanted})))}
+        for key, (is_significant, _, metric, case_id) in chosen.items():
+            family = metric_family(metric)
+            row = _amplification_row(found[(metric, case_id)])
+            rows.append({**row, "quantity_key": key, "quantity": family.quantity, "location": family.location,
+                         "small_baseline": not is_significant})
+    # Factors over a small intact peak last: they govern only when no quantity has another.
+    rows.sort(key=lambda r: (r["small_baseline"], -(r["amplification"] or 0.0), r["quantity_key"]))
+    with_factor = {r["quantity_key"] for r in rows}
+    without: dict[str, str] = {}
+    for metric in stored:
+        try:
+            family = metric_family(metric)
+        except UnknownMetricError:
+            continue
+        if family.unit != "-" and family.key not in with_factor:
+            without.setdefault(family.key, family.quantity)
+    governing = rows[0] if rows else None
+    return {"study_id": study_id, "small_baseline_fraction": SMALL_BASELINE_FRACTION,
+            "wheel_unloading_limit": WHEEL_UNLOADING_LIMIT,
+            "metric": governing["metric"] if governing else _fallback_metric(stored),
+            "governing": governing, "quantities": rows, "without_factor": sorted(without.values())}
+
+
+def _study_metrics(session: Session, study_id: str) -> list[str]:
+    """The names of the peaks stored for a study's cases, sorted."""
+    return sorted(session.execute(select(Peak.metric).join(Case, Case.result_case_id == Peak.case_id)
+                                  .where(Case.study_id == study_id).distinct()).scalars())
+
+
+def _fallback_metric(stored: list[str]) -> str | None:
+    for prefix in ("rail_acceleration_vertical_", "bridge_acceleration_vertical_span"):
+        for metric in stored:
+            if metric.startswith(prefix):
+                return metric
+    return stored[0] if stored else None
 
 
 def peaks_of(session: Session, case: Case) -> dict[str, float]:

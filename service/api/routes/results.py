@@ -11,10 +11,10 @@ from fastapi.responses import PlainTextResponse
 
 from solver.registry import UnknownMetricError, check_names, describe
 
-from ...db.queries import amplification, results_page, study_models
+from ...db.queries import amplification, amplification_summary, results_page, study_models
 from ...study import names_of_models
 from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, decode_cursor, encode_cursor, owner_filter, study_or_404
-from ..schemas import Amplification, Page, ResultRow
+from ..schemas import Amplification, AmplificationSummary, Page, ResultRow
 from . import API_PREFIX
 
 router = APIRouter(prefix=API_PREFIX, tags=["results"])
@@ -38,6 +38,15 @@ def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDe
     if format == "csv":
         return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
     return Amplification(study_id=study_id, metric=metric, items=rows)
+
+
+@router.get("/studies/{study_id}/amplification-summary", operation_id="get_amplification_summary",
+            response_model=AmplificationSummary)
+def get_amplification_summary(study_id: str, session: SessionDep, principal: PrincipalDep) -> AmplificationSummary:
+    """Per quantity the worst amplification over every span, point, side and void, the governing one and the
+    study's default metric (what `ttbi run` prints and the dashboard opens with)."""
+    study = study_or_404(session, study_id, principal)
+    return AmplificationSummary(**amplification_summary(session, study.id))
 
 
 @router.get("/results", operation_id="list_results", response_model=Page[ResultRow])
