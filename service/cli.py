@@ -69,7 +69,6 @@ SUMMARY_METRICS = [
     "wheel_rail_force_vertical_left_B",
 ]
 FINISHED = ("succeeded", "failed", "cancelled")
-DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
 DEFAULT_SECONDS_PER_STEP = 1.6e-4  # s, the default case on one core (solver_bench.py, session 7: 0.13–0.16 ms/step)
 
 
@@ -863,7 +862,8 @@ def export(study_id: Annotated[str, typer.Argument(help="Study id or its start")
 
 @app.command("amplification")
 def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or its start")],
-                      metric: Annotated[str, typer.Option(help="Metric name (docs/metrics.md)")] = DEFAULT_METRIC,
+                      metric: Annotated[str | None, typer.Option(help="Metric name (docs/metrics.md; default: the "
+                                                                      "study's governing metric)")] = None,
                       as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
                       server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """Amplification factors (defect peak / intact peak) of a study.
@@ -871,6 +871,9 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
     Example: ttbi amplification ID --metric rail_acceleration_vertical_left_A
     """
     with backend(server, database, token) as store:
+        metric = metric or store.amplification_summary(study_id)["metric"]
+        if metric is None:
+            fail(f"study {study_id} has no peaks yet: give --metric (docs/metrics.md) once cases have succeeded")
         _metrics_of(store, study_id, [metric], None)
         rows = store.amplification(study_id, metric)
     if as_json:
@@ -924,7 +927,8 @@ def plot(
     kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history | en1991_envelope | "
                                              "en1991_factor")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
-    metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md)")] = None,
+    metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md; default: the study's governing "
+                                                    "metric)")] = None,
     speed: Annotated[float | None, typer.Option(help="sleepers: speed of the cases, m/s (default: highest)")] = None,
     x_axis: Annotated[str, typer.Option(help="heatmap: axis along x")] = "train.speed",
     y_axis: Annotated[str, typer.Option(help="heatmap: axis along y")] = "unsupported_sleepers",
@@ -940,8 +944,8 @@ def plot(
     """
     from .plots import EN1991_KINDS
 
-    metric_name = metric or DEFAULT_METRIC
-    out = out or Path(f"{kind}.png" if kind in EN1991_KINDS else f"{kind}-{metric_name}.png")
+    metric_name = metric  # None: the study's default metric (the governing one, docs/study.md)
+    out = out or Path(f"{kind}.png" if kind in EN1991_KINDS or not metric_name else f"{kind}-{metric_name}.png")
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("png", "svg"):
         fail(f"--out: '{out}' must end in .png or .svg")

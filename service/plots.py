@@ -5,10 +5,16 @@ Kinds (the paper's figures in brackets):
 - ``sleepers``: peak against the number of unsupported sleepers per location and side, from the intact
   baseline at 0 (Figs. 8, 14);
 - ``heatmap``: amplification factor over two study axes (1 = intact baseline);
-- ``history``: time history of a channel, defect case and its intact baseline overlaid (Figs. 6, 7, 9);
+- ``history``: a channel against the position of the leading axle along the track, defect case and its intact
+  baseline overlaid, the channel's output point (or mid-span) marked (Figs. 6, 7, 9);
 - ``en1991_envelope``: EN-filtered deck acceleration against speed per HSLM-A train and its envelope over all
   trains, with the limit of bridge.deck_type, the governing point and the resonance speeds v = f0·D/i;
 - ``en1991_factor``: φ'_dyn of the deflection and of the bending moment (stress) against speed per HSLM-A train.
+
+A series whose values differ by less than the metric's floor (solver.metrics.floors: round-off, not a response)
+is drawn flat at its mean on a y range widened around it, and no axis uses an additive offset: round-off is never
+drawn as a trend. The default metric and the standard figures follow the study's governing quantity
+(service.db.queries.amplification_summary).
 
 Figures are built with matplotlib's object API (no pyplot state), so they are safe in API threads.
 """
@@ -26,10 +32,10 @@ from matplotlib.figure import Figure
 from sqlalchemy import and_, select
 from sqlalchemy.orm import Session
 
-from solver.registry import UnknownMetricError, check_names, metric_label
+from solver.registry import UnknownMetricError, check_names, describe, metric_family, metric_label
 
 from .db.models import Case, Peak, Study
-from .db.queries import amplification, series_of
+from .db.queries import amplification, amplification_summary, peaks_of, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
@@ -37,7 +43,7 @@ EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metr
 KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS)
 FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
 SPEED_AXIS = "train.speed"
-DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
+FLAT_MARGIN = 0.05  # a flat series' y range: its value ± 5 % (± 1 display unit around 0)
 
 
 class PlotError(ValueError):
@@ -95,6 +101,48 @@ def _new_figure() -> Figure:
     fig = Figure(figsize=(8, 5))
     fig.subplots()
     return fig
+
+
+def metric_floor(session: Session, case_id: str, metric: str) -> float:
+    """The metric's floor in SI units (solver.metrics.floors) in one case's result: its static wheel load and its
+    displacement peaks set it; 0 when the case has no result. Figures take the case with the largest value drawn."""
+    from solver.metrics import floors
+
+    case = session.get(Case, case_id)
+    result = session.get(Case, case.result_case_id) if case is not None and case.result_case_id else None
+    if result is None:
+        return 0.0
+    try:
+        unit = describe(metric).unit
+    except UnknownMetricError:
+        return 0.0
+    load = float((result.meta or {}).get("static_wheel_load") or 0.0)
+    return floors(peaks_of(session, case), load).get(unit, 0.0)
+
+
+def flat_within(values, floor: float) -> np.ndarray:
+    """The values, or their mean at every point when they differ by no more than `floor` (same units)."""
+    values = np.asarray(values, dtype=float)
+    finite = values[np.isfinite(values)]
+    if finite.size and float(finite.max() - finite.min()) <= floor:
+        return np.full_like(values, float(finite.mean()))
+    return values
+
+
+def finish_y_axis(ax, floor: float) -> None:
+    """No additive offset on the y axis (round-off would read '1e-10 + 7.22e1'); a y range of drawn data that spans
+    no more than `floor` (display units) is widened around its value, so a flat line is seen as flat."""
+    ax.ticklabel_format(axis="y", useOffset=False)
+    ys = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
+    ys = [y[np.isfinite(y)] for y in ys if y.size]
+    data = np.concatenate(ys) if ys else np.array([])
+    if not data.size:
+        return
+    low, high = float(data.min()), float(data.max())
+    if high - low <= floor:
+        centre = 0.5 * (low + high)
+        margin = FLAT_MARGIN * abs(centre) if centre else 1.0
+        ax.set_ylim(centre - margin, centre + margin)
 
 
 # Every defect keeps one colour, marker and line style in every figure of a study (sorted labels -> palette), so
@@ -174,6 +222,7 @@ def _same_as(points: list[tuple[float, float]], reference: dict[float, float]) -
 def plot_speed(session: Session, study: Study, metric: str) -> Figure:
     rows = _peak_rows(session, study.id, metric)
     label, factor = _y_label(metric)
+    floor = factor * metric_floor(session, max(rows, key=lambda r: r.peak).case_id, metric)
     styles = defect_styles(session, study)
     lines: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     for r in rows:
@@ -185,6 +234,7 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
     baselines = {other: dict(points) for (defect, other), points in lines.items() if defect == INTACT}
     for (defect, other), points in sorted(lines.items(), key=lambda kv: (kv[0][0] != INTACT, kv[0])):
         x, y = zip(*sorted(points), strict=True)
+        y = flat_within(y, floor)
         suffix = f" [{other}]" if other else ""
         if defect == INTACT:
             ax.plot(x, y, label=f"{INTACT} (baseline){suffix}", zorder=1, **BASELINE_STYLE)
@@ -193,6 +243,7 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
         ax.plot(x, y, label=f"{defect}{suffix}{same}", zorder=3, **styles.get(defect, {}))
     ax.set_xlabel("Train speed (m/s)")
     ax.set_ylabel(label)
+    finish_y_axis(ax, floor)
     _title(ax, study, metric, "peak against speed", _representative_model(session, study))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
@@ -214,6 +265,7 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
     if not chosen:
         raise PlotError("speed", f"no cases at {speed:g} m/s; the study has {', '.join(f'{s:g}' for s in speeds)}")
     label, factor = _y_label(metric)
+    floor = factor * metric_floor(session, max(chosen, key=lambda r: r.peak).case_id, metric)
     styles = defect_styles(session, study)
     baselines = {_other_axes(r, DEFECT_AXIS, SPEED_AXIS): r.peak * factor for r in chosen if r.is_baseline}
     lines: dict[str, list[tuple[int, float]]] = defaultdict(list)
@@ -236,14 +288,16 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
     # the colour and marker it has in every other figure of the study (defect_styles).
     for i, (name, line) in enumerate(sorted(lines.items())):
         x, y = zip(*sorted(set(line)), strict=True)
-        ax.plot(x, y, label=name, zorder=2, **sleeper_group_style(i))
+        ax.plot(x, flat_within(y, floor), label=name, zorder=2, **sleeper_group_style(i))
     for defect, marks in sorted(points.items()):
         x, y = zip(*sorted(set(marks)), strict=True)
+        y = flat_within(y, floor)
         style = {**styles.get(defect, {}), "ls": "none", "ms": styles.get(defect, {}).get("ms", 5) + 3}
         ax.plot(x, y, label=defect, zorder=3, **style)
     ax.set_xlabel("Number of unsupported sleepers (-)")
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel(label)
+    finish_y_axis(ax, floor)
     _title(ax, study, metric, f"peak at {speed:g} m/s against unsupported sleepers", _representative_model(session, study))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
@@ -291,6 +345,44 @@ def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axi
     return fig
 
 
+def leading_axle_position(model: dict, time) -> np.ndarray:
+    """x of the leading axle along the track (the frame of output.points and bridge.start), m, at the times `time`
+    (s) of a stored series: it starts at Model.start_position() and moves at the train's speed."""
+    from solver import Model
+
+    resolved = Model.model_validate(model)
+    return resolved.start_position() + resolved.train.speed * np.asarray(time, dtype=float)
+
+
+def channel_positions(model: dict, channel: str) -> list[tuple[str, float]]:
+    """Where a channel is measured along the track, (label, x in m): its output point or its span's mid-span;
+    every output point for a channel of the train (wheel forces, car body)."""
+    points = ((model.get("output") or {}).get("points")) or {}
+    bridge = model.get("bridge") or {}
+    try:
+        location = metric_family(channel).location
+    except UnknownMetricError:
+        location = ""
+    own = [(name, x) for name, x in points.items() if channel.endswith(f"_{name}")]
+    if own:
+        return own
+    span = re.search(r"_span(\d+)$", channel)
+    spans = bridge.get("spans") or []
+    if span and 1 <= int(span.group(1)) <= len(spans):
+        i = int(span.group(1))
+        start = float(bridge.get("start", 0.0)) + sum(spans[: i - 1])
+        return [(f"span {i} mid-span", start + spans[i - 1] / 2)]
+    void = re.search(r"_void(\d+)(_prev|_next)?$", channel)
+    sleepers = model.get("unsupported_sleepers") or []
+    if void and 1 <= int(void.group(1)) <= len(sleepers):
+        spacing = float((model.get("track") or {}).get("sleeper_spacing", 1.0))
+        sleeper = sleepers[int(void.group(1)) - 1]
+        x = sleeper["x"] if sleeper.get("x") is not None else sleeper.get("index", 0) * spacing
+        x += {"_prev": -spacing, "_next": spacing}.get(void.group(2) or "", 0.0)
+        return [(location, float(x))]
+    return list(points.items())
+
+
 def plot_history(session: Session, study: Study, metric: str, case_id: str | None, channel: str | None) -> Figure:
     if case_id is None:
         rows = [r for r in amplification(session, study.id, metric) if r["amplification"] is not None]
@@ -305,6 +397,7 @@ def plot_history(session: Session, study: Study, metric: str, case_id: str | Non
     fig = _new_figure()
     ax = fig.axes[0]
     label, factor = _y_label(channel)
+    floor = factor * metric_floor(session, case.id, channel)
     drawn = 0
     colour = defect_styles(session, study).get(case.defect, {}).get("color", "tab:red")
     # The defect below in its colour, the baseline on top as a thin black line: neither hides the other.
@@ -315,14 +408,21 @@ def plot_history(session: Session, study: Study, metric: str, case_id: str | Non
         data = series_of(session, c, ["time", channel])
         if channel not in data:
             continue
-        ax.plot(data["time"], data[channel] * factor, label=which, **style)
+        ax.plot(leading_axle_position(c.model or {}, data["time"]), flat_within(data[channel] * factor, floor),
+                label=which, **style)
         drawn += 1
     if not drawn:
         raise PlotError("channel", f"no stored time history '{channel}' for case {case_id}; the study's "
                         f"channels are {', '.join(study.definition.get('channels', [])) or 'none'}")
-    ax.set_xlabel("Time (s)")
+    for name, x in channel_positions(case.model or {}, channel):
+        ax.axvline(x, color="tab:blue", ls="--", lw=1.0, zorder=1)
+        ax.annotate(f"{name}: x = {x:g} m", (x, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
+                    textcoords="offset points", fontsize=8, color="tab:blue")
+    ax.set_xlabel("Position of the leading axle along the track, x (m)")
     ax.set_ylabel(label)
-    _title(ax, study, channel, f"time history, {case.defect} and intact at {case.speed:g} m/s", case.model or {})
+    finish_y_axis(ax, floor)
+    _title(ax, study, channel, f"{case.defect} and intact at {case.speed:g} m/s, against the train's position",
+           case.model or {})
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig
@@ -444,7 +544,7 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
         raise PlotError("format", f"'{fmt}' is not supported; choose one of {', '.join(FORMATS)}")
     if kind in EN1991_KINDS:
         return render_en1991(study, _en1991_variants(session, study), kind, fmt)
-    metric = metric or DEFAULT_METRIC
+    metric = metric or default_metric(session, study)
     check_study_names(session, study, metric, (channel or metric) if kind == "history" else None)
     if kind == "speed":
         fig = plot_speed(session, study, metric)
@@ -470,37 +570,76 @@ def _en1991_variants_or_none(session: Session, study: Study) -> list[dict] | Non
         return None
 
 
-STANDARD_FIGURES = [  # (kind, metric): what `ttbi run` writes next to the amplification table
-    ("speed", "rail_acceleration_vertical_left_A"),
-    ("speed", "rail_acceleration_vertical_left_B"),
-    ("speed", "bridge_acceleration_vertical_span1"),
-    ("speed", "wheel_rail_force_vertical_left_A"),
-    ("sleepers", "rail_acceleration_vertical_left_A"),
-    ("sleepers", "wheel_rail_force_vertical_left_A"),
-    ("heatmap", "rail_acceleration_vertical_left_A"),
-    ("heatmap", "bridge_acceleration_vertical_span1"),
-    ("history", "rail_acceleration_vertical_left_A"),
-    ("en1991_envelope", None),  # studies with HSLM-A trains only
-    ("en1991_factor", None),
-]
+def default_metric(session: Session, study: Study) -> str:
+    """The study's default metric (the governing one, service.db.queries.amplification_summary)."""
+    metric = amplification_summary(session, study.id)["metric"]
+    if metric is None:
+        raise PlotError("metric", "this study has no stored peaks yet (cases must succeed first); give metric=NAME "
+                        "(docs/metrics.md)")
+    return metric
+
+
+def standard_figures(session: Session, study: Study) -> list[tuple[str, str | None, str | None]]:
+    """(kind, metric, channel) of what `ttbi run --plots` draws: the governing metric's speed, sleepers, heat map and
+    history figures; the rail vertical acceleration and wheel–rail vertical force against speed at every output
+    point and the bridge vertical acceleration at every span (each on the side of its quantity's worst factor);
+    the EN 1991-2 figures of a study with HSLM-A trains."""
+    summary = amplification_summary(session, study.id)
+    governing = summary["metric"]
+    worst = {row["quantity_key"]: row["metric"] for row in summary["quantities"]}
+    model = _representative_model(session, study)
+    points = list((model.get("output") or {}).get("points") or {})
+    spans = len((model.get("bridge") or {}).get("spans") or [])
+
+    def side(key: str) -> str:
+        return "right" if "_right" in worst.get(key, "") else "left"
+
+    figures: list[tuple[str, str | None, str | None]] = []
+    if governing:
+        figures += [("speed", governing, None), ("sleepers", governing, None), ("heatmap", governing, None)]
+        channels = list(study.definition.get("channels") or [])
+        same = [c for c in channels if _family_key(c) == _family_key(governing)]
+        channel = governing if governing in channels else (same or channels or [None])[0]
+        if channel:
+            figures.append(("history", governing, channel))
+    figures += [("speed", f"rail_acceleration_vertical_{side('rail_acceleration_vertical')}_{p}", None)
+                for p in points]
+    figures += [("speed", f"wheel_rail_force_vertical_{side('wheel_rail_force_vertical')}_{p}", None)
+                for p in points]
+    figures += [("speed", f"bridge_acceleration_vertical_span{i}", None) for i in range(1, spans + 1)]
+    for key, kind in (("wheel_rail_force_vertical", "sleepers"), ("bridge_acceleration_vertical", "heatmap")):
+        if key in worst:
+            figures.append((kind, worst[key], None))
+    figures += [("en1991_envelope", None, None), ("en1991_factor", None, None)]  # studies with HSLM-A trains only
+    return list(dict.fromkeys(figures))
+
+
+def _family_key(name: str) -> str:
+    try:
+        return metric_family(name).key
+    except UnknownMetricError:
+        return ""
 
 
 def write_standard_plots(session: Session, study: Study, directory, fmt: str = "png") -> list:
-    """Draw STANDARD_FIGURES of a study into `directory` (a pathlib.Path); skips what the study cannot show.
+    """Draw the standard figures of a study (standard_figures) into `directory` (a pathlib.Path); skips what the
+    study cannot show.
 
     An EN 1991-2 study (HSLM-A trains) gets its EN figures only: its deck acceleration against speed is the
     envelope's EN-filtered one, and an unfiltered figure of the same metric beside it would contradict the check."""
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    figures = STANDARD_FIGURES
     if _en1991_variants_or_none(session, study):
-        figures = [(kind, metric) for kind, metric in STANDARD_FIGURES if kind in EN1991_KINDS]
-    for kind, metric in figures:
+        figures = [(kind, None, None) for kind in EN1991_KINDS]
+    else:
+        figures = [f for f in standard_figures(session, study) if f[0] not in EN1991_KINDS]
+    for kind, metric, channel in figures:
         try:
-            data = render_plot(session, study, kind, fmt, metric)
+            data = render_plot(session, study, kind, fmt, metric, channel=channel)
         except PlotError:
             continue
-        path = directory / (f"{kind}-{metric}.{fmt}" if metric else f"{kind}.{fmt}")
+        name = channel if kind == "history" and channel else metric
+        path = directory / (f"{kind}-{name}.{fmt}" if name else f"{kind}.{fmt}")
         path.write_bytes(data)
         written.append(path)
     return written
