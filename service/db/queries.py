@@ -327,7 +327,7 @@ def amplification_warnings(metric: str, baseline_peak: float, largest_intact: fl
         found.append({
             "code": "small_baseline", "field": "baseline_peak", "value": baseline_peak,
             "recommended": SMALL_BASELINE_FRACTION * largest_intact, "metrics": [metric],
-            "message": f"{metric}: the intact peak is below {SMALL_BASELINE_FRACTION:.0%} of the study's largest "
+            "message": f"{metric}: the intact peak is below {SMALL_BASELINE_FRACTION * 100:g} % of the study's largest "
                        f"intact peak of this metric ({_display(metric, largest_intact)}), so the factor divides by a "
                        "small number; judge by the peak itself (column peak) and by the larger factors of other "
                        "speeds, points and spans"})

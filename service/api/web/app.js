@@ -376,15 +376,62 @@ async function studyPage(studyId) {
     document.getElementById("failed-section").hidden = !body.items.length;
   }
 
-  async function renderMetrics() {
-    if (metricSelect.options.length) return;
-    const done = await getJson(`/studies/${studyId}/cases?state=succeeded,reused&limit=1`);
-    if (!done.items.length) return;
-    const detail = await getJson(`/cases/${done.items[0].id}`);
-    const names = Object.keys(detail.peaks).sort();
-    const preferred = "rail_acceleration_vertical_left_A";
-    metricSelect.replaceChildren(...names.map((n) => el("option", { value: n }, n)));
-    metricSelect.value = names.includes(preferred) ? preferred : names[0];
+  // The metric shown follows the study's governing one (the server's amplification summary, the same rule as
+  // `ttbi run`) until the user picks another.
+  let pickedByUser = false;
+  async function renderMetrics(answer) {
+    if (!metricSelect.options.length) {
+      const done = await getJson(`/studies/${studyId}/cases?state=succeeded,reused&limit=1`);
+      if (!done.items.length) return;
+      const detail = await getJson(`/cases/${done.items[0].id}`);
+      const names = Object.keys(detail.peaks).sort();
+      metricSelect.replaceChildren(...names.map((n) => el("option", { value: n }, n)));
+    }
+    const names = [...metricSelect.options].map((option) => option.value);
+    if (!pickedByUser && answer.metric && names.includes(answer.metric)) metricSelect.value = answer.metric;
+  }
+
+  function pickMetric(metric) {
+    pickedByUser = true;
+    metricSelect.value = metric;
+    renderResults().catch((error) => say(error.message, true));
+  }
+
+  // Per quantity the worst factor over every span, point, side and void, and the governing one.
+  async function renderWorst(answer) {
+    const body = document.getElementById("worst");
+    const warn = warningRegistry(document.getElementById("worst-warnings"));
+    const rows = [];
+    for (const r of answer.quantities) {
+      const rowSpec = await metricSpec(r.metric);
+      const unit = rowSpec ? ` (${rowSpec.display_unit})` : "";
+      rows.push(el("tr", { class: r.metric === answer.governing?.metric ? "governing" : "" },
+        el("td", {}, `${r.quantity}${unit}`),
+        el("td", { class: "num" }, r.amplification === null ? "–" : r.amplification.toFixed(3)),
+        el("td", {}, `${r.location ? r.location + " " : ""}`,
+          el("button", { type: "button", class: "link", title: "show this metric's table and figures",
+            onclick: () => pickMetric(r.metric) }, r.metric)),
+        el("td", {}, el("a", { href: `/cases/${r.case_id}` }, `${r.defect} at ${speedText(r.speed)}`),
+          " ", await paramsText(r.params, ["train.speed", DEFECT_AXIS]).then((t) => (t === "–" ? "" : `(${t})`))),
+        el("td", { class: "num" }, withUnit(rowSpec, r.peak)), el("td", { class: "num" }, withUnit(rowSpec, r.baseline_peak)),
+        el("td", {}, warn(r.warnings))));
+    }
+    body.replaceChildren(...rows);
+    if (!rows.length) {
+      body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" },
+        "No amplification factors yet: a row appears when a defect case and its intact baseline have both finished.")));
+    }
+    document.getElementById("worst-caption").textContent = "Over every span, output point, side and void: the " +
+      "largest defect peak / intact baseline peak of each quantity; a factor over an intact peak below " +
+      `${Math.round(100 * answer.small_baseline_fraction)} % of the study's largest intact peak of its metric only ` +
+      "when the quantity has no other. Pick a metric to see its table and figures.";
+    const g = answer.governing;
+    document.getElementById("governing").textContent = g
+      ? `Governing: ${g.quantity.toLowerCase()}${g.location ? ", " + g.location : ""} (${g.metric}), ` +
+        `${g.amplification.toFixed(3)} × the intact peak in ${g.defect} at ${speedText(g.speed)}.`
+      : "";
+    document.getElementById("without-factor").textContent = answer.without_factor.length
+      ? `No factor (intact peaks 0 or not recorded): ${answer.without_factor.join(", ")}.` : "";
   }
 
   let rows = [];
@@ -421,7 +468,8 @@ async function studyPage(studyId) {
   }
 
   async function renderResults() {
-    await renderMetrics();
+    const answer = await getJson(`/studies/${studyId}/amplification-summary`);
+    await Promise.all([renderMetrics(answer), renderWorst(answer)]);
     const metric = metricSelect.value;
     document.getElementById("results-section").hidden = false;
     document.getElementById("csv").disabled = !metric;
@@ -546,7 +594,10 @@ async function studyPage(studyId) {
     say(`${body.requeued} failed case(s) queued again`);
     followEvents(studyId, onEvent);
   }));
-  metricSelect.addEventListener("change", guarded(renderResults));
+  metricSelect.addEventListener("change", guarded(async () => {
+    pickedByUser = true;
+    await renderResults();
+  }));
 
   // The case list follows every state change, at most once per 2 s (a progress event comes every 0.5 s).
   let casesDue = null;
