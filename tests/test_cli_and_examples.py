@@ -51,7 +51,8 @@ def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
     done = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     # A short summary with readable names and units, not one table per metric nor a Python dict.
-    assert "Worst amplification" in done.stdout and "Rail vertical acceleration, left rail at A (m/s²)" in done.stdout
+    assert "Worst amplification" in done.stdout and "Rail vertical acceleration (m/s²)" in done.stdout
+    assert "left rail at A (rail_acceleration_vertical_left_A)" in done.stdout and "governing: " in done.stdout
     assert "A2_both at 100 m/s" in done.stdout and "kN" in done.stdout and "succeeded" in done.stdout
     assert "{'" not in done.stdout and "e+0" not in done.stdout
     assert len(done.stdout.splitlines()) < 40, done.stdout

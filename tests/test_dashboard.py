@@ -66,9 +66,19 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     # Live progress over SSE, no reload: the bar reaches 100 % and the state turns succeeded.
     page.locator("#progress progress[value='100']").wait_for(timeout=120_000)
     page.locator("#state", has_text="succeeded").wait_for(timeout=30_000)
-    metric = "rail_acceleration_vertical_left_A"
-    assert page.locator("#metric").input_value() == metric
+    # The page opens on the study's governing metric (the rule of `ttbi run`, GET .../amplification-summary) and
+    # lists the worst factor of every quantity, the governing one named.
+    answer = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification-summary").json()
+    metric = answer["metric"]
+    assert metric == answer["governing"]["metric"] == "rail_acceleration_vertical_left_A"
     page.locator("#amplification tr").nth(7).wait_for()
+    assert page.locator("#metric").input_value() == metric
+    worst = page.locator("#worst tr")
+    assert worst.count() == len(answer["quantities"])
+    for row, expected in zip(worst.all(), answer["quantities"], strict=True):
+        cells = row.locator("td").all_inner_texts()
+        assert expected["metric"] in cells[2] and float(cells[1]) == pytest.approx(expected["amplification"], abs=5e-4)
+    assert metric in page.locator("#governing").inner_text()
     api = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification", params={"metric": metric}).json()["items"]
     shown, peaks = {}, {}
     for row in page.locator("#amplification tr").all():
@@ -88,12 +98,15 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
         assert peak.endswith(f" {unit}") and baseline.endswith(f" {unit}")
         assert float(peak.split()[0]) == pytest.approx(r["peak"] * factor, rel=1e-3)
         assert float(baseline.split()[0]) == pytest.approx(r["baseline_peak"] * factor, rel=1e-3)
-    # Result warnings (the coarse time step of this test) are shown: a ⚠ on each row, the message listed once.
+    # Warnings of the factors (the coarse time step of this test, a wheel off the rail) are shown: a ⚠ per warning
+    # on each row, each message listed once.
     message = api[0]["warnings"][0]["message"]
     assert "solver.time_step" in message
-    assert page.locator("#amplification tr .warn").count() == len(api)
+    assert page.locator("#amplification tr .warn").count() == sum(len(r["warnings"]) for r in api)
     assert page.locator("#amplification tr .warn").first.get_attribute("title") == message
-    assert page.locator("#amplification-warnings li").all_inner_texts() == [f"⚠1 {message}"]
+    listed = page.locator("#amplification-warnings li").all_inner_texts()
+    assert {text.split(" ", 1)[1] for text in listed} == {w["message"] for r in api for w in r["warnings"]}
+    assert any("wheel left the rail" in text for text in listed)
     # The cases list: every case of the study with its state (as the API has it) and its warning.
     cases = httpx.get(f"{base}/api/v1/studies/{study_id}/cases").json()["items"]
     page.locator("#cases tr").nth(len(cases) - 1).wait_for()
