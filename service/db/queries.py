@@ -360,29 +360,33 @@ def _largest_intact(study_id: str, metric: str | None):
     return stmt.group_by(Peak.metric).subquery("largest_intact")
 
 
-def _pairs(study_id: str, filters: list, metric: str | None = None):
-    """Every (defect case, baseline, metric) with both peaks, and what the warnings need, as one SQL join; one
-    metric's only if `metric` is given."""
+def _pairs(study_id: str, filters: list, metric: str | None = None, details: bool = True):
+    """Every (defect case, baseline, metric) with both peaks and the study's largest intact peak of the metric, as
+    one SQL join; one metric's only if `metric` is given; with `details`, also what the warnings need (both cases'
+    meta and ΔP/P0 peaks)."""
     baseline = aliased(Case)
     defect_peak, base_peak = aliased(Peak), aliased(Peak)
-    defect_unloading, base_unloading = aliased(Peak), aliased(Peak)
     largest = _largest_intact(study_id, metric)
-    return (
-        select(Case.id.label("case_id"), Case.params, Case.speed, Case.defect, Case.position,
-               baseline.id.label("baseline_case_id"), defect_peak.metric, defect_peak.value.label("peak"),
-               base_peak.value.label("baseline_peak"), Case.meta.label("meta"), baseline.meta.label("baseline_meta"),
-               largest.c.largest, defect_unloading.value.label("unloading"),
-               base_unloading.value.label("baseline_unloading"))
-        .join(baseline, baseline.id == Case.baseline_case_id)
-        .join(defect_peak, defect_peak.case_id == Case.result_case_id)
-        .join(base_peak, and_(base_peak.case_id == baseline.result_case_id, base_peak.metric == defect_peak.metric))
-        .outerjoin(largest, largest.c.metric == defect_peak.metric)
-        .outerjoin(defect_unloading, and_(defect_unloading.case_id == Case.result_case_id,
-                                          defect_unloading.metric == UNLOADING_METRIC))
-        .outerjoin(base_unloading, and_(base_unloading.case_id == baseline.result_case_id,
-                                        base_unloading.metric == UNLOADING_METRIC))
-        .where(Case.study_id == study_id, *filters, *([defect_peak.metric == metric] if metric is not None else []))
-    ), defect_peak, base_peak
+    columns = [Case.id.label("case_id"), Case.position, baseline.id.label("baseline_case_id"), defect_peak.metric,
+               defect_peak.value.label("peak"), base_peak.value.label("baseline_peak"), largest.c.largest]
+    stmt = (select(*columns)
+            .join(baseline, baseline.id == Case.baseline_case_id)
+            .join(defect_peak, defect_peak.case_id == Case.result_case_id)
+            .join(base_peak, and_(base_peak.case_id == baseline.result_case_id,
+                                  base_peak.metric == defect_peak.metric))
+            .outerjoin(largest, largest.c.metric == defect_peak.metric)
+            .where(Case.study_id == study_id, *filters,
+                   *([defect_peak.metric == metric] if metric is not None else [])))
+    if details:
+        defect_unloading, base_unloading = aliased(Peak), aliased(Peak)
+        stmt = (stmt.add_columns(Case.params, Case.speed, Case.defect, Case.meta.label("meta"),
+                                 baseline.meta.label("baseline_meta"), defect_unloading.value.label("unloading"),
+                                 base_unloading.value.label("baseline_unloading"))
+                .outerjoin(defect_unloading, and_(defect_unloading.case_id == Case.result_case_id,
+                                                  defect_unloading.metric == UNLOADING_METRIC))
+                .outerjoin(base_unloading, and_(base_unloading.case_id == baseline.result_case_id,
+                                                base_unloading.metric == UNLOADING_METRIC)))
+    return stmt, defect_peak, base_peak
 
 
 def _amplification_row(r) -> dict:
@@ -417,7 +421,7 @@ def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
     """
     from solver.registry import UnknownMetricError, metric_family
 
-    stmt, _, base_peak = _pairs(study_id, [])
+    stmt, _, base_peak = _pairs(study_id, [], details=False)
     pairs = stmt.where(base_peak.value > 0).subquery("pairs")
     significant = (pairs.c.largest.is_(None) | (pairs.c.baseline_peak >= SMALL_BASELINE_FRACTION * pairs.c.largest))
     ratio = pairs.c.peak / pairs.c.baseline_peak
