@@ -188,10 +188,11 @@ def test_wheel_off_the_rail_is_warned_of_in_every_table(three_spans) -> None:
         [w["code"] for w in pier["warnings"]]
 
 
-@pytest.fixture
-def stored(tmp_path):
-    """A study stored through the API; `fill(values)` gives its cases results: metric -> {(defect, speed): peak}."""
-    url = f"sqlite:///{tmp_path / 'ttbi.db'}"
+@pytest.fixture(params=["sqlite", "postgresql"])
+def stored(request, tmp_path):
+    """A study stored through the API (SQLite, PostgreSQL); `fill(values)` gives its cases results:
+    metric -> {(defect, speed): peak}."""
+    url = f"sqlite:///{tmp_path / 'ttbi.db'}" if request.param == "sqlite" else request.getfixturevalue("postgres_url")
     migrations.upgrade(url)
     study = {"name": "stored", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0},
                                         "solver": {"time_step": 1e-3}},

@@ -66,7 +66,10 @@ def _check_study(base: str) -> None:
     assert "peak [m/s²]" in csv_text.splitlines()[0] and "solver.time_step" in csv_text.splitlines()[1]
     force = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification",
                       params={"metric": "wheel_rail_force_vertical_left_A"}).json()["items"]
-    assert all(not r["warnings"] for r in force)  # wheel forces are converged at 1 ms: no warning for them
+    # Wheel forces are converged at 1 ms: no time-step warning for them; a wheel off the rail is warned of.
+    assert all(w["code"] == "wheel_off_rail" for r in force for w in r["warnings"])
+    summary = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification-summary").json()
+    assert summary["governing"]["metric"] == summary["metric"] and summary["quantities"][0] == summary["governing"]
     series = httpx.get(f"{base}/api/v1/cases/{table[0]['case_id']}/series", params={"channels": metric}).json()
     assert len(series["series"][metric]) == len(series["series"]["time"]) > 100
     # Submitting the same study again reuses every case.
