@@ -259,7 +259,7 @@ def case(
 def _is_main(metric: str) -> bool:
     return ("vertical_left" in metric or metric.startswith(("bridge_deck", "wheel_unloading", "derailment",
                                                              "contact_force", "sprung_mass"))
-            or metric.endswith("vertical_span1") or metric == "car_body_acceleration_vertical")
+            or "_vertical_span" in metric or metric == "car_body_acceleration_vertical")
 
 
 def _embedded_settings(database: str | None, workers: int | None = None):
@@ -800,12 +800,15 @@ def _metrics_of(store: Backend, study_id: str, wanted: list[str] | None, default
 
 @app.command()
 def results(study_id: Annotated[str, typer.Argument(help="Study id or its start")],
-            metric: Annotated[list[str] | None, typer.Option(help="Metrics (repeatable; default: the main ones)")] = None,
+            metric: Annotated[list[str] | None, typer.Option(help="Metrics (repeatable; default: the metric of each "
+                                                                  "quantity's worst factor, as the run summary, else "
+                                                                  "the main ones)")] = None,
             as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
             server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """Peaks of every case of a study, with units. Example: ttbi results ID --metric wheel_rail_force_vertical_left_A"""
     with backend(server, database, token) as store:
-        metrics = _metrics_of(store, study_id, metric, SUMMARY_METRICS)
+        worst = [] if metric else [r["metric"] for r in store.amplification_summary(study_id)["quantities"]]
+        metrics = _metrics_of(store, study_id, metric, worst or SUMMARY_METRICS)
         items = store.cases(study_id)
         peaks = store.peaks(study_id, metrics)
         warnings = store.warnings(study_id)

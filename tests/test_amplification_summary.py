@@ -138,6 +138,13 @@ def test_api_cli_and_figures_follow_the_governing_quantity(three_spans, processe
     assert local.returncode == 0 and json.loads(local.stdout)["metric"] == summary["metric"]
     base = processes.api({"TTBI_DATABASE_URL": url, "TTBI_EXECUTOR": "local", "TTBI_WORKERS": "1"})
     assert _ttbi("amplification", study_id, "--json", "--server", base, cwd=cwd).stdout == local.stdout
+    # `ttbi results ID` shows the peaks of each quantity's worst metric (not of points A and B, which this study
+    # does not have), here and through the server.
+    peaks = _ttbi("results", study_id, "--csv", cwd=cwd).stdout
+    header = next(csv.reader(io.StringIO(peaks)))
+    assert [h.split(" [")[0] for h in header[-len(summary["quantities"]):]] == [
+        r["metric"] for r in summary["quantities"]]
+    assert _ttbi("results", study_id, "--csv", "--server", base, cwd=cwd).stdout == peaks
     # The standard figures: the governing metric's speed, sleepers, heat map and history; rail acceleration and
     # wheel force at each output point; bridge acceleration at each span.
     figures = {p.name for p in (cwd / "figures" / "three-spans").iterdir()}
