@@ -467,7 +467,8 @@ def print_summary(store: Backend, study_id: str, metrics: list[str] | None, tabl
                           marks(row.get("warnings")))
         console.print(table)
         g = summary["governing"]
-        console.print(f"governing: {g['quantity'].lower()}" + (f", {g['location']}" if g["location"] else "")
+        console.print(f"governing: {g['quantity'][:1].lower() + g['quantity'][1:]}"
+                      + (f", {g['location']}" if g["location"] else "")
                       + f" ({g['metric']}), {g['amplification']:.3f} × the intact peak in {_case_text(g)}",
                       highlight=False, soft_wrap=True)
         marks.print()

@@ -376,6 +376,14 @@ async function studyPage(studyId) {
     document.getElementById("failed-section").hidden = !body.items.length;
   }
 
+  function noFactorsReason() {
+    if (!hasDefects) return `This study has no defect axis (${DEFECT_AXIS}): there are no defect/baseline pairs to compare.`;
+    return hasBaselines
+      ? "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline have " +
+        "both finished."
+      : "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above.";
+  }
+
   // The metric shown follows the study's governing one (the server's amplification summary, the same rule as
   // `ttbi run`) until the user picks another.
   let pickedByUser = false;
@@ -413,21 +421,20 @@ async function studyPage(studyId) {
             onclick: () => pickMetric(r.metric) }, r.metric)),
         el("td", {}, el("a", { href: `/cases/${r.case_id}` }, `${r.defect} at ${speedText(r.speed)}`),
           " ", await paramsText(r.params, ["train.speed", DEFECT_AXIS]).then((t) => (t === "–" ? "" : `(${t})`))),
-        el("td", { class: "num" }, withUnit(rowSpec, r.peak)), el("td", { class: "num" }, withUnit(rowSpec, r.baseline_peak)),
+        el("td", { class: "num" }, withUnit(rowSpec, r.peak)),
+        el("td", { class: "num" }, withUnit(rowSpec, r.baseline_peak)),
         el("td", {}, warn(r.warnings))));
     }
     body.replaceChildren(...rows);
-    if (!rows.length) {
-      body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" },
-        "No amplification factors yet: a row appears when a defect case and its intact baseline have both finished.")));
-    }
+    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, noFactorsReason())));
     document.getElementById("worst-caption").textContent = "Over every span, output point, side and void: the " +
       "largest defect peak / intact baseline peak of each quantity; a factor over an intact peak below " +
       `${Math.round(100 * answer.small_baseline_fraction)} % of the study's largest intact peak of its metric only ` +
       "when the quantity has no other. Pick a metric to see its table and figures.";
     const g = answer.governing;
     document.getElementById("governing").textContent = g
-      ? `Governing: ${g.quantity.toLowerCase()}${g.location ? ", " + g.location : ""} (${g.metric}), ` +
+      ? `Governing: ${g.quantity[0].toLowerCase() + g.quantity.slice(1)}${g.location ? ", " + g.location : ""} ` +
+        `(${g.metric}), ` +
         `${g.amplification.toFixed(3)} × the intact peak in ${g.defect} at ${speedText(g.speed)}.`
       : "";
     document.getElementById("without-factor").textContent = answer.without_factor.length
@@ -453,14 +460,7 @@ async function studyPage(studyId) {
       el("td", { class: "num" }, withUnit(spec, r.peak)), el("td", { class: "num" }, withUnit(spec, r.baseline_peak)),
       el("td", { class: "num" }, r.amplification === null ? "–" : r.amplification.toFixed(3)),
       el("td", {}, warn(r.warnings)))));
-    if (!rows.length) {
-      body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, !hasDefects
-        ? `This study has no defect axis (${DEFECT_AXIS}): there are no defect/baseline pairs to compare.`
-        : hasBaselines
-          ? "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline have " +
-            "both finished."
-          : "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above.")));
-    }
+    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, noFactorsReason())));
     for (const header of document.querySelectorAll("th[data-key]")) {
       const active = header.dataset.key === key;
       header.setAttribute("aria-sort", active ? (sortState.descending ? "descending" : "ascending") : "none");
