@@ -352,9 +352,11 @@ def amplification_warnings(metric: str, baseline_peak: float, largest_intact: fl
 def _largest_intact(study_id: str, metric: str | None):
     """metric -> the largest peak of it over the study's baselines (the cases defect cases are compared with), over
     the whole study whatever the filters of the rows."""
-    baselines = select(Case.baseline_case_id).where(Case.study_id == study_id, Case.baseline_case_id.is_not(None))
+    compared, intact = aliased(Case), aliased(Case)  # own names: never correlated with the enclosing query's cases
+    baselines = select(compared.baseline_case_id).where(compared.study_id == study_id,
+                                                        compared.baseline_case_id.is_not(None))
     stmt = (select(Peak.metric.label("metric"), func.max(Peak.value).label("largest"))
-            .join(Case, Case.result_case_id == Peak.case_id).where(Case.id.in_(baselines)))
+            .join(intact, intact.result_case_id == Peak.case_id).where(intact.id.in_(baselines)))
     if metric is not None:
         stmt = stmt.where(Peak.metric == metric)
     return stmt.group_by(Peak.metric).subquery("largest_intact")
