@@ -44,6 +44,7 @@ KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS)
 FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
 SPEED_AXIS = "train.speed"
 FLAT_MARGIN = 0.05  # a flat series' y range: its value ± 5 % (± 1 display unit around 0)
+SERIES_RESOLUTION = 2 * float(np.finfo(np.float32).eps)  # relative: stored series are float32 (db.queries)
 
 
 class PlotError(ValueError):
@@ -133,7 +134,9 @@ def finish_y_axis(ax, floor: float) -> None:
     """No additive offset on the y axis (round-off would read '1e-10 + 7.22e1'); a y range of drawn data that spans
     no more than `floor` (display units) is widened around its value, so a flat line is seen as flat."""
     ax.ticklabel_format(axis="y", useOffset=False)
-    ys = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
+    # Lines whose y is data (not the axes fraction of an axvline marking a position).
+    ys = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()
+          if line.get_transform().contains_branch_seperately(ax.transData)[1]]
     ys = [y[np.isfinite(y)] for y in ys if y.size]
     data = np.concatenate(ys) if ys else np.array([])
     if not data.size:
@@ -397,21 +400,21 @@ def plot_history(session: Session, study: Study, metric: str, case_id: str | Non
     fig = _new_figure()
     ax = fig.axes[0]
     label, factor = _y_label(channel)
-    floor = factor * metric_floor(session, case.id, channel)
-    drawn = 0
     colour = defect_styles(session, study).get(case.defect, {}).get("color", "tab:red")
     # The defect below in its colour, the baseline on top as a thin black line: neither hides the other.
+    curves = []
     for which, c, style in ((case.defect, case, {"color": colour, "lw": 1.2, "alpha": 0.75, "zorder": 2}),
                             (f"{INTACT} (baseline)", baseline, {"color": "black", "lw": 0.7, "zorder": 3})):
-        if c is None:
-            continue
-        data = series_of(session, c, ["time", channel])
-        if channel not in data:
-            continue
-        ax.plot(leading_axle_position(c.model or {}, data["time"]), flat_within(data[channel] * factor, floor),
-                label=which, **style)
-        drawn += 1
-    if not drawn:
+        data = series_of(session, c, ["time", channel]) if c is not None else {}
+        if channel in data:
+            curves.append((which, leading_axle_position(c.model or {}, data["time"]),
+                           data[channel].astype(float) * factor, style))
+    # Round-off of a series: the metric's floor, or the resolution of its float32 storage if that is larger.
+    floor = max([factor * metric_floor(session, case.id, channel)]
+                + [SERIES_RESOLUTION * float(np.max(np.abs(y), initial=0.0)) for _, _, y, _ in curves])
+    for which, x, y, style in curves:
+        ax.plot(x, flat_within(y, floor), label=which, **style)
+    if not curves:
         raise PlotError("channel", f"no stored time history '{channel}' for case {case_id}; the study's "
                         f"channels are {', '.join(study.definition.get('channels', [])) or 'none'}")
     for name, x in channel_positions(case.model or {}, channel):
@@ -583,7 +586,7 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
     """(kind, metric, channel) of what `ttbi run --plots` draws: the governing metric's speed, sleepers, heat map and
     history figures; the rail vertical acceleration and wheel–rail vertical force against speed at every output
     point and the bridge vertical acceleration at every span (each on the side of its quantity's worst factor);
-    the EN 1991-2 figures of a study with HSLM-A trains."""
+    a study with HSLM-A trains gets its EN 1991-2 figures instead (write_standard_plots)."""
     summary = amplification_summary(session, study.id)
     governing = summary["metric"]
     worst = {row["quantity_key"]: row["metric"] for row in summary["quantities"]}
@@ -610,7 +613,6 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
     for key, kind in (("wheel_rail_force_vertical", "sleepers"), ("bridge_acceleration_vertical", "heatmap")):
         if key in worst:
             figures.append((kind, worst[key], None))
-    figures += [("en1991_envelope", None, None), ("en1991_factor", None, None)]  # studies with HSLM-A trains only
     return list(dict.fromkeys(figures))
 
 
@@ -632,7 +634,7 @@ def write_standard_plots(session: Session, study: Study, directory, fmt: str = "
     if _en1991_variants_or_none(session, study):
         figures = [(kind, None, None) for kind in EN1991_KINDS]
     else:
-        figures = [f for f in standard_figures(session, study) if f[0] not in EN1991_KINDS]
+        figures = standard_figures(session, study)
     for kind, metric, channel in figures:
         try:
             data = render_plot(session, study, kind, fmt, metric, channel=channel)

@@ -247,7 +247,9 @@ def test_small_intact_peak_is_warned_of_and_does_not_govern(stored) -> None:
 
 
 def test_round_off_is_drawn_flat_without_an_offset_axis(stored) -> None:
-    from service.plots import plot_sleepers, plot_speed
+    from service.db.models import Series
+    from service.db.queries import encode_series
+    from service.plots import plot_history, plot_sleepers, plot_speed
 
     url, study_id, fill = stored
     flat, real = "wheel_rail_force_vertical_left_A", "rail_acceleration_vertical_left_A"
@@ -273,6 +275,22 @@ def test_round_off_is_drawn_flat_without_an_offset_axis(stored) -> None:
             assert len(set(labels)) == len(labels) and all(len(t) <= 6 for t in labels), labels
         fig = plot_speed(session, study, real)  # a real trend stays a trend
         assert {np.ptp(np.asarray(line.get_ydata(), dtype=float)) for line in fig.axes[0].get_lines()} == {1.0, 1.5}
+        # A history whose samples differ only by the float32 storage's last bit (a constant force in float64).
+        value = np.float32(base)
+        steps = np.array([value, np.nextafter(value, np.float32(np.inf))] * 50, dtype=np.float32)
+        channel = "wheel_rail_force_vertical_left"
+        for case in session.scalars(select(Case).where(Case.study_id == study_id)):
+            session.add_all([Series(case_id=case.id, channel="time", points=steps.size,
+                                    data=encode_series(np.arange(steps.size) * 1e-3)),
+                             Series(case_id=case.id, channel=channel, points=steps.size, data=encode_series(steps))])
+        session.flush()
+        fig = plot_history(session, study, flat, None, channel)
+        FigureCanvasAgg(fig).draw()
+        ax = fig.axes[0]
+        assert ax.yaxis.get_offset_text().get_text() == ""
+        drawn = [line for line in ax.get_lines() if not line.get_label().startswith("_")]
+        assert len(drawn) == 2 and all(np.ptp(np.asarray(line.get_ydata(), dtype=float)) == 0 for line in drawn)
+        assert ax.get_ylim()[1] - ax.get_ylim()[0] == pytest.approx(0.1 * float(value) * 1e-3, rel=1e-6)
 
 
 def test_history_is_drawn_along_the_track_with_its_point_marked(three_spans) -> None:
