@@ -315,3 +315,18 @@ def test_history_is_drawn_along_the_track_with_its_point_marked(three_spans) -> 
     marks = [line for line in ax.get_lines() if line.get_label().startswith("_")]
     assert [tuple(np.asarray(m.get_xdata(), dtype=float)) for m in marks] == [(37.0, 37.0)]
     assert "P1: x = 37 m" in [t.get_text() for t in ax.texts]
+
+
+def test_a_metric_s_quantity_and_location_come_from_the_registry() -> None:
+    cases = {"rail_acceleration_vertical_right_M2": ("rail_acceleration_vertical", "right rail at M2"),
+             "wheel_rail_force_vertical_left": ("wheel_rail_force_vertical", "left wheels"),
+             "wheel_rail_force_vertical_left_P1": ("wheel_rail_force_vertical", "left wheels at P1"),
+             "bridge_displacement_lateral_span3": ("bridge_displacement_lateral", "span 3"),
+             "sleeper_ballast_force_left_void2_prev": ("sleeper_ballast_force",
+                                                       "left rail seat, void 2, the sleeper before it"),
+             "car_body_acceleration_vertical": ("car_body_acceleration_vertical", "")}
+    for name, (key, location) in cases.items():
+        family = metric_family(name)
+        assert (family.key, family.location) == (key, location), name
+    assert metric_family("rail_acceleration_vertical_left_A").quantity == "Rail vertical acceleration"
+    assert metric_family("bridge_dynamic_factor_span2").unit == "-"  # a ratio: not in the summary
