@@ -612,7 +612,7 @@ def validate(
     models = [Model.model_validate(s.model) for s in specs]
     steps = [m.step_count() for m in models]
     step_sizes = sorted({m.time_step for m in models})
-    coarse = {w["message"] for m in models for w in m.time_step_warnings()}
+    coarse = {w["message"] for m in models for w in m.discretization_warnings()}
     rate, source = DEFAULT_SECONDS_PER_STEP, "the default case's rate in benchmarks/solver_bench.py"
     url = settings.database_url
     if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():

@@ -553,10 +553,10 @@ def en1991_deck_frequency_limit(f0: float, f3: float) -> float:
 FILTER_ORDER = 4  # Butterworth order of each pass; forward + backward gives order-8 roll-off and zero phase
 
 
-# Rail accelerations count frequencies up to this multiple of the rail element's bending frequency (the
-# pinned-pinned mode with one element per sleeper bay): the first pass band of the supported rail. Above it the
-# beam mesh has only its rotation-dominated element modes (≈ 5 × that frequency), which a continuous rail does not
-# have; their sampled peaks scatter by ±5 % from step to step (docs/model.md, 'Time step').
+# Rail accelerations count frequencies up to this multiple of the pinned-pinned frequency of the sleeper bay: the
+# first pass band of the supported rail, a property of the continuous rail, so that refining the mesh does not move
+# it. Above it a beam mesh has only its element modes, which a continuous rail does not have or which the time step
+# does not resolve; their sampled peaks scatter by ±5 % from step to step (docs/model.md, 'Time step').
 RAIL_BAND_FACTOR = 2.0
 
 
@@ -564,7 +564,9 @@ def rail_acceleration_band(model: Model) -> float | None:
     """Upper frequency of the rail accelerations, Hz (None without a track)."""
     if model.track is None:
         return None
-    return RAIL_BAND_FACTOR * model.highest_frequencies()["rail_element_bending"]
+    from .timestep import pinned_pinned_frequency
+
+    return RAIL_BAND_FACTOR * pinned_pinned_frequency(model.track)
 
 
 def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, order: int = FILTER_ORDER) -> np.ndarray:

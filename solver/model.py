@@ -13,10 +13,6 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 GRAVITY = 9.81  # m/s², standard gravity used for all weights
-MAX_TIME_STEP = 1e-3  # s, the paper's step: the recommended step is never coarser
-# Steps per period of the highest frequency the discretization carries, for peaks within 5 % of their Δt → 0
-# limit (measured: benchmarks/convergence_bench.py, docs/model.md 'Time step').
-STEPS_PER_PERIOD = 40
 
 
 class _Schema(BaseModel):
@@ -175,7 +171,23 @@ class Track(_Schema):
         "clamped", description="How the modelled rails join the rigid rail beyond them: 'clamped' (continuous rail, "
         "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
-    elements_per_sleeper_bay: int = Field(1, ge=1, le=8, description="Rail beam elements between two sleepers, -")
+    elements_per_sleeper_bay: int | None = Field(
+        None, ge=1, le=16, description="Rail beam elements between two sleepers near the rail probes (every output "
+        "point and unsupported sleeper, ± output.force_window_half_width + track.probe_margin), -; unset: the mesh "
+        "rule's (meta.mesh_rule: 4 for sleeper spacings of 0.5–1 m)")
+    section_elements_per_sleeper_bay: int | None = Field(
+        None, ge=1, le=16, description="Rail beam elements between two sleepers in the rest of the section of "
+        "interest and track.refined_margin either side, -; unset: the mesh rule's (2 for sleeper spacings of "
+        "0.5–1 m), at most elements_per_sleeper_bay")
+    lead_elements_per_sleeper_bay: int = Field(
+        1, ge=1, le=16, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
+        "refined zone, -")
+    refined_margin: float = Field(
+        10.0, ge=0, le=500, description="How far the section's rail mesh reaches beyond the section of interest into "
+        "the lead-in and the lead-out, m")
+    probe_margin: float = Field(
+        2.0, ge=0, le=100, description="How far the probes' rail mesh reaches beyond the wheel-force window "
+        "(output.force_window_half_width) of every output point and unsupported sleeper, m")
     rail_offset: float = Field(0.757, gt=0, le=2, description="f: lateral distance of each rail from the centre line, m")
     rail: Rail = Field(default_factory=Rail)
     kind: Literal["direct_fastening", "ballasted"] = Field(
@@ -631,14 +643,15 @@ class Model(_Schema):
                 raise ValueError(
                     f"unsupported_sleepers.{gapped[0]}.gap: voided sleepers with a gap need solver.integrator "
                     "'newmark' (the gap supports' dashpots are not carried at the generalized-α intermediate time)")
-        element = min(self.element_lengths())
+        cell = self.travel_cell()
         dt, v = self.time_step, self.train.speed
-        # A wheel must sample every element at several points, or the moving contact aliases.
-        if v * dt > element / 4 * (1 + 1e-9):
+        # A wheel must sample every sleeper bay (and bridge element) at several points, or the moving contact
+        # aliases the sleeper-passing excitation.
+        if v * dt > cell / 4 * (1 + 1e-9):
             raise ValueError(
-                f"solver.time_step = {dt} s is too coarse for speed {v} m/s and element length {element:.3g} m: "
-                f"allowed range 0 < time_step ≤ {element / (4 * v):.3g} s (a wheel may move at most a quarter "
-                "element per step)"
+                f"solver.time_step = {dt} s is too coarse for speed {v} m/s and {self._travel_cell_name()} "
+                f"{cell:.3g} m: allowed range 0 < time_step ≤ {cell / (4 * v):.3g} s (a wheel may move at most a "
+                f"quarter of it per step)"
             )
         steps = self.step_count()
         if steps > self.solver.max_steps:
@@ -646,10 +659,27 @@ class Model(_Schema):
         return self
 
     # Derived layout -------------------------------------------------------------------------------------------
+    def travel_cell(self) -> float:
+        """The shortest sleeper spacing or bridge element a wheel crosses, m: a wheel moves at most a quarter of it
+        per step."""
+        cells = [self.track.sleeper_spacing] if self.track is not None else []
+        if self.bridge is not None:
+            cells += [span / max(1, round(span / self.bridge.element_length)) for span in self.bridge.spans]
+        return min(cells)
+
+    def _travel_cell_name(self) -> str:
+        if self.track is not None and self.travel_cell() == self.track.sleeper_spacing:
+            return "sleeper spacing"
+        return "bridge element length"
+
     def element_lengths(self) -> list[float]:
         lengths = []
         if self.track is not None:
-            lengths.append(self.track.sleeper_spacing / self.track.elements_per_sleeper_bay)
+            from .timestep import elements_per_bay, section_elements_per_bay
+
+            track = self.track
+            lengths += [track.sleeper_spacing / n for n in (elements_per_bay(track), section_elements_per_bay(track),
+                                                           track.lead_elements_per_sleeper_bay)]
         if self.bridge is not None:
             lengths += [span / max(1, round(span / self.bridge.element_length)) for span in self.bridge.spans]
         return lengths
@@ -699,88 +729,28 @@ class Model(_Schema):
         return self.solver.time_step if self.solver.time_step is not None else self.time_step_rule()["recommended"]
 
     def highest_frequencies(self) -> dict[str, float]:
-        """The highest frequencies the discretized model carries and a wheel can excite, Hz (see time_step_rule)."""
-        out: dict[str, float] = {}
-        vehicle = self.train.vehicle
-        if isinstance(vehicle, RailCar):
-            static_load, radius, unsprung = vehicle.total_mass * GRAVITY / 8, vehicle.wheel_radius, vehicle.wheelset_mass / 2
-        else:  # sprung masses (their spring is the contact: sprung_mass below) and moving forces: no contact spring
-            static_load, radius, unsprung = 0.0, 0.46, None
-        k_contact = self.contact.vertical_stiffness_at(static_load, radius) if static_load else 0.0
-        if self.track is not None:
-            track, rail = self.track, self.track.rail
-            element = track.sleeper_spacing / track.elements_per_sleeper_bay
-            bending = math.sqrt(rail.youngs_modulus * rail.inertia_vertical / rail.mass_per_length)
-            # Rail bending with a half-wave per element: the pinned-pinned mode for one element per sleeper bay,
-            # the mesh's highest bending modes otherwise; passing sleepers and impacts excite it.
-            out["rail_element_bending"] = math.pi / (2 * element**2) * bending
-            rail_mass = rail.mass_per_length * element
-            if track.kind == "ballasted":
-                layers = track.ballast
-                out["rail_on_pad"] = math.sqrt(layers.pad_stiffness / rail_mass) / (2 * math.pi)
-                # A rail seat's half of the sleeper between pad and ballast (the roll mode is close to it).
-                out["sleeper_on_pad_and_ballast"] = math.sqrt(
-                    (layers.pad_stiffness + layers.ballast_stiffness) / (layers.sleeper_mass / 2)) / (2 * math.pi)
-            else:
-                out["rail_on_support"] = math.sqrt(track.support.vertical_stiffness / rail_mass) / (2 * math.pi)
-            if k_contact:
-                out["contact_on_rail"] = math.sqrt(k_contact / rail_mass) / (2 * math.pi)
-        if self.bridge is not None:
-            b = self.bridge
-            bending = math.sqrt(b.youngs_modulus * b.inertia_vertical / b.mass_per_length)
-            out["bridge_third_bending"] = max(9 * math.pi / (2 * span**2) * bending for span in b.spans)
-        if k_contact and unsprung is not None and self.track is None:
-            out["contact_on_wheel"] = math.sqrt(k_contact / unsprung) / (2 * math.pi)
-        if isinstance(vehicle, SprungMassVehicle):
-            out["sprung_mass"] = math.sqrt(vehicle.stiffness / vehicle.mass) / (2 * math.pi)
-        return out
+        """The highest frequencies the reported metrics count and a wheel can excite, Hz (timestep.py)."""
+        from .timestep import reported_frequencies
+
+        return reported_frequencies(self)
 
     def time_step_rule(self) -> dict:
-        """The recommended step and why: STEPS_PER_PERIOD steps per period of the highest frequency of
-        highest_frequencies(), at most 1 ms (the paper's step) and at most a quarter element per step of the
-        wheels (v·Δt ≤ l_e/4), rounded down to 2 significant digits."""
-        frequencies = self.highest_frequencies()
-        governing = max(frequencies, key=frequencies.get) if frequencies else None
-        candidates = {"paper_step": MAX_TIME_STEP}
-        if governing is not None:
-            candidates[governing] = 1.0 / (STEPS_PER_PERIOD * frequencies[governing])
-        candidates["quarter_element"] = min(self.element_lengths()) / (4 * self.train.speed)
-        reason = min(candidates, key=candidates.get)
-        step = candidates[reason]
-        exponent = math.floor(math.log10(step)) - 1
-        recommended = math.floor(step / 10**exponent + 1e-9) * 10**exponent
-        return {"recommended": float(f"{recommended:.2g}"), "governed_by": reason,
-                "steps_per_period": STEPS_PER_PERIOD, "frequencies_hz": {k: round(v, 1) for k, v in frequencies.items()}}
+        """The recommended step and why (timestep.time_step_rule)."""
+        from .timestep import time_step_rule
 
-    def time_step_warnings(self) -> list[dict]:
-        """A warning when solver.time_step is coarser than the recommended step (the run goes ahead as asked)."""
-        given = self.solver.time_step
-        if given is None:
-            return []
-        rule = self.time_step_rule()
-        recommended = rule["recommended"]
-        if given <= recommended * (1 + 1e-9):
-            return []
-        metrics = (["rail_acceleration_*"] if self.track is not None
-                   else ["bridge_acceleration_*", "bridge_deck_acceleration_*"])
-        governing = rule["governed_by"]
-        if governing in rule["frequencies_hz"]:
-            why = (f"{STEPS_PER_PERIOD} steps per period of {governing.replace('_', ' ')}, "
-                   f"{rule['frequencies_hz'][governing]:g} Hz")
-        elif governing == "quarter_element":
-            why = "a wheel may move at most a quarter element per step"
-        else:
-            why = "the paper's 1 ms"
-        return [{
-            "code": "time_step_coarser_than_recommended",
-            "field": "solver.time_step",
-            "value": given,
-            "recommended": recommended,
-            "metrics": metrics,
-            "message": f"solver.time_step = {given:g} s is coarser than the recommended {recommended:g} s ({why}): "
-                       f"{', '.join(metrics)} may be off by more than 5 %; set solver.time_step to {recommended:g} s "
-                       "or leave it unset",
-        }]
+        return time_step_rule(self)
+
+    def mesh_rule(self) -> dict | None:
+        """The recommended rail mesh and why (timestep.mesh_rule), None without a track."""
+        from .timestep import mesh_rule
+
+        return None if self.track is None else mesh_rule(self.track)
+
+    def discretization_warnings(self) -> list[dict]:
+        """A warning for a solver.time_step or track.elements_per_sleeper_bay coarser than recommended."""
+        from .timestep import discretization_warnings
+
+        return discretization_warnings(self)
 
 
 def en1991_damping_ratio(construction: str, span: float) -> float:

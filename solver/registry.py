@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 from .model import Model, RailCar, SprungMassVehicle
 
-DEFAULT_STEP = ("the default time step (solver.time_step unset: Model.time_step_rule, 40 steps per period of the "
-                "highest frequency of the discretization; within 5 % of the Δt → 0 limit, benchmarks/convergence_bench.py)")
+DEFAULT_STEP = ("the default time step and rail mesh (solver.time_step unset: 40 steps per period of the highest "
+                "frequency the reported metrics count; track.elements_per_sleeper_bay unset: the mesh rule; within 5 % "
+                "of the Δt → 0 and h → 0 limits, benchmarks/convergence_bench.py)")
 SECTION = "section of interest: 0 ≤ x ≤ track.length (the bridge's extent when track is null)"
 SECTION_RANGE = "0 ≤ x ≤ track.length (the bridge's extent when track is null)"
 DIRECTIONS = ("vertical", "lateral")
@@ -104,11 +105,12 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
         "lateral positive to the left.", "none", "whole run", "", DEFAULT_STEP, "mm", 1e3),
     MetricSpec(
         "rail_acceleration_{direction}_{side}_{point}", "m/s²", "Rail {direction} acceleration, {side} rail at {point}",
-        "Rail axis at the named point, with the frequencies the rail model represents: up to twice the rail "
-        "element's bending frequency f_e = π/(2 l_e²)·√(EI/m) (the pinned-pinned mode for one element per sleeper "
-        "bay: 1.04 kHz for 1 m sleepers, 2.9 kHz for 0.6 m; `meta.rail_acceleration_filter_hz`). Above that band a "
-        "beam mesh has only its element modes (≈ 5 f_e), which a continuous rail does not have.",
-        "low-pass at 2 f_e: Butterworth of order 4 run forward and backward (zero phase), −3 dB at 2 f_e",
+        "Rail axis at the named point, in the first pass band of the continuous rail on its sleepers: up to twice "
+        "the pinned-pinned frequency of the sleeper bay f_pp = π/(2 s²)·√(EI/m) (1.04 kHz for 1 m sleepers, "
+        "2.9 kHz for 0.6 m; `meta.rail_acceleration_filter_hz`), a property of the rail, not of its mesh. Above "
+        "that band a beam mesh has element modes a continuous rail does not have, which the time step does not "
+        "resolve.",
+        "low-pass at 2 f_pp: Butterworth of order 4 run forward and backward (zero phase), −3 dB at 2 f_pp",
         "whole run", "", DEFAULT_STEP, "m/s²", 1.0),
     MetricSpec(
         "wheel_rail_force_{direction}_{side}", "N", "Wheel–rail {direction} force, {side} wheels",
@@ -390,8 +392,12 @@ def render_markdown() -> str:
         "`meta`: `solver_version`, `solver_fingerprint` (hash of the solver's source and numeric libraries; results "
         "are reused only on an equal one), `method`, `dofs`, `dofs_structure`, `dofs_vehicles`, `steps`, `time_step` "
         "(s, the step used), `time_step_rule` (the recommended step, what governs it, the frequencies it is derived "
-        "from in Hz, and `chosen_by`: default or user), `warnings` (a list of {code, field, value, recommended, "
-        "metrics, message}: e.g. a solver.time_step coarser than recommended), `compile_seconds` (s, when this case "
+        "from in Hz, and `chosen_by`: default or user), `mesh_rule` (the recommended rail elements per sleeper bay "
+        "in the refined zone, the error of the pinned-pinned frequency and the bending missed under a wheel at that "
+        "mesh, the refined zone in m, the lead's elements per bay, the `elements_per_sleeper_bay` used and "
+        "`chosen_by`), `warnings` (a list of {code, field, value, "
+        "recommended, metrics, message}: e.g. a solver.time_step or track.elements_per_sleeper_bay coarser than "
+        "recommended), `compile_seconds` (s, when this case "
         "compiled or loaded the fast path's kernel), "
         "`wall_time` (s), `setup_time` (s: assembly, factorization, flexibility and static start, part of "
         "`wall_time`), `lift_off_events` (vertical contacts that opened), `max_contact_iterations_used`, "

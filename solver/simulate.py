@@ -24,6 +24,7 @@ from .reference import ReferenceIntegrator
 from .static import static_state
 from .structure import build_structure
 from .system import SolverError
+from .timestep import mesh_meta
 from .vehicle import build_train
 
 __all__ = ["SimulationCancelled", "SolverError", "simulate"]
@@ -87,7 +88,8 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
         "integrator": settings.integrator,
         **({"spectral_radius": settings.spectral_radius} if settings.integrator == "generalized_alpha" else {}),
         "time_step_rule": {**model.time_step_rule(), "chosen_by": "user" if settings.time_step is not None else "default"},
-        "warnings": model.time_step_warnings(),
+        **({"mesh_rule": mesh_meta(model)} if model.track is not None else {}),
+        "warnings": model.discretization_warnings(),
         "duration": n_steps * dt,
         **integrator.counters_meta(),
         "rayleigh_alpha": float(structure.rayleigh[0]),

@@ -13,6 +13,7 @@ import scipy.sparse as sp
 
 from . import beam
 from .model import Model, sleeper_position
+from .timestep import rail_elements
 
 
 @dataclass
@@ -234,9 +235,13 @@ def _rails(model: Model, numbering: _Numbering) -> tuple[dict[str, BeamLine], np
     s = track.sleeper_spacing
     first, last = int(np.ceil(track.x_min / s - 1e-9)), int(np.floor(track.x_max / s + 1e-9))
     sleeper_x = np.arange(first, last + 1) * s
-    h = s / track.elements_per_sleeper_bay
-    n_el = (last - first) * track.elements_per_sleeper_bay
-    x_start = sleeper_x[0] + np.arange(n_el) * h
+    # Graded mesh (timestep.rail_elements): finest near the rail probes, finer in the section of interest and its
+    # margins, coarse in the rest of the lead-in and lead-out (where the rail only carries the train in and out).
+    bay_start = sleeper_x[:-1]
+    per_bay = rail_elements(model, bay_start)
+    h = np.repeat(s / per_bay, per_bay)
+    n_el = h.size
+    x_start = np.repeat(bay_start, per_bay) + (np.arange(n_el) - np.repeat(np.cumsum(per_bay) - per_bay, per_bay)) * h
     restrained = np.zeros((n_el + 1, beam.NODE_DOFS), bool)
     # Rail axial and torsional DOFs carry no load in this model (no longitudinal or twisting forces): restrained.
     restrained[:, [beam.U, beam.TX]] = True
@@ -244,7 +249,7 @@ def _rails(model: Model, numbering: _Numbering) -> tuple[dict[str, BeamLine], np
         # The rails continue as the rigid rail beyond the model: a wheel crosses the joint without a jump.
         restrained[[0, -1]] = True
     rails = {
-        side: BeamLine(x_start, np.full(n_el, h), numbering.nodes(n_el + 1, restrained)) for side in ("left", "right")
+        side: BeamLine(x_start, h, numbering.nodes(n_el + 1, restrained)) for side in ("left", "right")
     }
     return rails, sleeper_x
 

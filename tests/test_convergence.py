@@ -1,4 +1,4 @@
-"""The default time step is converged: every peak within 5 % of a run at a quarter of the step (issue 11).
+"""The default time step and rail mesh are converged: every peak within 5 % of a quarter step or a finer mesh.
 
 A subset of benchmarks/convergence_bench.py (which runs the full table over sleeper spacing × speed × defect):
 the usual real sleeper spacing (0.6 m) intact, and the paper's 1 m with two unsupported sleepers, at 100 m/s, with
@@ -45,3 +45,35 @@ def test_default_step_is_within_5_percent_of_a_quarter_step(spacing: float, defe
         assert coarse[name] == pytest.approx(value, rel=0.05), name
     # The default step is no longer the paper's 1 ms: rail accelerations need the finer one.
     assert step < 1e-4
+
+
+@pytest.mark.slow
+def test_default_rail_mesh_is_within_5_percent_of_a_mesh_twice_as_fine() -> None:
+    """A subset of `benchmarks/convergence_bench.py --axis mesh`: the paper's 1 m sleepers at 100 m/s, two cars,
+    intact and two unsupported sleepers at B, on the default mesh and on one with twice its elements per bay, each
+    at its default step. Every peak above noise, and every amplification of the defect over the intact case of the
+    same mesh, agree within 5 % (measured: 1.5 % for the rail acceleration at B and 1 % for its amplification; one
+    element per bay was 13 % and 15 % off, docs/model.md 'Rail mesh')."""
+    base = {"train": {"speed": 100.0, "cars": 2}, "output": {"keep_series": False}}
+    voids = {"unsupported_sleepers": [{"x": 28.0}, {"x": 29.0}]}
+    rule = Model.model_validate(base).mesh_rule()
+    default_n = rule["recommended"]
+    peaks = {}
+    for n in (None, 2 * default_n):
+        track = {} if n is None else {"track": {"elements_per_sleeper_bay": n,
+                                                "section_elements_per_sleeper_bay": 2 * rule["section_recommended"]}}
+        for name, extra in (("intact", {}), ("voids", voids)):
+            result = simulate(Model.model_validate({**base, **track, **extra}))
+            assert result.meta["mesh_rule"]["elements_per_sleeper_bay"] == (n or default_n)
+            assert result.meta["time_step"] == 4.8e-05  # the step follows the rail band, not the mesh
+            peaks[(n, name)] = result.peaks
+    for name in ("intact", "voids"):
+        for metric, value in _significant(peaks[(2 * default_n, name)]).items():
+            assert peaks[(None, name)][metric] == pytest.approx(value, rel=0.05), (name, metric)
+    intact_fine = _significant(peaks[(2 * default_n, "intact")])
+    for metric in ("rail_acceleration_vertical_left_B", "bridge_acceleration_vertical_span1",
+                   "wheel_rail_force_vertical_left_B"):
+        assert metric in intact_fine
+        coarse = peaks[(None, "voids")][metric] / peaks[(None, "intact")][metric]
+        fine = peaks[(2 * default_n, "voids")][metric] / peaks[(2 * default_n, "intact")][metric]
+        assert coarse == pytest.approx(fine, rel=0.05), metric

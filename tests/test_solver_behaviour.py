@@ -109,8 +109,9 @@ def test_halving_time_step_and_element_length_changes_peaks_little() -> None:
             "track": {"lead_in": 40.0, "lead_out": 20.0}, "train": {"cars": 2}, "solver": {"time_step": 1e-3}}
     coarse = simulate(Model.model_validate(base)).peaks
     fine_dt = simulate(Model.model_validate({**base, "solver": {"time_step": 5e-4}})).peaks
+    finer = 2 * Model.model_validate(base).mesh_rule()["recommended"]
     fine_mesh = simulate(Model.model_validate({
-        **base, "track": {**base["track"], "elements_per_sleeper_bay": 2}, "bridge": {"element_length": 0.5},
+        **base, "track": {**base["track"], "elements_per_sleeper_bay": finer}, "bridge": {"element_length": 0.5},
     })).peaks
     for fine in (fine_dt, fine_mesh):
         for name in ("bridge_displacement_vertical_span1", "wheel_rail_force_vertical_left_B"):

@@ -258,8 +258,9 @@ def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
     assert [chosen[w] for w in (9, 16, 25, 35, 36)] == [9, 16, 36, 36, 36]
 
 
-@pytest.mark.parametrize(("data", "uniform"), [({}, True), ({"track": {"sleeper_spacing": 0.6}}, False),
-                                               ({"track": {"elements_per_sleeper_bay": 2}}, False)])
+@pytest.mark.parametrize(("data", "uniform"), [({"track": {"elements_per_sleeper_bay": 1}}, True),
+                                               ({"track": {"sleeper_spacing": 0.6, "elements_per_sleeper_bay": 1}}, False),
+                                               ({}, False)])
 def test_full_backward_layout_choice_is_measured_on_unpadded_segments(data: dict, uniform: bool) -> None:
     # The choices docs/model.md gives (Band layouts), as the fast integrator makes them: the padding of pass_width
     # must not move them.
