@@ -63,7 +63,7 @@ class StudyDefinition(BaseModel):
                     raise ValueError(f"axis '{path}': the label '{label[:40]}...' has {len(label)} characters; "
                                      f"a label has at most {MAX_LABEL} characters and no NUL")
             if is_range(values):
-                range_items(path, values)  # raises naming the axis, the bad key and the allowed values
+                parse_range(path, values)  # raises naming the axis, the bad key and the allowed values
         return axes
 
 
@@ -142,11 +142,28 @@ def _schema_bounds(path: str) -> tuple[float | None, float | None, bool, bool]:
     return low, high, low_inclusive, high_inclusive
 
 
-def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
-    """(label, SI value) of a range axis: from, from + step, ... up to `to` (included when a step lands on it).
+@dataclass(frozen=True)
+class RangeAxis:
+    """A range axis checked arithmetically: `count` values from `start` by `step` (in `unit`), never listed here."""
 
-    Labels are the values in the range's unit ('140 km/h'; plain numbers for m/s or no unit, as for a list axis).
-    """
+    path: str
+    start: float
+    step: float
+    count: int
+    unit: str | None
+
+    def shown(self, k: int) -> float:
+        """The k-th value in the range's own unit."""
+        return round(self.start + k * self.step, 9)
+
+    def si(self, k: int) -> float:
+        """The k-th value in SI units (what the model stores)."""
+        return self.shown(k) * (SPEED_UNITS[self.unit] if self.unit is not None else 1.0)
+
+
+def parse_range(path: str, spec: dict) -> RangeAxis:
+    """A range axis's numbers, its count and its first and last values against the model's bounds, by arithmetic
+    only (a range of 10¹² values costs what a range of 3 does). Raises ValueError naming the axis and the key."""
     where = f"axis '{path}'"
     values = {}
     for key in ("from", "to", "step"):
@@ -167,20 +184,62 @@ def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
     count = math.floor((stop - start) / step + 1e-9) + 1
     if count > MAX_RANGE_VALUES:
         raise ValueError(f"{where}: the range has {count} values; at most {MAX_RANGE_VALUES}")
-    factor = SPEED_UNITS[unit] if unit is not None else 1.0
-    shown = [round(start + k * step, 9) for k in range(count)]
-    items = [(f"{label_of(v)} km/h" if unit == "km/h" else label_of(v), v * factor) for v in shown]
+    axis = RangeAxis(path, start, step, count, unit)
     low, high, low_inclusive, high_inclusive = _schema_bounds(path)
-    below = low is not None and (items[0][1] < low or (items[0][1] == low and not low_inclusive))
-    above = high is not None and (items[-1][1] > high or (items[-1][1] == high and not high_inclusive))
+    first, last = axis.si(0), axis.si(count - 1)
+    below = low is not None and (first < low or (first == low and not low_inclusive))
+    above = high is not None and (last > high or (last == high and not high_inclusive))
     if below or above:
         parts = ([f"{'≥' if low_inclusive else '>'} {low:g}"] if low is not None else []) + (
             [f"{'≤' if high_inclusive else '<'} {high:g}"] if high is not None else [])
-        shown_value, si_value = (shown[0], items[0][1]) if below else (shown[-1], items[-1][1])
+        shown_value, si_value = (axis.shown(0), first) if below else (axis.shown(count - 1), last)
         si = " m/s" if path.rsplit(".", 1)[-1] == "speed" else ""
         given = f"{shown_value:g} {unit} = {si_value:.6g} m/s" if unit else f"{shown_value:g}"
         raise ValueError(f"{where}: {given} is outside what the model allows: {path} {' and '.join(parts)}{si}")
-    return items
+    return axis
+
+
+def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
+    """(label, SI value) of a range axis: from, from + step, ... up to `to` (included when a step lands on it).
+
+    Labels are the values in the range's unit ('140 km/h'; plain numbers for m/s or no unit, as for a list axis).
+    """
+    axis = parse_range(path, spec)
+    return [(f"{label_of(axis.shown(k))} km/h" if axis.unit == "km/h" else label_of(axis.shown(k)), axis.si(k))
+            for k in range(axis.count)]
+
+
+def axis_size(path: str, values: list | dict) -> int:
+    """How many values an axis has, without listing a range's values."""
+    return parse_range(path, values).count if is_range(values) else len(values)  # type: ignore[arg-type]
+
+
+def case_count(definition: StudyDefinition) -> tuple[int, dict[str, int]]:
+    """(cases before added baselines, values per axis) by arithmetic: the product of the axis sizes for a grid,
+    their common length for a zip. Raises StudyError for a zip of unequal lengths."""
+    sizes = {path: axis_size(path, values) for path, values in definition.axes.items()}
+    if definition.seeds:
+        sizes["irregularity.seed"] = len(definition.seeds)
+    if not sizes:
+        return 1, sizes
+    if definition.mode == "zip":
+        lengths = set(sizes.values())
+        if len(lengths) > 1:
+            raise StudyError("axes", "mode 'zip' needs axes of equal length, got "
+                             + ", ".join(f"{path}: {n}" for path, n in sizes.items()))
+        return lengths.pop(), sizes
+    return math.prod(sizes.values()), sizes
+
+
+def check_case_count(definition: StudyDefinition, max_cases: int) -> int:
+    """The study's case count, refused (StudyError naming 'axes' and the limit) when over `max_cases`."""
+    count, sizes = case_count(definition)
+    if count > max_cases:
+        joint = " × " if definition.mode == "grid" else ", zipped with "
+        shape = joint.join(f"{path}: {n} values" for path, n in sizes.items())
+        raise StudyError("axes", f"the {definition.mode} has {count} cases; the limit is {max_cases} cases per "
+                         f"study ({shape})")
+    return count
 
 
 def _axis_items(path: str, values: list | dict) -> list[tuple[str, Any]]:
@@ -215,19 +274,14 @@ def resolve(base: dict, assignments: dict[str, Any], field_prefix: str = "base")
 
 def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[CaseSpec]:
     """All cases of a study, baselines first, each with its baseline's key."""
-    # Count before building anything: a zip or grid over too many values is refused in time independent of its size.
-    sizes = [len(values) for values in definition.axes.values()] + ([len(definition.seeds)] if definition.seeds else [])
-    count = (max(sizes) if definition.mode == "zip" else math.prod(sizes)) if sizes else 1
-    if count > max_cases:
-        raise StudyError("axes", f"the {definition.mode} has {count} cases; the limit is {max_cases} cases per study")
+    # Counted before anything is built: a zip or grid over too many values is refused in a time independent of its
+    # size (range axes by arithmetic, never listed).
+    check_case_count(definition, max_cases)
     axes = {path: _axis_items(path, values) for path, values in definition.axes.items()}
     if definition.seeds:
         axes["irregularity.seed"] = [(str(s), s) for s in definition.seeds]
     names = list(axes)
     if definition.mode == "zip":
-        lengths = {len(v) for v in axes.values()}
-        if len(lengths) > 1:
-            raise StudyError("axes", f"mode 'zip' needs axes of equal length, got {sorted(lengths)}")
         combos = list(zip(*axes.values(), strict=True)) if axes else [()]
     else:
         combos = list(itertools.product(*axes.values())) if axes else [()]
