@@ -64,14 +64,17 @@ class LocalBackend:
         self.where = safe_url(self.url)
 
     def _study(self, session, study_id: str) -> Study:
-        from .db.queries import find_study
+        from .db.models import Study
+        from .ids import MIN_PREFIX, AmbiguousId, study_id_of
 
-        found = find_study(session, study_id)
-        if isinstance(found, list):
-            raise NotFound(f"'{study_id}' is the start of several study ids ({', '.join(found)}); give more of it")
+        try:
+            found = study_id_of(session, study_id)
+        except AmbiguousId as error:
+            raise NotFound(str(error)) from None
         if found is None:
-            raise NotFound(f"no study {study_id} in {self.where} (list them with 'ttbi studies')")
-        return found
+            short = f" (give the whole id or at least {MIN_PREFIX} characters of it)" if len(study_id) < MIN_PREFIX else ""
+            raise NotFound(f"no study {study_id} in {self.where}{short} (list them with 'ttbi studies')")
+        return session.get(Study, found)
 
     def resolve(self, study_id: str) -> str:
         with session_scope(self.url) as session:

@@ -901,15 +901,18 @@ def plot(
         else:
             from .db.models import Study
             from .db.session import session_scope
+            from .ids import AmbiguousId, case_id_of
             from .plots import PlotError, render_plot
 
             with session_scope(store.url) as session:
                 study = session.get(Study, store.resolve(study_id))
                 try:
+                    if case_id is not None:  # its id or the start of it; an unknown one is named by the plot
+                        case_id = case_id_of(session, case_id, study_id=study.id, field="case") or case_id
                     data = render_plot(session, study, kind, fmt, metric_name, speed, x_axis, y_axis, case_id,
                                        channel)
-                except PlotError as error:
-                    fail(str(error))
+                except (PlotError, AmbiguousId) as error:
+                    fail(f"--case: {error}" if isinstance(error, AmbiguousId) else str(error))
     out.write_bytes(data)
     console.print(f"wrote {out}")
 
@@ -1102,12 +1105,17 @@ def en1991_cmd(
     from .db.models import Study
     from .db.session import session_scope
     from .en1991 import En1991Error, en1991_summary, variant_label
+    from .ids import AmbiguousId, study_id_of
     from .plots import EN1991_KINDS, render_en1991
 
     url = _embedded_settings(database, None).database_url
     written = []
     with session_scope(url) as session:
-        study = session.get(Study, study_id)
+        try:
+            found = study_id_of(session, study_id)
+        except AmbiguousId as error:
+            fail(str(error))
+        study = session.get(Study, found) if found is not None else None
         if study is None:
             fail(f"no study {study_id} in {safe_url(url)}")
         try:

@@ -17,6 +17,7 @@ from ..db.models import CASE_STATES, STUDY_STATES, Case, Study
 from ..db.queries import case_filters, visible_case, visible_study
 from ..db.session import session_factory, session_scope
 from ..executor import Executor
+from ..ids import case_id_of, study_id_of
 
 
 def get_settings(request: Request) -> Settings:
@@ -79,14 +80,19 @@ def owner_filter(principal: Principal | None) -> str | None:
 
 
 def study_or_404(session: Session, study_id: str, principal: Principal | None) -> Study:
-    study = visible_study(session, study_id, owner_filter(principal))
+    """The study with this id or id prefix (service/ids.py); an ambiguous prefix raises AmbiguousId (422)."""
+    owner = owner_filter(principal)
+    resolved = study_id_of(session, study_id, owner)
+    study = visible_study(session, resolved, owner) if resolved is not None else None
     if study is None:  # another owner's study does not exist for the caller
         raise HTTPException(404, f"no study with id {study_id}")
     return study
 
 
 def case_or_404(session: Session, case_id: str, principal: Principal | None) -> Case:
-    case = visible_case(session, case_id, owner_filter(principal))
+    owner = owner_filter(principal)
+    resolved = case_id_of(session, case_id, owner)
+    case = visible_case(session, resolved, owner) if resolved is not None else None
     if case is None:
         raise HTTPException(404, f"no case with id {case_id}")
     return case

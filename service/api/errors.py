@@ -12,6 +12,7 @@ from sqlalchemy.exc import DataError, DBAPIError, IntegrityError, InterfaceError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
+from ..ids import AmbiguousId
 from ..plots import PlotError
 from ..study import StudyError
 
@@ -63,6 +64,11 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(StudyError)
     async def _study(_: Request, exc: StudyError):
         return problem(422, "Invalid study", str(exc), errors=[{"field": exc.field, "message": exc.message}])
+
+    @app.exception_handler(AmbiguousId)
+    async def _ambiguous(_: Request, exc: AmbiguousId):
+        return problem(422, "Ambiguous id", str(exc), errors=[{"field": exc.field, "message": str(exc)}],
+                       matches=exc.matches)
 
     @app.exception_handler(PlotError)
     async def _plot(_: Request, exc: PlotError):

@@ -397,18 +397,6 @@ def list_studies(session: Session, name: str | None = None, limit: int = 50) -> 
     return list(session.execute(stmt).scalars())
 
 
-def find_study(session: Session, id_or_prefix: str) -> Study | list[str] | None:
-    """The study with this id, or the only one whose id starts with it; the matching ids when several do."""
-    study = session.get(Study, id_or_prefix)
-    if study is not None or len(id_or_prefix) < 4:
-        return study
-    ids = list(session.execute(select(Study.id).where(Study.id.startswith(id_or_prefix, autoescape=True))
-                               .limit(5)).scalars())
-    if len(ids) == 1:
-        return session.get(Study, ids[0])
-    return ids or None
-
-
 def study_cases(session: Session, study_id: str, state: str | None = None) -> list[Case]:
     """The cases of a study in their order, optionally only those in the states of `state` (comma-separated)."""
     return list(session.execute(select(Case).where(Case.study_id == study_id, *case_filters(state=state))

@@ -24,10 +24,10 @@ def list_cases(study_id: str, session: SessionDep, principal: PrincipalDep, filt
                limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Page[Case]:
     """Cases in study order; filters `state`, `speed_min`, `speed_max`, `defect`, `param.<axis>=a,b`,
     `min.<axis>=x`, `max.<axis>=y`."""
-    study_or_404(session, study_id, principal)
+    study = study_or_404(session, study_id, principal)
     if cursor and not cursor.isdigit():
         raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list")
-    items, following = case_page(session, study_id, filters, int(cursor or 0), limit)
+    items, following = case_page(session, study.id, filters, int(cursor or 0), limit)
     return Page[Case](items=items, next_cursor=None if following is None else str(following))
 
 
@@ -53,4 +53,4 @@ def get_series(case_id: str, session: SessionDep, principal: PrincipalDep,
         writer.writerow(names)
         writer.writerows(zip(*(data[n].tolist() for n in names), strict=False))
         return PlainTextResponse(out.getvalue(), media_type="text/csv")
-    return CaseSeries(case_id=case_id, series={k: v.tolist() for k, v in data.items()})
+    return CaseSeries(case_id=case.id, series={k: v.tolist() for k, v in data.items()})

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
+from ...ids import case_id_of
 from ...plots import FORMATS, KINDS, render_plot
 from ..deps import PrincipalDep, SessionDep, study_or_404
 from . import API_PREFIX
@@ -28,5 +29,7 @@ def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Ki
              channel: Annotated[str | None, Query(description="history: stored channel (default: metric)")] = None):
     """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history."""
     study = study_or_404(session, study_id, principal)
+    if case is not None:  # its id or the start of it; an unknown one is named by the plot
+        case = case_id_of(session, case, study_id=study.id, field="case") or case
     data = render_plot(session, study, kind, format, metric, speed, x_axis, y_axis, case, channel)
     return Response(data, media_type=FORMATS[format])

@@ -27,7 +27,7 @@ def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDe
                       metric: Annotated[str, Query(min_length=1, description="Metric name (docs/metrics.md)")],
                       format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json"):
     """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
-    study_or_404(session, study_id, principal)
+    study_id = study_or_404(session, study_id, principal).id
     rows = amplification(session, study_id, metric, filters)
     if not rows:  # an unknown name, or no results yet: only the first is an error (checked only then: it costs)
         peaks, _ = names_of_models(study_models(session, study_id))
@@ -47,6 +47,8 @@ def list_results(session: SessionDep, principal: PrincipalDep, filters: CaseFilt
                  limit: Annotated[int, Query(ge=1, le=10000)] = 1000) -> Page[ResultRow]:
     """Peaks across studies, with the case filters of /studies/{id}/cases (param.PATH=label,...)."""
     after = tuple(decode_cursor(cursor, 2)) if cursor else None
+    if study_id:  # its id or the start of it, as in the paths
+        study_id = study_or_404(session, study_id, principal).id
     for name in metric.split(",") if metric else ():
         try:
             describe(name)  # a name of the registry (a metric no study has computed yet is no error)

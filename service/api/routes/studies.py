@@ -132,7 +132,10 @@ def get_en1991(study_id: str, session: SessionDep, principal: PrincipalDep):
 def delete(study_id: str, session: SessionDep, settings: SettingsDep, principal: PrincipalDep,
            confirm: Annotated[bool, Query(description="Must be true: deleting cannot be undone")] = False) -> Deleted:
     """Delete a study with its cases, peaks and series; results reused by other studies are kept."""
-    study_or_404(session, study_id, principal)
+    study = study_or_404(session, study_id, principal)
+    if study.id != study_id:
+        raise HTTPException(422, f"study_id: give the whole id to delete a study ({study.id}?): deleting cannot be "
+                            "undone")
     if not confirm:
         raise HTTPException(400, "deleting a study cannot be undone: repeat the request with confirm=true")
     session.close()
@@ -143,7 +146,7 @@ def delete(study_id: str, session: SessionDep, settings: SettingsDep, principal:
              response_model=CancelRequested)
 def cancel(study_id: str, session: SessionDep, settings: SettingsDep, principal: PrincipalDep) -> CancelRequested:
     """Queued cases are cancelled at once; running ones stop at their next progress check."""
-    study_or_404(session, study_id, principal)
+    study_id = study_or_404(session, study_id, principal).id
     session.close()
     cancel_study(settings, study_id)
     return CancelRequested(id=study_id, cancel_requested=True)
@@ -153,6 +156,6 @@ def cancel(study_id: str, session: SessionDep, settings: SettingsDep, principal:
 def retry(study_id: str, session: SessionDep, settings: SettingsDep, executor: ExecutorDep,
           principal: PrincipalDep) -> Requeued:
     """Queue the failed cases of the study again."""
-    study_or_404(session, study_id, principal)
+    study_id = study_or_404(session, study_id, principal).id
     session.close()
     return Requeued(id=study_id, requeued=retry_study(settings, study_id, executor))
