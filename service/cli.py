@@ -340,11 +340,45 @@ def backend(server: str | None, database: str | None, token: str | None) -> Iter
         fail(str(error))
 
 
+def _output_file(out: Path | None, option: str = "--out") -> None:
+    """An output file that cannot be written is refused before any work (service/paths.py); '-' is the terminal."""
+    from .paths import OutputPathError, check_output_file
+
+    if out is not None and str(out) != "-":
+        try:
+            check_output_file(out)
+        except OutputPathError as error:
+            fail(f"{option}: {error}")
+
+
+def _output_dir(directory: Path, option: str = "--plots") -> None:
+    """A directory for figures that cannot be made or written is refused before any work."""
+    from .paths import OutputPathError, check_output_dir
+
+    try:
+        check_output_dir(directory)
+    except OutputPathError as error:
+        fail(f"{option}: {error}")
+
+
+def _write(path: Path, data: bytes | str) -> None:
+    """Write an output file; a failure all the same (disk full) is one line naming the path."""
+    from .paths import write_error
+
+    try:
+        if isinstance(data, str):
+            path.write_text(data, encoding="utf-8", newline="")
+        else:
+            path.write_bytes(data)
+    except OSError as error:
+        fail(str(write_error(path, error)))
+
+
 def _emit(text: str, out: Path | None) -> None:
     if out is None:
         sys.stdout.write(text)
         return
-    out.write_text(text, encoding="utf-8", newline="")
+    _write(out, text)
     err.print(f"wrote {out}", highlight=False)
 
 
@@ -498,6 +532,9 @@ def run(
     from .study import StudyError, names_of_models
 
     settings, definition, specs = _expand_file(study_file, database, workers)
+    figures = plots is not None and str(plots) not in ("", ".")
+    if figures:  # checked before the run, not after it
+        _output_dir(plots / definition.name)
     valid, _ = names_of_models(s.model for s in specs)
     if metric:  # before any case runs: an unknown name is an error listing the valid ones, not an empty table
         from solver.registry import UnknownMetricError, check_names
@@ -545,12 +582,16 @@ def run(
     else:
         print_summary(store, study_id, metrics, tables)
     _print_warnings(store.warnings(study_id), s["total"])
-    if plots is not None and str(plots) not in ("", "."):
+    if figures:
         from .db.models import Study
+        from .paths import write_error
         from .plots import write_standard_plots
 
         with session_scope(settings.database_url) as session:
-            written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+            try:
+                written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+            except OSError as error:  # checked before the run; a disk filled since is still one line
+                fail(str(write_error(plots / definition.name, error)))
         if written:
             console.print(f"figures: {len(written)} PNG files in {plots / definition.name}/ "
                           f"({', '.join(sorted({p.name.split('-')[0] for p in written}))}; any other: "
@@ -706,6 +747,7 @@ def cases(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
           as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """The cases of a study with their states, parameters and times. Example: ttbi cases ID --state failed"""
+    _output_file(out)
     with backend(server, database, token) as store:
         items = store.cases(study_id, state)
     axes = _axes_of(items)
@@ -749,6 +791,7 @@ def results(study_id: Annotated[str, typer.Argument(help="Study id or its start"
             as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
             server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """Peaks of every case of a study, with units. Example: ttbi results ID --metric wheel_rail_force_vertical_left_A"""
+    _output_file(out)
     with backend(server, database, token) as store:
         metrics = _metrics_of(store, study_id, metric, SUMMARY_METRICS)
         items = store.cases(study_id)
@@ -795,13 +838,15 @@ def export(study_id: Annotated[str, typer.Argument(help="Study id or its start")
 
     Example: ttbi export ID -o peaks.csv
     """
+    _output_file(out)
     with backend(server, database, token) as store:
         study = store.study(study_id)
+        if out is None:  # NAME-ID.csv here, checked before the peaks are read
+            out = Path(f"{study['name']}-{study['id'][:8]}.csv")
+            _output_file(out)
         metrics = _metrics_of(store, study_id, None, None)
         items = store.cases(study_id)
         peaks = store.peaks(study_id, None)
-    if out is None:
-        out = Path(f"{study['name']}-{study['id'][:8]}.csv")
     _peak_table(items, peaks, metrics, True, False, None if str(out) == "-" else out)
 
 
@@ -814,6 +859,7 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
 
     Example: ttbi amplification ID --metric rail_acceleration_vertical_left_A
     """
+    _output_file(out)
     with backend(server, database, token) as store:
         _metrics_of(store, study_id, [metric], None)
         rows = store.amplification(study_id, metric)
@@ -889,6 +935,7 @@ def plot(
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("png", "svg"):
         fail(f"--out: '{out}' must end in .png or .svg")
+    _output_file(out)
     params = {"metric": metric_name, "format": fmt, "speed": speed, "x_axis": x_axis, "y_axis": y_axis,
               "case": case_id, "channel": channel}
     with backend(server, database, token) as store:
@@ -913,7 +960,7 @@ def plot(
                                        channel)
                 except (PlotError, AmbiguousId) as error:
                     fail(f"--case: {error}" if isinstance(error, AmbiguousId) else str(error))
-    out.write_bytes(data)
+    _write(out, data)
     console.print(f"wrote {out}")
 
 
@@ -1108,6 +1155,8 @@ def en1991_cmd(
     from .ids import AmbiguousId, study_id_of
     from .plots import EN1991_KINDS, render_en1991
 
+    if plots is not None:
+        _output_dir(plots)
     url = _embedded_settings(database, None).database_url
     written = []
     with session_scope(url) as session:
@@ -1126,7 +1175,7 @@ def en1991_cmd(
             plots.mkdir(parents=True, exist_ok=True)
             for kind in EN1991_KINDS:
                 path = plots / f"{kind}.png"
-                path.write_bytes(render_en1991(study, summary["variants"], kind))
+                _write(path, render_en1991(study, summary["variants"], kind))
                 written.append(path)
     if as_json:
         print(json.dumps(summary, indent=2, default=str))

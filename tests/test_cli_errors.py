@@ -82,3 +82,41 @@ def test_validate_counts_cases_and_steps_without_running(files: Path) -> None:
     assert "estimated time:" in done.stdout and "worker process" in done.stdout
     assert "coarser than the recommended" in done.stderr and "solver.time_step" in done.stderr  # the warning
     assert not (files / "ttbi.db").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["export", "abcdef01", "-o", "missing/peaks.csv"],
+    ["results", "abcdef01", "--csv", "-o", "missing/peaks.csv"],
+    ["cases", "abcdef01", "--csv", "-o", "missing/cases.csv"],
+    ["amplification", "abcdef01", "--csv", "-o", "missing/amplification.csv"],
+    ["plot", "abcdef01", "speed", "-o", "missing/speed.png"],
+])
+def test_output_into_a_missing_directory_is_one_line_before_any_work(files: Path, args: list[str]) -> None:
+    line = _one_line(_ttbi(*args, cwd=files))
+    assert line == (f"error: --out: {args[-1]}: the directory missing does not exist; create it first "
+                    "(mkdir -p missing) or give another path"), line
+    assert not (files / "ttbi.db").exists() and not (files / "missing").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["export", "abcdef01", "-o", "folder"],
+    ["results", "abcdef01", "--csv", "-o", "folder"],
+    ["cases", "abcdef01", "--json", "-o", "folder"],
+    ["amplification", "abcdef01", "--csv", "-o", "folder"],
+    ["plot", "abcdef01", "speed", "-o", "figure.png"],
+])
+def test_output_onto_a_directory_is_one_line_before_any_work(files: Path, args: list[str]) -> None:
+    (files / "figure.png").mkdir()
+    line = _one_line(_ttbi(*args, cwd=files))
+    assert line.startswith(f"error: --out: {args[-1]}: is a directory; give a file name"), line
+
+
+@pytest.mark.parametrize("plots", ["list.yaml", "list.yaml/figures"])
+def test_figure_directory_that_cannot_be_made_is_refused_before_running(files: Path, plots: str) -> None:
+    line = _one_line(_ttbi("run", "study.yaml", "--plots", plots, cwd=files))
+    assert line == f"error: --plots: {plots}/paper-section4: list.yaml is a file, not a directory", line
+    assert not (files / "ttbi.db").exists()  # nothing ran, nothing was stored
+    line = _one_line(_ttbi("en1991", "abcdef01", "--plots", plots, cwd=files))
+    assert line == (f"error: --plots: {plots}: list.yaml is a file, not a directory" if "/" in plots else
+                    f"error: --plots: {plots}: is a file; give a directory for the figures (it is created if "
+                    "missing)"), line
