@@ -747,6 +747,13 @@ def cases(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
           as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """The cases of a study with their states, parameters and times. Example: ttbi cases ID --state failed"""
+    from .db.models import CASE_STATES
+    from .filters import FilterError, check_states
+
+    try:  # a typo is an error listing the states, not "0 cases"
+        check_states("--state", state, CASE_STATES)
+    except FilterError as error:
+        fail(str(error))
     _output_file(out)
     with backend(server, database, token) as store:
         items = store.cases(study_id, state)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import base64
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Query, Request
@@ -17,6 +18,7 @@ from ..db.models import CASE_STATES, STUDY_STATES, Case, Study
 from ..db.queries import case_filters, visible_case, visible_study
 from ..db.session import session_factory, session_scope
 from ..executor import Executor
+from ..filters import check_case_filters, check_states, split
 from ..ids import case_id_of, study_id_of
 
 
@@ -99,17 +101,31 @@ def case_or_404(session: Session, case_id: str, principal: Principal | None) -> 
 
 
 def states_of(text: str | None, allowed: tuple[str, ...], field: str = "state") -> list[str] | None:
-    """A comma-separated list of states, each one of `allowed` (422 naming the allowed ones otherwise)."""
-    if not text:
-        return None
-    states = [s.strip() for s in text.split(",") if s.strip()]
-    unknown = [s for s in states if s not in allowed]
-    if unknown:
-        raise HTTPException(422, f"{field}: unknown state(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}")
-    return states
+    """A comma-separated list of states, each one of `allowed` (FilterError, a 422 listing them, otherwise)."""
+    return check_states(field, text, allowed)
 
 
 StudyStates = tuple(STUDY_STATES)
+
+
+@dataclass
+class CaseFilters:
+    """The case filters of a request, parsed; `where` checks them against the study and gives the SQL clauses."""
+
+    labels: dict[str, str]
+    ranges: dict[str, tuple[float | None, float | None]]
+    range_keys: list[tuple[str, str]]  # (prefix, path) as given, to name the filter in an error
+    states: list[str] | None
+    speed_min: float | None
+    speed_max: float | None
+    defects: list[str] | None
+
+    def where(self, session: Session, study_id: str | None, owner: str | None = None) -> list:
+        """WHERE clauses; a filter naming an axis, label or defect that the study (or, across studies, the caller's
+        studies) does not have raises FilterError listing the valid ones."""
+        check_case_filters(session, study_id, self.labels, self.range_keys, self.defects, owner)
+        return case_filters(self.labels, ",".join(self.states) if self.states else None, self.speed_min,
+                            self.speed_max, self.defects, self.ranges)
 
 
 def case_filter_clauses(
@@ -118,11 +134,12 @@ def case_filter_clauses(
     speed_min: Annotated[float | None, Query(description="Lowest train speed, m/s")] = None,
     speed_max: Annotated[float | None, Query(description="Highest train speed, m/s")] = None,
     defect: Annotated[str | None, Query(description="Comma-separated defect labels ('intact' for baselines)")] = None,
-) -> list:
+) -> CaseFilters:
     """The case filters shared by cases, amplification and results: state, speed range, defect IN list, and any axis
     by label (param.PATH=a,b) or by numeric range of its values (min.PATH=x, max.PATH=y)."""
     labels = {k[6:]: v for k, v in request.query_params.items() if k.startswith("param.")}
     ranges: dict[str, tuple[float | None, float | None]] = {}
+    range_keys: list[tuple[str, str]] = []
     for key, value in request.query_params.items():
         for prefix, slot in (("min.", 0), ("max.", 1)):
             if key.startswith(prefix):
@@ -133,12 +150,12 @@ def case_filter_clauses(
                 bounds = list(ranges.get(key[4:], (None, None)))
                 bounds[slot] = number
                 ranges[key[4:]] = (bounds[0], bounds[1])
-    states = states_of(state, CASE_STATES)
-    return case_filters(labels, ",".join(states) if states else None, speed_min, speed_max,
-                        defect.split(",") if defect else None, ranges)
+                range_keys.append((prefix, key[4:]))
+    return CaseFilters(labels, ranges, range_keys, check_states("state", state, CASE_STATES), speed_min, speed_max,
+                       split(defect) or None)
 
 
-CaseFiltersDep = Annotated[list, Depends(case_filter_clauses)]
+CaseFiltersDep = Annotated[CaseFilters, Depends(case_filter_clauses)]
 
 
 def encode_cursor(*keys: str) -> str:

@@ -12,6 +12,7 @@ from sqlalchemy.exc import DataError, DBAPIError, IntegrityError, InterfaceError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
+from ..filters import FilterError
 from ..ids import AmbiguousId
 from ..plots import PlotError
 from ..study import StudyError
@@ -69,6 +70,11 @@ def install(app: FastAPI) -> None:
     async def _ambiguous(_: Request, exc: AmbiguousId):
         return problem(422, "Ambiguous id", str(exc), errors=[{"field": exc.field, "message": str(exc)}],
                        matches=exc.matches)
+
+    @app.exception_handler(FilterError)
+    async def _filter(_: Request, exc: FilterError):
+        return problem(422, "Invalid filter", str(exc), errors=[{"field": exc.field, "message": exc.message}],
+                       valid=exc.valid)
 
     @app.exception_handler(PlotError)
     async def _plot(_: Request, exc: PlotError):

@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import PlainTextResponse
 
 from ...db.queries import case_page, case_row, peaks_of, series_of
+from ...filters import check_channels, split
 from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, case_or_404, study_or_404
 from ..schemas import Case, CaseDetail, CaseSeries, Page
 from . import API_PREFIX
@@ -27,7 +28,7 @@ def list_cases(study_id: str, session: SessionDep, principal: PrincipalDep, filt
     study = study_or_404(session, study_id, principal)
     if cursor and not cursor.isdigit():
         raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list")
-    items, following = case_page(session, study.id, filters, int(cursor or 0), limit)
+    items, following = case_page(session, study.id, filters.where(session, study.id), int(cursor or 0), limit)
     return Page[Case](items=items, next_cursor=None if following is None else str(following))
 
 
@@ -44,7 +45,9 @@ def get_series(case_id: str, session: SessionDep, principal: PrincipalDep,
                format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json"):
     """The stored time histories of a case ('time' in s, each channel in its metric's unit)."""
     case = case_or_404(session, case_id, principal)
-    wanted = ["time", *channels.split(",")] if channels else None
+    asked = split(channels)
+    check_channels(session, case, asked)  # an unknown channel is an error listing the stored ones
+    wanted = ["time", *asked] if asked else None
     data = series_of(session, case, wanted)
     if format == "csv":
         names = list(data)

@@ -28,7 +28,7 @@ def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDe
                       format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json"):
     """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
     study_id = study_or_404(session, study_id, principal).id
-    rows = amplification(session, study_id, metric, filters)
+    rows = amplification(session, study_id, metric, filters.where(session, study_id))
     if not rows:  # an unknown name, or no results yet: only the first is an error (checked only then: it costs)
         peaks, _ = names_of_models(study_models(session, study_id))
         try:
@@ -54,7 +54,8 @@ def list_results(session: SessionDep, principal: PrincipalDep, filters: CaseFilt
             describe(name)  # a name of the registry (a metric no study has computed yet is no error)
         except UnknownMetricError as error:
             raise HTTPException(422, f"metric: {error}") from None
-    items, last = results_page(session, filters, owner_filter(principal), metric.split(",") if metric else None,
+    clauses = filters.where(session, study_id, owner_filter(principal))
+    items, last = results_page(session, clauses, owner_filter(principal), metric.split(",") if metric else None,
                                study_id, after, limit)  # type: ignore[arg-type]
     return Page[ResultRow](items=items, next_cursor=encode_cursor(*last) if last else None)
 
