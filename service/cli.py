@@ -9,7 +9,6 @@ import json
 import math
 import os
 import signal
-import statistics
 import sys
 import time
 from collections import Counter
@@ -70,7 +69,6 @@ SUMMARY_METRICS = [
 ]
 FINISHED = ("succeeded", "failed", "cancelled")
 DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
-DEFAULT_SECONDS_PER_STEP = 1.6e-4  # s, the default case on one core (solver_bench.py, session 7: 0.13–0.16 ms/step)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -648,37 +646,57 @@ def validate(
     """
     from solver import Model
 
-
     settings, definition, specs = _expand_file(study_file, database, workers)
     models = [Model.model_validate(s.model) for s in specs]
     steps = [m.step_count() for m in models]
     step_sizes = sorted({m.time_step for m in models})
     coarse = {w["message"] for m in models for w in m.time_step_warnings()}
-    rate, source = DEFAULT_SECONDS_PER_STEP, "the default case's rate in benchmarks/solver_bench.py"
-    url = settings.database_url
-    if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():
-        from .db.queries import step_rates
-        from .db.session import session_scope
-
-        try:
-            with session_scope(url) as session:
-                rates = step_rates(session)
-        except Exception:  # an empty or foreign database: no measured rate, the default one
-            rates = []
-        if rates:
-            rate, source = statistics.median(rates), f"the median of {len(rates)} cases in {safe_url(url)}"
     added = sum(s.added_baseline for s in specs)
     baselines = sum(s.is_baseline for s in specs)
-    total = sum(steps) * rate
     console.print(f"{study_file}: study '{definition.name}' is valid", highlight=False)
     console.print(f"cases: {len(specs)} ({baselines} intact baselines, {added} of them added; "
                   f"{len(specs) - baselines} defect cases)", highlight=False)
     console.print(f"time steps: {sum(steps):,} in all, {min(steps):,} to {max(steps):,} per case, step "
                   + " / ".join(f"{number(dt * 1e6)} µs" for dt in step_sizes), highlight=False)
-    console.print(f"estimated time: {duration(total / settings.workers)} on {settings.workers} worker process(es) "
-                  f"({duration(total)} of computing at {number(rate * 1e3)} ms per step, {source}; identical cases "
-                  "already stored are reused and take no time)", highlight=False, soft_wrap=True)
+    _print_estimate(settings, definition, specs, steps)
     _print_warnings(Counter(coarse))
+
+
+def _print_estimate(settings, definition, specs: list, steps: list[int]) -> None:
+    """The run time from stored cases of the same vehicle kind and DOF count (service/estimate.py)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from .estimate import estimate
+
+    url = settings.database_url
+    found = None
+    if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():
+        from .db.session import session_scope
+
+        try:
+            with session_scope(url) as session:
+                found = estimate(specs, steps, session, definition.force)
+        except SQLAlchemyError:  # an empty or foreign database: no stored cases, the default rate
+            found = None
+    store = found is not None
+    found = found or estimate(specs, steps, None, definition.force)
+    reused = (f"{found.reused} case(s) identical to stored ones are reused and take no time" if found.reused else
+              "no case is identical to a stored one")
+    if definition.force:
+        reused = "force: true, every case is computed"
+    if not found.computed:
+        console.print(f"estimated time: none: all {found.reused} cases are identical to stored ones and are reused",
+                      highlight=False, soft_wrap=True)
+        return
+    console.print(f"estimated time: {duration(found.wall_seconds(settings.workers))} on {settings.workers} worker "
+                  f"process(es) ({duration(found.seconds)} of computing for {found.computed} case(s); {reused})",
+                  highlight=False, soft_wrap=True)
+    for kind, rate in found.rates.items():
+        source = (f"the median of {rate.measured_cases} stored case(s) of this kind in {safe_url(url)}"
+                  if rate.measured_cases else "the default case's rate on this machine (benchmarks/solver_bench.py); "
+                  f"no stored case of this kind{'' if store else ' (no store)'}")
+        console.print(f"  {kind}: {found.cases_of[kind]} case(s) at {number(rate.seconds_per_step * 1e3)} ms per step, "
+                      f"{source}", highlight=False, soft_wrap=True)
 
 
 @app.command()

@@ -415,14 +415,6 @@ def study_peaks(session: Session, study_id: str, metrics: list[str] | None = Non
     return out
 
 
-def step_rates(session: Session, limit: int = 200) -> list[float]:
-    """Seconds per time step of the most recent computed cases (wall time over steps), for time estimates."""
-    rows = session.execute(select(Case.meta).where(Case.state == "succeeded", Case.result_case_id == Case.id,
-                                                   Case.meta.is_not(None))
-                           .order_by(Case.finished_at.desc()).limit(limit)).scalars()
-    return [m["wall_time"] / m["steps"] for m in rows if m.get("steps") and m.get("wall_time")]
-
-
 def same_study(session: Session, definition: StudyDefinition) -> Study | None:
     """The newest study stored with exactly this definition (any state): what `ttbi run` of the same file reuses."""
     wanted = definition.model_dump(mode="json")
