@@ -38,6 +38,9 @@ def bodies() -> dict[str, tuple[bytes, str]]:
         "zip_100000_speeds": (json.dumps(zip_study, separators=(",", ":")).encode(), "application/json"),
         "grid_100000_speeds": (json.dumps({**zip_study, "mode": "grid"}, separators=(",", ":")).encode(),
                                "application/json"),
+        "grid_two_ranges_1000x1000": (json.dumps({"name": "ranges", "axes": {
+            "train.speed": {"from": 10, "to": 109.9, "step": 0.1},
+            "bridge.element_length": {"from": 0.001, "to": 1.0, "step": 0.001}}}).encode(), "application/json"),
         "json_2MB": (b'{"name": "' + b"x" * 2_000_000 + b'"}', "application/json"),
     }
 
