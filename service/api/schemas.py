@@ -31,6 +31,8 @@ class Problem(BaseModel):
     detail: str
     errors: list[FieldError] | None = Field(None, description="Invalid fields (422)")
     checks: dict[str, str] | None = Field(None, description="Readiness checks (503 of /readyz)")
+    valid: list[str] | None = Field(None, description="The values the filter takes (422 'Invalid filter')")
+    matches: list[str] | None = Field(None, description="Ids that an ambiguous id start matches (422 'Ambiguous id')")
 
 
 T = TypeVar("T")
