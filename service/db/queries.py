@@ -397,18 +397,6 @@ def list_studies(session: Session, name: str | None = None, limit: int = 50) -> 
     return list(session.execute(stmt).scalars())
 
 
-def find_study(session: Session, id_or_prefix: str) -> Study | list[str] | None:
-    """The study with this id, or the only one whose id starts with it; the matching ids when several do."""
-    study = session.get(Study, id_or_prefix)
-    if study is not None or len(id_or_prefix) < 4:
-        return study
-    ids = list(session.execute(select(Study.id).where(Study.id.startswith(id_or_prefix, autoescape=True))
-                               .limit(5)).scalars())
-    if len(ids) == 1:
-        return session.get(Study, ids[0])
-    return ids or None
-
-
 def study_cases(session: Session, study_id: str, state: str | None = None) -> list[Case]:
     """The cases of a study in their order, optionally only those in the states of `state` (comma-separated)."""
     return list(session.execute(select(Case).where(Case.study_id == study_id, *case_filters(state=state))
@@ -425,14 +413,6 @@ def study_peaks(session: Session, study_id: str, metrics: list[str] | None = Non
     for case_id, metric, value in session.execute(stmt):
         out.setdefault(case_id, {})[metric] = value
     return out
-
-
-def step_rates(session: Session, limit: int = 200) -> list[float]:
-    """Seconds per time step of the most recent computed cases (wall time over steps), for time estimates."""
-    rows = session.execute(select(Case.meta).where(Case.state == "succeeded", Case.result_case_id == Case.id,
-                                                   Case.meta.is_not(None))
-                           .order_by(Case.finished_at.desc()).limit(limit)).scalars()
-    return [m["wall_time"] / m["steps"] for m in rows if m.get("steps") and m.get("wall_time")]
 
 
 def same_study(session: Session, definition: StudyDefinition) -> Study | None:
