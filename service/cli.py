@@ -9,7 +9,6 @@ import json
 import math
 import os
 import signal
-import statistics
 import sys
 import time
 from collections import Counter
@@ -69,7 +68,6 @@ SUMMARY_METRICS = [
     "wheel_rail_force_vertical_left_B",
 ]
 FINISHED = ("succeeded", "failed", "cancelled")
-DEFAULT_SECONDS_PER_STEP = 1.6e-4  # s, the default case on one core (solver_bench.py, session 7: 0.13–0.16 ms/step)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -339,11 +337,45 @@ def backend(server: str | None, database: str | None, token: str | None) -> Iter
         fail(str(error))
 
 
+def _output_file(out: Path | None, option: str = "--out") -> None:
+    """An output file that cannot be written is refused before any work (service/paths.py); '-' is the terminal."""
+    from .paths import OutputPathError, check_output_file
+
+    if out is not None and str(out) != "-":
+        try:
+            check_output_file(out)
+        except OutputPathError as error:
+            fail(f"{option}: {error}")
+
+
+def _output_dir(directory: Path, option: str = "--plots") -> None:
+    """A directory for figures that cannot be made or written is refused before any work."""
+    from .paths import OutputPathError, check_output_dir
+
+    try:
+        check_output_dir(directory)
+    except OutputPathError as error:
+        fail(f"{option}: {error}")
+
+
+def _write(path: Path, data: bytes | str) -> None:
+    """Write an output file; a failure all the same (disk full) is one line naming the path."""
+    from .paths import write_error
+
+    try:
+        if isinstance(data, str):
+            path.write_text(data, encoding="utf-8", newline="")
+        else:
+            path.write_bytes(data)
+    except OSError as error:
+        fail(str(write_error(path, error)))
+
+
 def _emit(text: str, out: Path | None) -> None:
     if out is None:
         sys.stdout.write(text)
         return
-    out.write_text(text, encoding="utf-8", newline="")
+    _write(out, text)
     err.print(f"wrote {out}", highlight=False)
 
 
@@ -554,6 +586,9 @@ def run(
     from .study import StudyError, names_of_models
 
     settings, definition, specs = _expand_file(study_file, database, workers)
+    figures = plots is not None and str(plots) not in ("", ".")
+    if figures:  # checked before the run, not after it
+        _output_dir(plots / definition.name)
     valid, _ = names_of_models(s.model for s in specs)
     if metric:  # before any case runs: an unknown name is an error listing the valid ones, not an empty table
         from solver.registry import UnknownMetricError, check_names
@@ -601,12 +636,16 @@ def run(
     else:
         print_summary(store, study_id, metrics, tables)
     _print_warnings(store.warnings(study_id), s["total"])
-    if plots is not None and str(plots) not in ("", "."):
+    if figures:
         from .db.models import Study
+        from .paths import write_error
         from .plots import write_standard_plots
 
         with session_scope(settings.database_url) as session:
-            written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+            try:
+                written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+            except OSError as error:  # checked before the run; a disk filled since is still one line
+                fail(str(write_error(plots / definition.name, error)))
         if written:
             console.print(f"figures: {len(written)} PNG files in {plots / definition.name}/ "
                           f"({', '.join(sorted({p.name.split('-')[0] for p in written}))}; any other: "
@@ -663,37 +702,57 @@ def validate(
     """
     from solver import Model
 
-
     settings, definition, specs = _expand_file(study_file, database, workers)
     models = [Model.model_validate(s.model) for s in specs]
     steps = [m.step_count() for m in models]
     step_sizes = sorted({m.time_step for m in models})
-    coarse = {w["message"] for m in models for w in m.time_step_warnings()}
-    rate, source = DEFAULT_SECONDS_PER_STEP, "the default case's rate in benchmarks/solver_bench.py"
-    url = settings.database_url
-    if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():
-        from .db.queries import step_rates
-        from .db.session import session_scope
-
-        try:
-            with session_scope(url) as session:
-                rates = step_rates(session)
-        except Exception:  # an empty or foreign database: no measured rate, the default one
-            rates = []
-        if rates:
-            rate, source = statistics.median(rates), f"the median of {len(rates)} cases in {safe_url(url)}"
+    coarse = {w["message"] for m in models for w in m.discretization_warnings()}
     added = sum(s.added_baseline for s in specs)
     baselines = sum(s.is_baseline for s in specs)
-    total = sum(steps) * rate
     console.print(f"{study_file}: study '{definition.name}' is valid", highlight=False)
     console.print(f"cases: {len(specs)} ({baselines} intact baselines, {added} of them added; "
                   f"{len(specs) - baselines} defect cases)", highlight=False)
     console.print(f"time steps: {sum(steps):,} in all, {min(steps):,} to {max(steps):,} per case, step "
                   + " / ".join(f"{number(dt * 1e6)} µs" for dt in step_sizes), highlight=False)
-    console.print(f"estimated time: {duration(total / settings.workers)} on {settings.workers} worker process(es) "
-                  f"({duration(total)} of computing at {number(rate * 1e3)} ms per step, {source}; identical cases "
-                  "already stored are reused and take no time)", highlight=False, soft_wrap=True)
+    _print_estimate(settings, definition, specs, steps)
     _print_warnings(Counter(coarse))
+
+
+def _print_estimate(settings, definition, specs: list, steps: list[int]) -> None:
+    """The run time from stored cases of the same vehicle kind and DOF count (service/estimate.py)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from .estimate import estimate
+
+    url = settings.database_url
+    found = None
+    if not url.startswith("sqlite:///") or Path(url.removeprefix("sqlite:///")).exists():
+        from .db.session import session_scope
+
+        try:
+            with session_scope(url) as session:
+                found = estimate(specs, steps, session, definition.force)
+        except SQLAlchemyError:  # an empty or foreign database: no stored cases, the default rate
+            found = None
+    store = found is not None
+    found = found or estimate(specs, steps, None, definition.force)
+    reused = (f"{found.reused} case(s) identical to stored ones are reused and take no time" if found.reused else
+              "no case is identical to a stored one")
+    if definition.force:
+        reused = "force: true, every case is computed"
+    if not found.computed:
+        console.print(f"estimated time: none: all {found.reused} cases are identical to stored ones and are reused",
+                      highlight=False, soft_wrap=True)
+        return
+    console.print(f"estimated time: {duration(found.wall_seconds(settings.workers))} on {settings.workers} worker "
+                  f"process(es) ({duration(found.seconds)} of computing for {found.computed} case(s); {reused})",
+                  highlight=False, soft_wrap=True)
+    for kind, rate in found.rates.items():
+        source = (f"the median of {rate.measured_cases} stored case(s) of this kind in {safe_url(url)}"
+                  if rate.measured_cases else "the default case's rate on this machine (benchmarks/solver_bench.py); "
+                  f"no stored case of this kind{'' if store else ' (no store)'}")
+        console.print(f"  {kind}: {found.cases_of[kind]} case(s) at {number(rate.seconds_per_step * 1e3)} ms per step, "
+                      f"{source}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -762,6 +821,14 @@ def cases(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
           as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """The cases of a study with their states, parameters and times. Example: ttbi cases ID --state failed"""
+    from .db.models import CASE_STATES
+    from .filters import FilterError, check_states
+
+    try:  # a typo is an error listing the states, not "0 cases"
+        check_states("--state", state, CASE_STATES)
+    except FilterError as error:
+        fail(str(error))
+    _output_file(out)
     with backend(server, database, token) as store:
         items = store.cases(study_id, state)
     axes = _axes_of(items)
@@ -807,6 +874,7 @@ def results(study_id: Annotated[str, typer.Argument(help="Study id or its start"
             as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
             server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """Peaks of every case of a study, with units. Example: ttbi results ID --metric wheel_rail_force_vertical_left_A"""
+    _output_file(out)
     with backend(server, database, token) as store:
         worst = [] if metric else [r["metric"] for r in store.amplification_summary(study_id)["quantities"]]
         metrics = _metrics_of(store, study_id, metric, worst or SUMMARY_METRICS)
@@ -854,13 +922,15 @@ def export(study_id: Annotated[str, typer.Argument(help="Study id or its start")
 
     Example: ttbi export ID -o peaks.csv
     """
+    _output_file(out)
     with backend(server, database, token) as store:
         study = store.study(study_id)
+        if out is None:  # NAME-ID.csv here, checked before the peaks are read
+            out = Path(f"{study['name']}-{study['id'][:8]}.csv")
+            _output_file(out)
         metrics = _metrics_of(store, study_id, None, None)
         items = store.cases(study_id)
         peaks = store.peaks(study_id, None)
-    if out is None:
-        out = Path(f"{study['name']}-{study['id'][:8]}.csv")
     _peak_table(items, peaks, metrics, True, False, None if str(out) == "-" else out)
 
 
@@ -874,6 +944,7 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
 
     Example: ttbi amplification ID --metric rail_acceleration_vertical_left_A
     """
+    _output_file(out)
     with backend(server, database, token) as store:
         metric = metric or store.amplification_summary(study_id)["metric"]
         if metric is None:
@@ -953,6 +1024,7 @@ def plot(
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("png", "svg"):
         fail(f"--out: '{out}' must end in .png or .svg")
+    _output_file(out)
     params = {"metric": metric_name, "format": fmt, "speed": speed, "x_axis": x_axis, "y_axis": y_axis,
               "case": case_id, "channel": channel}
     with backend(server, database, token) as store:
@@ -965,16 +1037,19 @@ def plot(
         else:
             from .db.models import Study
             from .db.session import session_scope
+            from .ids import AmbiguousId, case_id_of
             from .plots import PlotError, render_plot
 
             with session_scope(store.url) as session:
                 study = session.get(Study, store.resolve(study_id))
                 try:
+                    if case_id is not None:  # its id or the start of it; an unknown one is named by the plot
+                        case_id = case_id_of(session, case_id, study_id=study.id, field="case") or case_id
                     data = render_plot(session, study, kind, fmt, metric_name, speed, x_axis, y_axis, case_id,
                                        channel)
-                except PlotError as error:
-                    fail(str(error))
-    out.write_bytes(data)
+                except (PlotError, AmbiguousId) as error:
+                    fail(f"--case: {error}" if isinstance(error, AmbiguousId) else str(error))
+    _write(out, data)
     console.print(f"wrote {out}")
 
 
@@ -1166,12 +1241,19 @@ def en1991_cmd(
     from .db.models import Study
     from .db.session import session_scope
     from .en1991 import En1991Error, en1991_summary, variant_label
+    from .ids import AmbiguousId, study_id_of
     from .plots import EN1991_KINDS, render_en1991
 
+    if plots is not None:
+        _output_dir(plots)
     url = _embedded_settings(database, None).database_url
     written = []
     with session_scope(url) as session:
-        study = session.get(Study, study_id)
+        try:
+            found = study_id_of(session, study_id)
+        except AmbiguousId as error:
+            fail(str(error))
+        study = session.get(Study, found) if found is not None else None
         if study is None:
             fail(f"no study {study_id} in {safe_url(url)}")
         try:
@@ -1182,7 +1264,7 @@ def en1991_cmd(
             plots.mkdir(parents=True, exist_ok=True)
             for kind in EN1991_KINDS:
                 path = plots / f"{kind}.png"
-                path.write_bytes(render_en1991(study, summary["variants"], kind))
+                _write(path, render_en1991(study, summary["variants"], kind))
                 written.append(path)
     if as_json:
         print(json.dumps(summary, indent=2, default=str))

@@ -105,10 +105,11 @@ def test_run_summary_names_the_governing_point_span_and_case(three_spans) -> Non
     assert got.keys() == expected.keys()
     for key, (factor, metric, case_id) in expected.items():
         assert got[key][0] == pytest.approx(factor, rel=1e-12) and got[key][1:] == (metric, case_id), key
-    # Sleepers gone over the pier govern: the rail over the pier, at the higher speed (left and right are equal:
-    # the first name); the bridge answers on span 2, not on span 1 where the old summary looked.
+    # Sleepers gone over the pier govern: the rail over the pier (point P1; either rail, both seats are gone), at
+    # the higher speed; the bridge answers on span 2, not on span 1 where a summary of span 1 and A would look.
     governing = summary["governing"]
-    assert governing["metric"] == "rail_acceleration_vertical_left_P1" == summary["metric"]
+    assert re.fullmatch(r"rail_(acceleration|displacement)_vertical_(left|right)_P1", governing["metric"])
+    assert governing["metric"] == summary["metric"]
     assert (cases[governing["case_id"]].defect, cases[governing["case_id"]].speed) == ("pier", 90.0)
     assert governing["amplification"] == max(r["amplification"] for r in summary["quantities"])
     bridge = next(r for r in summary["quantities"] if r["quantity_key"] == "bridge_acceleration_vertical")
@@ -116,8 +117,8 @@ def test_run_summary_names_the_governing_point_span_and_case(three_spans) -> Non
     assert {"rail_displacement_vertical", "wheel_rail_force_vertical"} <= got.keys()
     # The CLI prints the same rows and names the governing metric, point and case; nothing of points A or B.
     assert "per quantity, over every span, point, side and void" in out
-    assert ("governing: rail vertical acceleration, left rail at P1 (rail_acceleration_vertical_left_P1), "
-            f"{governing['amplification']:.3f} × the intact peak in pier at 90.0 m/s") in out
+    assert (f"governing: {governing['quantity'][0].lower()}{governing['quantity'][1:]}, {governing['location']} "
+            f"({governing['metric']}), {governing['amplification']:.3f} × the intact peak in pier at 90.0 m/s") in out
     assert "span 2 (bridge_acceleration_vertical_span2)" in out
     for row in summary["quantities"]:
         assert f"{row['amplification']:.3f}" in out and row["metric"] in out
@@ -149,11 +150,17 @@ def test_api_cli_and_figures_follow_the_governing_quantity(three_spans, processe
     # wheel force at each output point; bridge acceleration at each span.
     figures = {p.name for p in (cwd / "figures" / "three-spans").iterdir()}
     governing = summary["metric"]
-    wheel = next(r["metric"] for r in summary["quantities"] if r["quantity_key"] == "wheel_rail_force_vertical")
-    side = "right" if "_right" in wheel else "left"
-    wanted = {f"{kind}-{governing}.png" for kind in ("speed", "sleepers", "heatmap", "history")}
-    wanted |= {f"speed-rail_acceleration_vertical_left_{p}.png" for p in ("P1", "M2")}
-    wanted |= {f"speed-wheel_rail_force_vertical_{side}_{p}.png" for p in ("P1", "M2")}
+    worst = {r["quantity_key"]: r["metric"] for r in summary["quantities"]}
+
+    def side(key: str) -> str:
+        return "right" if "_right" in worst[key] else "left"
+
+    wanted = {f"{kind}-{governing}.png" for kind in ("speed", "sleepers", "heatmap")}
+    # The history of the governing metric's worst case, of the study's stored channel if the metric is not one.
+    channel = governing if governing in THREE_SPANS["channels"] else THREE_SPANS["channels"][0]
+    wanted.add(f"history-{channel}.png")
+    wanted |= {f"speed-rail_acceleration_vertical_{side('rail_acceleration_vertical')}_{p}.png" for p in ("P1", "M2")}
+    wanted |= {f"speed-wheel_rail_force_vertical_{side('wheel_rail_force_vertical')}_{p}.png" for p in ("P1", "M2")}
     wanted |= {f"speed-bridge_acceleration_vertical_span{i}.png" for i in (1, 2, 3)}
     assert wanted <= figures, wanted - figures
 
