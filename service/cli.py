@@ -1008,7 +1008,8 @@ def plot(
     x_axis: Annotated[str, typer.Option(help="heatmap: axis along x")] = "train.speed",
     y_axis: Annotated[str, typer.Option(help="heatmap: axis along y")] = "unsupported_sleepers",
     case_id: Annotated[str | None, typer.Option("--case", help="history: defect case id (default: the worst)")] = None,
-    channel: Annotated[str | None, typer.Option(help="history: stored channel (default: the metric)")] = None,
+    channel: Annotated[str | None, typer.Option(help="history: stored channel (default: the metric if stored, else "
+                                                     "a stored channel of its quantity, else the first)")] = None,
     server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None,
 ) -> None:
     """Draw a figure of a study as PNG or SVG.

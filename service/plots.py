@@ -548,6 +548,8 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
     if kind in EN1991_KINDS:
         return render_en1991(study, _en1991_variants(session, study), kind, fmt)
     metric = metric or default_metric(session, study)
+    if kind == "history" and channel is None:
+        channel = history_channel(study, metric) or metric
     check_study_names(session, study, metric, (channel or metric) if kind == "history" else None)
     if kind == "speed":
         fig = plot_speed(session, study, metric)
@@ -600,9 +602,7 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
     figures: list[tuple[str, str | None, str | None]] = []
     if governing:
         figures += [("speed", governing, None), ("sleepers", governing, None), ("heatmap", governing, None)]
-        channels = list(study.definition.get("channels") or [])
-        same = [c for c in channels if _family_key(c) == _family_key(governing)]
-        channel = governing if governing in channels else (same or channels or [None])[0]
+        channel = history_channel(study, governing)
         if channel:
             figures.append(("history", governing, channel))
     figures += [("speed", f"rail_acceleration_vertical_{side('rail_acceleration_vertical')}_{p}", None)
@@ -614,6 +614,14 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
         if key in worst:
             figures.append((kind, worst[key], None))
     return list(dict.fromkeys(figures))
+
+
+def history_channel(study: Study, metric: str) -> str | None:
+    """The stored channel a history of `metric` draws by default: the metric itself if the study stores it, else a
+    stored channel of the same quantity, else the study's first channel (None without channels)."""
+    channels = list(study.definition.get("channels") or [])
+    same = [c for c in channels if _family_key(c) == _family_key(metric)]
+    return metric if metric in channels else (same or channels or [None])[0]
 
 
 def _family_key(name: str) -> str:

@@ -76,7 +76,8 @@ def three_spans(tmp_path_factory) -> dict:
 
 def _worst_by_family(session, study_id: str) -> dict[str, tuple[float, str, str]]:
     """Per quantity the worst factor, found metric by metric through the amplification table (the summary's rule:
-    factors over a small intact peak only for a quantity without any other; dimensionless metrics left out)."""
+    factors over a small intact peak only for a quantity without any other; dimensionless metrics left out; equal
+    factors to the first name)."""
     metrics = {m for peaks in (peaks_of(session, c) for c in session.scalars(
         select(Case).where(Case.study_id == study_id))) for m in peaks}
     found: dict[str, tuple[bool, float, str, str]] = {}
@@ -89,7 +90,10 @@ def _worst_by_family(session, study_id: str) -> dict[str, tuple[float, str, str]
                 continue
             significant = not any(w["code"] == "small_baseline" for w in row["warnings"])
             candidate = (significant, row["amplification"], metric, row["case_id"])
-            if family.key not in found or candidate[:2] > found[family.key][:2]:
+            current = found.get(family.key)
+            # Metrics in name order: a factor equal within 1e-9 (both rails, round-off) stays with the first name.
+            if current is None or candidate[0] > current[0] or (
+                    candidate[0] == current[0] and candidate[1] > current[1] * (1 + 1e-9)):
                 found[family.key] = candidate
     return {key: (value[1], value[2], value[3]) for key, value in found.items()}
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -58,8 +59,12 @@ def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
     assert len(done.stdout.splitlines()) < 40, done.stdout
     assert (tmp_path / "ttbi.db").exists()
     figures = sorted(p.name for p in (tmp_path / "plots" / study["name"]).glob("*.png"))
-    assert "speed-rail_acceleration_vertical_left_A.png" in figures and "heatmap-rail_acceleration_vertical_left_A.png" \
-        in figures and "history-rail_acceleration_vertical_left_A.png" in figures, figures
+    # The governing metric's figures (a stored channel of the study: its history too) and every point's.
+    governing = re.search(r"governing: [^(]*\((\w+)\)", done.stdout).group(1)
+    assert governing in study["channels"], done.stdout
+    assert {f"{kind}-{governing}.png" for kind in ("speed", "heatmap", "history")} <= set(figures), figures
+    assert {"speed-rail_acceleration_vertical_left_A.png", "speed-rail_acceleration_vertical_left_B.png"} <= \
+        set(figures), figures
     again = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)  # the same study, shown again
     assert again.returncode == 0 and "already ran" in again.stdout and "A2_both at 100 m/s" in again.stdout
     new = _ttbi("run", str(tmp_path / "study.yaml"), "--new", "--plots", "", cwd=tmp_path)  # a new one, all reused

@@ -445,7 +445,7 @@ def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
             continue
         candidate = (bool(is_significant), float(ratio_value), metric, case_id)
         current = chosen.get(family.key)
-        if current is None or candidate[:2] > current[:2] or (candidate[:2] == current[:2] and metric < current[2]):
+        if current is None or _worse(candidate, current):
             chosen[family.key] = candidate
     rows: list[dict] = []
     if chosen:
@@ -474,6 +474,19 @@ def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
             "wheel_unloading_limit": WHEEL_UNLOADING_LIMIT,
             "metric": governing["metric"] if governing else _fallback_metric(stored),
             "governing": governing, "quantities": rows, "without_factor": sorted(without.values())}
+
+
+SAME_FACTOR = 1e-9  # relative: factors this close are equal (both rails of a symmetric case differ by round-off)
+
+
+def _worse(candidate: tuple[bool, float, str, str], current: tuple[bool, float, str, str]) -> bool:
+    """Whether (significant, factor, metric, case) is the worse factor of its quantity: a significant one first,
+    then the larger factor; equal factors go to the first name (left before right, A before B)."""
+    if candidate[0] != current[0]:
+        return candidate[0]
+    if abs(candidate[1] - current[1]) > SAME_FACTOR * max(abs(candidate[1]), abs(current[1])):
+        return candidate[1] > current[1]
+    return candidate[2] < current[2]
 
 
 def _study_metrics(session: Session, study_id: str) -> list[str]:

@@ -20,13 +20,16 @@ router = APIRouter(prefix=API_PREFIX, tags=["plots"])
                              "description": "The figure"}})
 def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Kind of figure")],  # type: ignore[valid-type]
              session: SessionDep, principal: PrincipalDep,
-             metric: Annotated[str | None, Query(description="Metric (docs/metrics.md)")] = None,
+             metric: Annotated[str | None, Query(description="Metric (docs/metrics.md; default: the study's "
+                                                 "governing one, GET /studies/{id}/amplification-summary)")] = None,
              format: Annotated[Literal["png", "svg"], Query(description="png or svg")] = "png",
              speed: Annotated[float | None, Query(gt=0, description="sleepers: speed of the cases, m/s")] = None,
              x_axis: Annotated[str, Query(description="heatmap: axis along x")] = "train.speed",
              y_axis: Annotated[str, Query(description="heatmap: axis along y")] = "unsupported_sleepers",
              case: Annotated[str | None, Query(description="history: defect case id (default: the worst)")] = None,
-             channel: Annotated[str | None, Query(description="history: stored channel (default: metric)")] = None):
+             channel: Annotated[str | None, Query(description="history: stored channel (default: the metric if "
+                                                  "stored, else a stored channel of its quantity, else the first)")]
+             = None):
     """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history."""
     study = study_or_404(session, study_id, principal)
     if case is not None:  # its id or the start of it; an unknown one is named by the plot
