@@ -69,16 +69,21 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     # The page opens on the study's governing metric (the rule of `ttbi run`, GET .../amplification-summary) and
     # lists the worst factor of every quantity, the governing one named.
     answer = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification-summary").json()
-    metric = answer["metric"]
-    assert metric == answer["governing"]["metric"] == "rail_acceleration_vertical_left_A"
+    assert answer["metric"] == answer["governing"]["metric"]
     page.locator("#amplification tr").nth(7).wait_for()
-    assert page.locator("#metric").input_value() == metric
+    assert page.locator("#metric").input_value() == answer["metric"]
     worst = page.locator("#worst tr")
     assert worst.count() == len(answer["quantities"])
     for row, expected in zip(worst.all(), answer["quantities"], strict=True):
         cells = row.locator("td").all_inner_texts()
         assert expected["metric"] in cells[2] and float(cells[1]) == pytest.approx(expected["amplification"], abs=5e-4)
-    assert metric in page.locator("#governing").inner_text()
+    assert answer["metric"] in page.locator("#governing").inner_text()
+    # Another metric picked by the user stays picked (the rail at A: the one this study's warnings concern).
+    metric = "rail_acceleration_vertical_left_A"
+    page.locator("#metric").select_option(metric)
+    page.wait_for_function("document.getElementById('amplification-warnings').textContent.includes('solver.time_step')")
+    page.locator("#amplification tr").nth(7).wait_for()
+    assert page.locator("#metric").input_value() == metric
     api = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification", params={"metric": metric}).json()["items"]
     shown, peaks = {}, {}
     for row in page.locator("#amplification tr").all():
