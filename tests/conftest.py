@@ -21,7 +21,11 @@ REDIS_URL = os.environ.get("TTBI_TEST_REDIS", "redis://127.0.0.1:6379/15")
 
 SMALL_STUDY = {
     "name": "small",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    # A fast, coarse study: the paper's 1 ms step and one rail element per sleeper bay (both coarser than the
+    # converged defaults, so its rows carry both warnings). A refined mesh at 1 ms would be worse, not better: its
+    # element modes, far above what 1 ms resolves, land just under the Nyquist frequency.
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+             "solver": {"time_step": 1e-3}},
     "axes": {
         "train.speed": [40, 60, 80, 100],
         "unsupported_sleepers": {"A2_both": [{"x": 6.0}, {"x": 7.0}], "B1_left": [{"x": 28.0, "side": "left"}]},
