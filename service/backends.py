@@ -34,7 +34,6 @@ class Backend(Protocol):
     def amplification(self, study_id: str, metric: str) -> list[dict]: ...
     def warnings(self, study_id: str) -> Counter: ...
     def cancel(self, study_id: str) -> None: ...
-    def retry(self, study_id: str) -> int: ...
 
 
 def as_time(value: Any) -> datetime | None:
@@ -118,12 +117,6 @@ class LocalBackend:
         from .studies import cancel_study
 
         cancel_study(self.settings, self.resolve(study_id))
-
-    def retry(self, study_id: str) -> int:
-        """Re-queue the failed cases; the CLI then runs them in its own process pool (there is no server)."""
-        from .studies import retry_study
-
-        return retry_study(self.settings, self.resolve(study_id), None)
 
 
 class ServerError(RuntimeError):

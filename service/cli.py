@@ -68,6 +68,9 @@ SUMMARY_METRICS = [
     "wheel_rail_force_vertical_left_B",
 ]
 FINISHED = ("succeeded", "failed", "cancelled")
+# Exit codes of the commands that run cases: 1 some case failed, 2 an error (nothing run), 3 the study was cancelled,
+# 130 / 143 interrupted (Ctrl-C / SIGTERM).
+EXIT_FAILED, EXIT_CANCELLED = 1, 3
 DEFAULT_METRIC = "rail_acceleration_vertical_left_A"
 
 
@@ -453,16 +456,21 @@ def print_summary(store: Backend, study_id: str, metrics: list[str], tables: boo
     console.print(table)
 
 
-def _follow(settings, study_id: str, label: str) -> dict:
-    """Progress bar until the study is finished; returns its summary."""
+def _follow(settings, study_id: str, label: str, tick=None) -> dict:
+    """Progress bar until the study is finished; returns its summary. `tick()` is called every
+    TTBI_HEARTBEAT_SECONDS meanwhile (the local run's lease)."""
     from .db.models import Study
     from .db.queries import study_summary
     from .db.session import session_scope
 
+    next_tick = time.monotonic()
     with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
                   TextColumn("{task.fields[counts]}"), TimeRemainingColumn(), console=console) as bar:
         task = bar.add_task(label, total=1.0, counts="")
         while True:
+            if tick is not None and time.monotonic() >= next_tick:
+                tick()
+                next_tick = time.monotonic() + settings.heartbeat_seconds
             with session_scope(settings.database_url) as session:
                 s = study_summary(session, session.get(Study, study_id))
             bar.update(task, completed=s["progress"], counts=counts_text(s["counts"]))
@@ -479,17 +487,21 @@ def _raise_terminated(signum: int, _frame: Any) -> None:
     raise Terminated(signal.Signals(signum).name)
 
 
-def _run_pool(settings, study_id: str, start) -> dict:
-    """Run `start(executor)` and follow the study to its end in a local process pool; Ctrl-C, SIGTERM and SIGHUP stop
-    the pool's processes (finished cases stay stored, the next run resumes)."""
+def _run_pool(settings, study_id: str, start, local_run: str) -> dict:
+    """Run `start(executor)` and follow the study to its end in a local process pool that runs only the cases of
+    studies owned by `local_run` (this process); its lease on the study is renewed meanwhile and released at the end.
+    Ctrl-C, SIGTERM and SIGHUP stop the pool's processes (finished cases stay stored, the next run resumes); a study
+    another process runs is refused with one line."""
     from .executor import LocalExecutor
+    from .studies import LocalLease, StudyBusy
 
     previous = {s: signal.signal(s, _raise_terminated) for s in (signal.SIGTERM, signal.SIGHUP)}
     executor = None
+    lease = LocalLease(settings, study_id, local_run)
     try:
-        executor = LocalExecutor(settings)
+        executor = LocalExecutor(settings, local_run)
         start(executor)
-        return _follow(settings, study_id, "cases")
+        return _follow(settings, study_id, "cases", tick=lambda: lease.renew(executor))
     except (KeyboardInterrupt, Terminated) as stop:
         if executor is not None:
             executor.close()
@@ -497,10 +509,17 @@ def _run_pool(settings, study_id: str, start) -> dict:
         err.print(f"{'interrupted' if isinstance(stop, KeyboardInterrupt) else 'terminated (' + str(stop) + ')'}: "
                   "finished cases are stored; run the same command again to resume")
         raise typer.Exit(130 if isinstance(stop, KeyboardInterrupt) else 143) from None
+    except StudyBusy as busy:
+        if executor is not None:
+            executor.close()
+            executor = None
+        fail(str(busy))
     finally:
         if executor is not None:
             # The study ended in the store: its cases' processes are returning their results.
             executor.close(grace_seconds=10.0)
+        with contextlib.suppress(Exception):  # the store unreachable: the lease lapses with this process instead
+            lease.release()
         for s, handler in previous.items():
             signal.signal(s, handler)
 
@@ -515,20 +534,27 @@ def run(
     tables: Annotated[bool, typer.Option("--tables", help="Print the full amplification table of every metric")] = False,
     new: Annotated[bool, typer.Option("--new", help="A new study even if this file already ran (identical cases "
                                                     "are reused, not recomputed)")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="Carry on this file's study with its cancelled cases (an "
+                                                          "interrupted study resumes without it)")] = False,
 ) -> None:
     """Run a study on this machine (SQLite + local processes), then print the worst amplification per metric.
 
     Interrupt with Ctrl-C and run again: the same study resumes, finished cases are not recomputed. Running a
-    finished study file again shows that study (add --new for a new one).
+    finished study file again shows that study (add --new for a new one); a cancelled one resumes with --resume.
+    The study's cases belong to this run: a server on the same store does not run them, and a second 'ttbi run'
+    of the file while this one lives is refused. Exit code 1 if a case failed, 3 if the study was cancelled.
     Example: ttbi run examples/paper_section4.yaml
     """
     import migrations
 
     from .db.queries import same_study
     from .db.session import session_scope
+    from .runner import claimant
     from .studies import resume_study, submit_study
     from .study import StudyError, names_of_models
 
+    if new and resume:
+        fail("--new and --resume: give one (--new starts another study, --resume carries on this file's study)")
     settings, definition, specs = _expand_file(study_file, database, workers)
     figures = plots is not None and str(plots) not in ("", ".")
     if figures:  # checked before the run, not after it
@@ -546,23 +572,26 @@ def run(
     with session_scope(settings.database_url) as session:
         previous = None if new else same_study(session, definition)
         previous = previous and (previous.id, previous.state, previous.finished_at)
-    if previous and previous[1] in FINISHED:
+    me = claimant()  # this process: the owner of the study's cases while it runs
+    resumed_cancelled = bool(resume and previous and previous[1] == "cancelled")
+    if previous and previous[1] in FINISHED and not resumed_cancelled:
         study_id = previous[0]
         console.print(f"study [bold]{definition.name}[/] ({study_id}) already ran: {previous[1]} "
-                      f"{moment(previous[2])}; showing it (--new runs it again as a new study)", highlight=False)
+                      f"{moment(previous[2])}; showing it (--new runs it again as a new study"
+                      f"{', --resume runs its cancelled cases' if previous[1] == 'cancelled' else ''})", highlight=False)
         store = LocalBackend(settings)
         s = store.study(study_id)
     else:
-        if previous:  # an interrupted run of the same study: carry on where it stopped
+        if previous:  # an interrupted (or, with --resume, cancelled) run of the same study: carry on
             study_id = previous[0]
 
             def start(executor) -> None:
-                left = resume_study(settings, study_id, executor)
+                left = resume_study(settings, study_id, executor, me, cancelled=resumed_cancelled)
                 console.print(f"resuming study [bold]{definition.name}[/] ({study_id}): {left} case(s) left",
                               highlight=False)
         else:
             try:
-                study_id = submit_study(settings, definition, None)
+                study_id = submit_study(settings, definition, None, local_run=me)
             except StudyError as error:
                 fail(f"{study_file}: {error}")
 
@@ -572,7 +601,7 @@ def run(
                 executor.submit(queued_cases(settings, study_id))
         console.print(f"study [bold]{definition.name}[/] ({study_id}): {len(specs)} cases on {settings.workers} "
                       "worker process(es)", highlight=False)
-        s = _run_pool(settings, study_id, start)
+        s = _run_pool(settings, study_id, start, me)
         store = LocalBackend(settings)
     hslm = all(((spec.model.get("train") or {}).get("vehicle") or {}).get("kind") == "hslm_a" for spec in specs)
     if hslm:  # an EN 1991-2 check: its summary, not amplification factors (it has no defect cases)
@@ -606,7 +635,13 @@ def run(
     if s["counts"]["failed"]:
         err.print(f"{s['counts']['failed']} case(s) failed: 'ttbi cases {study_id[:8]} --state failed' shows why, "
                   f"'ttbi retry {study_id[:8]}' runs them again")
-        raise typer.Exit(1)
+    if s["state"] == "cancelled":
+        again = f"ttbi run {study_file} --resume" + (f" --database {database}" if database else "")
+        err.print(f"study cancelled: {s['counts']['cancelled']} case(s) not run; '{again}' runs them (or 'ttbi retry "
+                  f"{study_id[:8]}', which also runs the failed ones)", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_CANCELLED)
+    if s["counts"]["failed"]:
+        raise typer.Exit(EXIT_FAILED)
 
 
 def _print_en1991_verdict(url: str, study_id: str) -> None:
@@ -910,27 +945,35 @@ def cancel(study_id: Annotated[str, typer.Argument(help="Study id or its start")
 def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")],
           workers: Annotated[int | None, typer.Option(help="Local: worker processes (default: cores)")] = None,
           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
-    """Run the failed cases of a study again: on the server, or here in local processes. Example: ttbi retry ID"""
+    """Run the failed and cancelled cases of a study again: on the server, or here in local processes (which then
+    own the study: the unfinished cases of a stopped run come along). Refused while another process runs the study.
+    Exit code 1 if a case failed again, 3 if the study was cancelled meanwhile. Example: ttbi retry ID"""
     with backend(server, database, token) as store:
         if isinstance(store, ServerBackend):
-            console.print(f"{store.retry(study_id)} failed case(s) queued again on {store.where}")
+            console.print(f"{store.retry(study_id)} failed or cancelled case(s) queued again on {store.where}")
             return
         settings = _embedded_settings(database, workers)
         study_id = store.resolve(study_id)
-        failed = [c["id"] for c in store.cases(study_id, "failed")]
-    if not failed:
-        console.print("no failed cases to retry")
+        todo = [c["id"] for c in store.cases(study_id, "failed,cancelled,queued,running")]
+    if not todo:
+        console.print("no failed or cancelled cases to retry")
         return
+    from .runner import claimant
+
+    me = claimant()
 
     def start(executor) -> None:
         from .studies import retry_study
 
-        console.print(f"retrying {retry_study(settings, study_id, executor)} failed case(s)")
+        console.print(f"retrying {retry_study(settings, study_id, executor, me)} failed, cancelled or unfinished "
+                      "case(s)")
 
-    s = _run_pool(settings, study_id, start)
+    s = _run_pool(settings, study_id, start, me)
     console.print(_status_line(s), highlight=False, soft_wrap=True)
+    if s["state"] == "cancelled":
+        raise typer.Exit(EXIT_CANCELLED)
     if s["counts"]["failed"]:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)
 
 
 @app.command()

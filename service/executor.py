@@ -41,16 +41,19 @@ def case_process_init(niceness: int) -> None:
     warm_up()
 
 
-def _run(url: str, case_id: str, max_deliveries: int, heartbeat: float, max_points: int, stale: float) -> str:
+def _run(url: str, case_id: str, max_deliveries: int, heartbeat: float, max_points: int, stale: float,
+         local_run: str | None) -> str:
     return run_case(url, case_id, max_deliveries=max_deliveries, heartbeat_seconds=heartbeat,
-                    series_max_points=max_points, stale_after_seconds=stale)
+                    series_max_points=max_points, stale_after_seconds=stale, local_run=local_run)
 
 
 class LocalExecutor:
-    """A process pool on this machine (the embedded default: no servers)."""
+    """A process pool on this machine: the embedded server's (`local_run` None), or a local `ttbi run`'s, which
+    runs only the cases of the studies that run owns (`local_run`: its service.runner.claimant())."""
 
-    def __init__(self, settings: Settings):
+    def __init__(self, settings: Settings, local_run: str | None = None):
         self.settings = settings
+        self.local_run = local_run
         self.pool = self._new_pool()
         self.futures: list[Future] = []
 
@@ -68,7 +71,7 @@ class LocalExecutor:
         s = self.settings
         for case_id in case_ids:
             args = (s.database_url, case_id, s.max_deliveries, s.heartbeat_seconds, s.series_max_points,
-                    s.stale_after_seconds)
+                    s.stale_after_seconds, self.local_run)
             try:
                 self.futures.append(self.pool.submit(_run, *args))
             except BrokenProcessPool:
@@ -99,6 +102,9 @@ class LocalExecutor:
         for process in workers.values():
             if process.is_alive():
                 process.terminate()
+        for process in workers.values():
+            # Reaped, so that the store can tell their claims are gone (a zombie still has its pid and start time).
+            process.join(timeout=5)
 
 
 class CeleryExecutor:

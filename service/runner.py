@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from pydantic import ValidationError
-from sqlalchemy import and_, or_, select, update
+from sqlalchemy import and_, exists, or_, select, update
 from sqlalchemy.exc import DBAPIError
 
 from solver import Model, SimulationCancelled, SolverError, simulate
@@ -61,33 +61,50 @@ def claimant() -> str:
     return f"{_host()}|{pid}|{_process_start(pid) or ''}"
 
 
-def claimant_gone(claimed_by: str | None) -> bool:
-    """True if the claiming process is known to be gone: it ran on this host (same pid namespace) and no process
-    with its pid and start time exists. A claim from another host is never judged here (its heartbeat is)."""
+def claimant_alive(claimed_by: str | None) -> bool | None:
+    """Whether the claiming process runs: True or False if it ran on this host (same pid namespace), None if that
+    cannot be judged here (another host, or no claim): then only its heartbeat tells."""
     if not claimed_by:
-        return False
+        return None
     parts = claimed_by.split("|")
     if len(parts) != 3 or parts[0] != _host() or not parts[1].isdigit():
-        return False
+        return None
     pid, started = int(parts[1]), parts[2]
     if pid == os.getpid():
-        return False
+        return True
     current = _process_start(pid)
     if current is not None:
-        return bool(started) and current != started  # the pid now belongs to another process
+        return not started or current == started  # another start time: the pid now belongs to another process
     try:
         os.kill(pid, 0)  # no /proc entry: ask the kernel
     except ProcessLookupError:
-        return True
-    except PermissionError:  # exists, owned by another user
         return False
-    return False
+    except PermissionError:  # exists, owned by another user
+        return True
+    return True
 
 
-def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> dict | None:
+def claimant_gone(claimed_by: str | None) -> bool:
+    """True if the claiming process is known to be gone: it ran on this host (same pid namespace) and no process
+    with its pid and start time exists. A claim from another host is never judged here (its heartbeat is)."""
+    return claimant_alive(claimed_by) is False
+
+
+def owned_by(local_run: str | None):
+    """The claim's condition on the case's study: owned by this local run, or by the server (`local_run` None)."""
+    owner = Study.local_run.is_(None) if local_run is None else Study.local_run == local_run
+    return exists().where(Study.id == Case.study_id, owner)
+
+
+def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
+           local_run: str | None = None) -> dict | None:
     """Move the case to running if it is queued, or running with a stale heartbeat or a claimant process that is
-    gone (a SIGKILLed worker on this host: its redelivered message runs the case at once); return its model."""
+    gone (a SIGKILLed worker on this host: its redelivered message runs the case at once); return its model.
+
+    Only a case of a study this executor owns is claimed (`local_run`: the local run whose pool this is; None: the
+    server): a message of another owner's study, or one left from before its study changed hands, does nothing."""
     me = claimant()
+    mine = owned_by(local_run)
     with session_scope(url) as session:
         allowed = ("queued", "running")
         stale = utcnow() - timedelta(seconds=stale_after)
@@ -95,16 +112,21 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> d
         start = {"state": "running", "deliveries": Case.deliveries + 1, "started_at": utcnow(),
                  "heartbeat_at": utcnow(), "progress": 0.0, "claimed_by": me}
         claimed = session.execute(
-            update(Case).where(Case.id == case_id, claimable, Case.deliveries < max_deliveries).values(**start)
+            update(Case).where(Case.id == case_id, claimable, Case.deliveries < max_deliveries, mine)
+            .values(**start)
         ).rowcount
         case = session.get(Case, case_id)
         if case is None:
+            return None
+        study = session.get(Study, case.study_id)
+        if not claimed and study is not None and study.local_run != local_run:
+            log.info("case %s: its study is run by another executor; not claimed here", case_id)
             return None
         orphaned = not claimed and case.state == "running" and claimant_gone(case.claimed_by)
         if orphaned and case.deliveries < max_deliveries:
             claimed = session.execute(
                 update(Case).where(Case.id == case_id, Case.state == "running", Case.claimed_by == case.claimed_by,
-                                   Case.deliveries < max_deliveries).values(**start)
+                                   Case.deliveries < max_deliveries, mine).values(**start)
             ).rowcount
             session.refresh(case)
         if not claimed:
@@ -115,7 +137,6 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float) -> d
                 case.error = f"gave up after {case.deliveries} deliveries without a result (worker lost each time)"
                 refresh_study_state(session, case.study_id)
             return None
-        study = session.get(Study, case.study_id)
         if study is not None and study.cancel_requested:
             case.state, case.finished_at = "cancelled", utcnow()
             refresh_study_state(session, case.study_id)
@@ -185,13 +206,15 @@ class _Heartbeat:
 
 def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 2.0,
              series_max_points: int = 20000, stale_after_seconds: float = 10.0,
-             time_limit_errors: tuple[type[BaseException], ...] = (), time_limit: float | None = None) -> str:
+             time_limit_errors: tuple[type[BaseException], ...] = (), time_limit: float | None = None,
+             local_run: str | None = None) -> str:
     """Run one stored case and store its result; returns the case's final state (or 'skipped').
 
     `time_limit_errors` are the exceptions an executor raises inside the case when its time is up (Celery's
-    SoftTimeLimitExceeded); the case then fails with a message naming the limit.
+    SoftTimeLimitExceeded); the case then fails with a message naming the limit. `local_run`: the local `ttbi run`
+    whose pool calls this (None: the server's executor); only cases of studies it owns are run.
     """
-    claim = _claim(url, case_id, max_deliveries, stale_after_seconds)
+    claim = _claim(url, case_id, max_deliveries, stale_after_seconds, local_run)
     if claim is None:
         return "skipped"
     with _Heartbeat(url, case_id, claim["study_id"], heartbeat_seconds) as heartbeat:
@@ -251,8 +274,10 @@ def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall
 def _store(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
     with session_scope(url) as session:
         case = session.execute(select(Case).where(Case.id == case_id).with_for_update()).scalar_one_or_none()
-        if case is None or case.state != "running":
-            return "skipped"  # another delivery finished it, or it was cancelled meanwhile
+        if case is None or case.state != "running" or case.claimed_by != claimant():
+            # Another delivery finished it, it was cancelled meanwhile, or it was re-queued and claimed by another
+            # process (which stores its own result).
+            return "skipped"
         case.state, case.finished_at, case.wall_time, case.error, case.progress = state, utcnow(), wall, error, 1.0
         if payload is not None:
             result, channels, max_points = payload

@@ -20,7 +20,8 @@ from ..study import StudyError
 log = logging.getLogger("ttbi.api")
 PROBLEM = "application/problem+json"
 TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
-          406: "Not acceptable", 413: "Request too large", 422: "Invalid request", 503: "Service unavailable"}
+          406: "Not acceptable", 409: "Conflict", 413: "Request too large", 422: "Invalid request",
+          503: "Service unavailable"}
 RETRY_AFTER_SECONDS = 2  # a lost database connection is usually back by then (pool_pre_ping reconnects)
 
 

@@ -158,7 +158,8 @@ class CancelRequested(BaseModel):
 
 class Requeued(BaseModel):
     id: str
-    requeued: int = Field(description="Failed cases queued again")
+    requeued: int = Field(description="Cases queued again: the failed and cancelled ones (and, for a study taken over "
+                          "from a stopped local run, its unfinished ones)")
 
 
 class Token(BaseModel):

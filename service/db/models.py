@@ -73,6 +73,12 @@ class Study(Base):
     started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     event_seq: Mapped[int] = mapped_column(Integer, default=0)
+    # Who hands the study's cases to an executor. NULL: the deployment's server (the API's reaper and executor, the
+    # Celery workers). Else the local `ttbi run` / `ttbi retry` process that runs it (service.runner.claimant()),
+    # whose lease is `local_run_heartbeat_at` (NULL once it released the study). The server never runs, re-queues or
+    # claims a case of a study it does not own, and a local run never one of the server's (service/studies.py).
+    local_run: Mapped[str | None] = mapped_column(String(300), nullable=True)
+    local_run_heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
 class Case(Base):

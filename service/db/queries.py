@@ -352,10 +352,15 @@ def series_of(session: Session, case: Case, channels: list[str] | None) -> dict[
     return {channel: decode_series(data) for channel, data in session.execute(stmt)}
 
 
-def stale_running(session: Session, older_than: float) -> list[str]:
+def server_cases():
+    """Cases of the studies the server runs (not those of a local `ttbi run`): the only ones its reaper touches."""
+    return Case.study_id.in_(select(Study.id).where(Study.local_run.is_(None)))
+
+
+def stale_running(session: Session, older_than: float, *where) -> list[str]:
     cutoff = utcnow() - timedelta(seconds=older_than)
     return list(session.execute(
-        select(Case.id).where(Case.state == "running", Case.heartbeat_at < cutoff)
+        select(Case.id).where(Case.state == "running", Case.heartbeat_at < cutoff, *where)
     ).scalars())
 
 
@@ -365,21 +370,23 @@ def requeue(session: Session, case_ids: list[str]) -> None:
                         .values(state="queued", progress=0.0, queued_at=utcnow()))
 
 
-def unsent_queued(session: Session, limit: int = 10000) -> list[str]:
+def unsent_queued(session: Session, *where, limit: int = 10000) -> list[str]:
     """Queued cases that were never handed to the executor (marked by a NULL queued_at); stamped as sent now."""
     ids = list(session.execute(
-        select(Case.id).where(Case.state == "queued", Case.queued_at.is_(None)).order_by(Case.position).limit(limit)
+        select(Case.id).where(Case.state == "queued", Case.queued_at.is_(None), *where).order_by(Case.position)
+        .limit(limit)
     ).scalars())
     for chunk in range(0, len(ids), 500):
         session.execute(update(Case).where(Case.id.in_(ids[chunk : chunk + 500])).values(queued_at=utcnow()))
     return ids
 
 
-def lost_queued(session: Session, older_than: float, limit: int = 10000) -> list[str]:
+def lost_queued(session: Session, older_than: float, *where, limit: int = 10000) -> list[str]:
     """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost)."""
     cutoff = utcnow() - timedelta(seconds=older_than)
     ids = list(session.execute(
-        select(Case.id).where(Case.state == "queued", Case.queued_at < cutoff).order_by(Case.queued_at).limit(limit)
+        select(Case.id).where(Case.state == "queued", Case.queued_at < cutoff, *where).order_by(Case.queued_at)
+        .limit(limit)
     ).scalars())
     if ids:
         session.execute(update(Case).where(Case.id.in_(ids)).values(queued_at=utcnow()))

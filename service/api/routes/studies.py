@@ -12,7 +12,7 @@ from pydantic import ValidationError
 
 from ...db.queries import study_page, study_summary
 from ...en1991 import En1991Error, en1991_summary
-from ...studies import cancel_study, delete_study, retry_study, submit_study
+from ...studies import StudyBusy, cancel_study, delete_study, retry_study, submit_study
 from ...study import StudyDefinition
 from ..bodies import BodyError, parse_body, read_body
 from ..deps import (
@@ -152,10 +152,15 @@ def cancel(study_id: str, session: SessionDep, settings: SettingsDep, principal:
     return CancelRequested(id=study_id, cancel_requested=True)
 
 
-@router.post("/studies/{study_id}/retry", status_code=202, operation_id="retry_study", response_model=Requeued)
+@router.post("/studies/{study_id}/retry", status_code=202, operation_id="retry_study", response_model=Requeued,
+             responses={409: {"model": Problem, "description": "A local `ttbi run` runs the study's cases"}})
 def retry(study_id: str, session: SessionDep, settings: SettingsDep, executor: ExecutorDep,
           principal: PrincipalDep) -> Requeued:
-    """Queue the failed cases of the study again."""
+    """Queue the failed and cancelled cases of the study again. A study of a local `ttbi run` that has stopped is
+    taken over by the server with its unfinished cases; while that run lives the answer is 409."""
     study_id = study_or_404(session, study_id, principal).id
     session.close()
-    return Requeued(id=study_id, requeued=retry_study(settings, study_id, executor))
+    try:
+        return Requeued(id=study_id, requeued=retry_study(settings, study_id, executor))
+    except StudyBusy as busy:
+        raise HTTPException(409, str(busy)) from None
