@@ -501,7 +501,12 @@ def _run_pool(settings, study_id: str, start, local_run: str) -> dict:
     try:
         executor = LocalExecutor(settings, local_run)
         start(executor)
-        return _follow(settings, study_id, "cases", tick=lambda: lease.renew(executor))
+        summary = _follow(settings, study_id, "cases", tick=lambda: lease.renew(executor))
+        # The study ended in the store: its cases' processes are returning their results (a signal meanwhile
+        # stops them at once, below).
+        executor.close(grace_seconds=10.0)
+        executor = None
+        return summary
     except (KeyboardInterrupt, Terminated) as stop:
         if executor is not None:
             executor.close()
@@ -515,9 +520,8 @@ def _run_pool(settings, study_id: str, start, local_run: str) -> dict:
             executor = None
         fail(str(busy))
     finally:
-        if executor is not None:
-            # The study ended in the store: its cases' processes are returning their results.
-            executor.close(grace_seconds=10.0)
+        if executor is not None:  # an error: stop the pool's processes
+            executor.close()
         with contextlib.suppress(Exception):  # the store unreachable: the lease lapses with this process instead
             lease.release()
         for s, handler in previous.items():
