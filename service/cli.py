@@ -958,7 +958,7 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
             return
         settings = _embedded_settings(database, workers)
         study_id = store.resolve(study_id)
-        todo = [c["id"] for c in store.cases(study_id, "failed,cancelled,queued,running")]
+        todo = Counter(c["state"] for c in store.cases(study_id, "failed,cancelled,queued,running"))
     if not todo:
         console.print("no failed or cancelled cases to retry")
         return
@@ -969,8 +969,10 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
     def start(executor) -> None:
         from .studies import retry_study
 
-        console.print(f"retrying {retry_study(settings, study_id, executor, me)} failed, cancelled or unfinished "
-                      "case(s)")
+        n = retry_study(settings, study_id, executor, me)
+        kinds = {"failed": todo["failed"], "cancelled": todo["cancelled"]}
+        kinds["unfinished"] = n - sum(kinds.values())  # a stopped run's queued and lost cases, taken over
+        console.print(f"retrying {n} case(s): " + ", ".join(f"{v} {k}" for k, v in kinds.items() if v > 0))
 
     s = _run_pool(settings, study_id, start, me)
     console.print(_status_line(s), highlight=False, soft_wrap=True)

@@ -222,7 +222,7 @@ def test_retry_runs_the_failed_and_cancelled_cases_here(tmp_path: Path) -> None:
         session.execute(update(Case).where(Case.id == first).values(state="failed", error="boom"))
     retried = _ttbi("retry", study_id[:8], "--workers", "1", cwd=tmp_path)
     assert retried.returncode == 0, (retried.stdout, retried.stderr)
-    assert "retrying 4 failed, cancelled or unfinished case(s)" in retried.stdout
+    assert "retrying 4 case(s): 1 failed, 3 cancelled" in retried.stdout
     with session_scope(url) as session:
         study = session.get(Study, study_id)
         assert study.state == "succeeded" and not study.cancel_requested

@@ -139,9 +139,9 @@ def test_cancel_and_retry_on_the_local_store(tmp_path: Path) -> None:
     failed = _ok(_ttbi("cases", study_id, "--state", "failed", cwd=tmp_path))
     assert "worker lost" in failed
     retried = _ok(_ttbi("retry", study_id, "--workers", "1", cwd=tmp_path))
-    assert "retrying 1 failed case" in retried
+    assert "retrying 4 case(s): 1 failed, 3 cancelled" in retried  # the cancelled ones too
     with sqlite3.connect(tmp_path / "ttbi.db") as db:
-        assert db.execute("SELECT state FROM cases WHERE position = 0").fetchone()[0] == "succeeded"
+        assert {s for (s,) in db.execute("SELECT state FROM cases")} == {"succeeded"}
 
 
 def test_number_and_duration_formats() -> None:
