@@ -183,9 +183,9 @@ def test_cancel_and_retry_from_the_page(page, processes, sqlite_url) -> None:
     # The page's POST and its answer, rather than the message it shows: a retried case that fails again within
     # a second replaces that message with "study failed" before a poll of the page may see it.
     with page.expect_response(lambda response: response.url.endswith(f"/studies/{bad_id}/retry")) as answer:
-        page.get_by_role("button", name="Retry failed cases").click()
+        page.get_by_role("button", name="Retry failed and cancelled cases").click()
     assert answer.value.status == 202 and answer.value.json()["requeued"] == 1
-    page.locator("#message", has_text=re.compile(r"1 failed case\(s\) queued again|study failed")).wait_for()
+    page.locator("#message", has_text=re.compile(r"1 case\(s\) queued again|study failed")).wait_for()
     page.locator("#state", has_text="failed").wait_for(timeout=120_000)
 
     def started_again() -> bool:

@@ -329,7 +329,7 @@ async function studyPage(studyId) {
       ` · ETA ${TERMINAL.includes(s.state) ? "–" : eta(s.eta_seconds)}`);
     document.getElementById("throughput").textContent = throughputText(s);
     document.getElementById("cancel").disabled = TERMINAL.includes(s.state);
-    document.getElementById("retry").disabled = !s.counts.failed;
+    document.getElementById("retry").disabled = !(s.counts.failed || s.counts.cancelled);
   }
 
   async function allCases() {
@@ -543,7 +543,7 @@ async function studyPage(studyId) {
   }));
   document.getElementById("retry").addEventListener("click", guarded(async () => {
     const body = await getJson(`/studies/${studyId}/retry`, { method: "POST" });
-    say(`${body.requeued} failed case(s) queued again`);
+    say(`${body.requeued} case(s) queued again`);
     followEvents(studyId, onEvent);
   }));
   metricSelect.addEventListener("change", guarded(renderResults));
