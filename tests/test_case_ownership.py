@@ -187,6 +187,8 @@ def test_a_cancelled_run_exits_non_zero_and_resumes_with_its_cancelled_cases(tmp
     run = _start_run(tmp_path)
     _wait_for(lambda: _rows(db, "SELECT 1 FROM cases WHERE state = 'succeeded'"), 120, "a finished case")
     (study_id,) = _rows(db, "SELECT id FROM studies")[0]
+    second = _ttbi("run", "study.yaml", "--plots", "", cwd=tmp_path)  # the same file while the first one runs
+    assert second.returncode == 2 and f"being run by a local 'ttbi run' (process {run.pid} on" in second.stderr
     cancelled = _ttbi("cancel", study_id[:8], cwd=tmp_path)
     assert cancelled.returncode == 0, cancelled.stderr
     out, stderr = run.communicate(timeout=60)
@@ -251,10 +253,12 @@ class RecordingExecutor:
         pass
 
 
-@pytest.fixture
-def store(sqlite_url):
-    migrations.upgrade(sqlite_url)
-    return Settings(database_url=sqlite_url, executor="local", heartbeat_seconds=0.5, stale_after_seconds=2,
+@pytest.fixture(params=["sqlite", "postgres"])
+def store(request):
+    """Settings of a fresh store, SQLite (embedded) and PostgreSQL (production): the rules are SQL on both."""
+    url = request.getfixturevalue(f"{request.param}_url")
+    migrations.upgrade(url)
+    return Settings(database_url=url, executor="local", heartbeat_seconds=0.5, stale_after_seconds=2,
                     lost_message_after_seconds=1)
 
 
@@ -327,6 +331,19 @@ def test_a_study_is_taken_over_only_from_an_owner_that_stopped(store, live_proce
     # Now the server's, with queued cases: a local run is refused, naming the way out.
     with pytest.raises(StudyBusy, match=r"run by the server \(4 case\(s\) queued or running\).*ttbi cancel"):
         resume_study(store, study_id, executor, claimant(), cancelled=True)
+
+
+def test_a_local_run_on_another_host_is_judged_by_its_lease(store) -> None:
+    elsewhere = "other-host/pid:[1]|4242|99"  # its process cannot be looked at from here
+    study_id = submit_study(store, StudyDefinition.model_validate(SMALL), None, local_run=elsewhere)
+    cancel_study(store, study_id)
+    with pytest.raises(StudyBusy, match=r"process 4242 on other-host"):
+        retry_study(store, study_id, RecordingExecutor(), None)
+    with session_scope(store.database_url) as session:  # no renewal for longer than the stale-after time
+        session.execute(update(Study).where(Study.id == study_id)
+                        .values(local_run_heartbeat_at=utcnow() - timedelta(seconds=3)))
+    executor = RecordingExecutor()
+    assert retry_study(store, study_id, executor, None) == 4 == len(executor.submitted)
 
 
 def test_a_local_lease_is_renewed_fenced_and_released(store) -> None:
