@@ -333,6 +333,24 @@ def test_a_study_is_taken_over_only_from_an_owner_that_stopped(store, live_proce
         resume_study(store, study_id, executor, claimant(), cancelled=True)
 
 
+def test_a_killed_runs_study_resumes_at_once_and_its_live_orphans_finish_their_case(store, live_process) -> None:
+    _, orphan = live_process  # a pool process of the killed run, still computing its case (its heartbeat is fresh)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    killed = f"{_host()}|{gone.stdout.strip()}|1"  # SIGKILLed: no release, its lease looks fresh
+    study_id = submit_study(store, StudyDefinition.model_validate(SMALL), None, local_run=killed)
+    with session_scope(store.database_url) as session:
+        ids = list(session.execute(select(Case.id).where(Case.study_id == study_id).order_by(Case.position))
+                   .scalars())
+        session.execute(update(Case).where(Case.id == ids[0]).values(state="running", heartbeat_at=utcnow(),
+                                                                     claimed_by=orphan))
+        session.execute(update(Case).where(Case.id == ids[1]).values(state="running", heartbeat_at=utcnow(),
+                                                                     claimed_by=killed))
+    executor = RecordingExecutor()
+    assert resume_study(store, study_id, executor, claimant()) == 3 and executor.submitted == ids[1:]
+    with session_scope(store.database_url) as session:
+        assert session.get(Case, ids[0]).state == "running" and session.get(Study, study_id).local_run == claimant()
+
+
 def test_a_local_run_on_another_host_is_judged_by_its_lease(store) -> None:
     elsewhere = "other-host/pid:[1]|4242|99"  # its process cannot be looked at from here
     study_id = submit_study(store, StudyDefinition.model_validate(SMALL), None, local_run=elsewhere)
