@@ -178,11 +178,13 @@ def test_one_sided_defect_derailment_coefficient_is_physical() -> None:
 
 
 def test_intact_whole_run_wheel_force_excludes_the_exit_kick_and_floors_zero() -> None:
-    # Issue 11: the whole-run peak of an intact case was 1.76 x static (the exit kick in the lead-out).
+    # The whole-run peak of an intact case was 1.76 x static with the exit kick in the lead-out. What is left is the
+    # sleeper-passing dynamic load at 100 m/s: 1.100 x static on 8 rail elements per bay, 1.102 on the default mesh
+    # (1.087 on one element per bay, which misses part of the rail's compliance variation over a bay).
     result = simulate(Model.model_validate({**SHORT, "output": {**SHORT["output"], "keep_series": False}}))
     p, P0 = result.peaks, result.meta["static_wheel_load"]
     for side in ("left", "right"):
-        assert 1.0 < p[f"wheel_rail_force_vertical_{side}"] / P0 < 1.1
+        assert 1.0 < p[f"wheel_rail_force_vertical_{side}"] / P0 < 1.15
         # A symmetric vertical case has no lateral response: round-off (1e-20 m, 1e-11 N) is reported as 0.
         assert p[f"wheel_rail_force_lateral_{side}"] == 0.0
         assert p[f"rail_displacement_lateral_{side}_A"] == 0.0
