@@ -10,7 +10,14 @@ import scipy.sparse.linalg as spla
 
 from . import beam
 from .contact import SurfaceMap, point_probe
-from .model import HslmTrain, Model, RailCar
+from .model import (  # noqa: F401  (bending_frequency, en1991_deck_frequency_limit: old import path)
+    Bridge,
+    HslmTrain,
+    Model,
+    RailCar,
+    bending_frequency,
+    en1991_deck_frequency_limit,
+)
 from .registry import (  # noqa: F401  (metric_label: old import path)
     SIDES,
     SLIDING_STEP,
@@ -328,22 +335,24 @@ class Recorder:
             for c in range(gaps.size)]
 
     def _deck_metrics(self, peaks: dict, series: dict, meta: dict, keep: bool) -> None:
-        """EN 1991-2 deck acceleration per span (low-passed at max(30 Hz, 1.5 f0, f3)) and its EN 1990 utilisation."""
+        """EN 1991-2 deck acceleration per span (every frequency up to max(30 Hz, 1.5 f0, f3) passed with at least
+        EN_PASSBAND_GAIN) and its EN 1990 utilisation."""
         bridge = self.model.bridge
         assert bridge is not None
         dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.0
         filters = []
+        modes = []
         for i, length in enumerate(bridge.spans, start=1):
             raw = self.acc[:, self.names.index(f"bridge_{{q}}_vertical_span{i}")]
-            f0, f3 = (bending_frequency(n, length, bridge.youngs_modulus * bridge.inertia_vertical,
-                                        bridge.mass_per_length) for n in (1, 3))
-            f_max = en1991_deck_frequency_limit(f0, f3)
-            filtered = zero_phase_lowpass(raw, dt, f_max) if dt > 0 else raw
+            f0, f3, f_max = bridge.en1991_band(length)
+            applies = lowpass_applies(raw.size, dt, f_max, EN_PASSBAND_GAIN)
+            filtered = zero_phase_lowpass(raw, dt, f_max, EN_PASSBAND_GAIN) if applies else raw
             name = f"bridge_deck_acceleration_en_span{i}"
             peaks[name] = float(np.max(np.abs(filtered)))
             if keep:
                 series[name] = filtered
             filters.append({"span": i, "f0": f0, "f3": f3, "f_max": f_max})
+            modes.append({"span": i, "modes": deck_band_modes(bridge, length, self.structure.rayleigh, applies)})
         for i, columns in enumerate(self.moment_columns, start=1):
             name = f"bridge_bending_moment_vertical_span{i}"
             values = self.disp[:, columns]
@@ -369,6 +378,7 @@ class Recorder:
         meta["deck_acceleration_limit"] = limit
         meta["deck_acceleration_ok"] = bool(worst <= limit)
         meta["deck_acceleration_filter_hz"] = filters
+        meta["deck_acceleration_modes"] = modes
         meta["bridge_static_deflection"] = static
         meta["bridge_static_moment"] = static_moment
         meta["damping_ratio"] = bridge.zeta
@@ -540,17 +550,12 @@ def apply_floors(peaks: dict[str, float], static_wheel_load: float) -> None:
             peaks[name] = 0.0
 
 
-def bending_frequency(n: int, length: float, bending_stiffness: float, mass_per_length: float) -> float:
-    """n-th bending frequency of a simply supported Euler–Bernoulli beam, f_n = n²π/(2L²)·√(EI/m), Hz."""
-    return n**2 * np.pi / (2.0 * length**2) * float(np.sqrt(bending_stiffness / mass_per_length))
-
-
-def en1991_deck_frequency_limit(f0: float, f3: float) -> float:
-    """Highest frequency EN 1991-2 6.4.6.5(3) counts in the deck acceleration: max(30 Hz, 1.5·f0, f3), Hz."""
-    return max(30.0, 1.5 * f0, f3)
-
-
 FILTER_ORDER = 4  # Butterworth order of each pass; forward + backward gives order-8 roll-off and zero phase
+HALF_POWER = 1.0 / np.sqrt(2.0)  # a filter's gain at its −3 dB point
+# The EN deck acceleration's low-pass passes every frequency up to f_max with at least this gain: EN 1991-2
+# 6.4.6.5(3) counts those modes in full, and a −3 dB point at f_max would take 29 % off a mode at f_max (a 32 m
+# span's third mode). The −3 dB point then lies at 1.78·f_max (order 4, two passes).
+EN_PASSBAND_GAIN = 0.99
 
 
 # Rail accelerations count frequencies up to this multiple of the pinned-pinned frequency of the sleeper bay: the
@@ -569,17 +574,52 @@ def rail_acceleration_band(model: Model) -> float | None:
     return RAIL_BAND_FACTOR * pinned_pinned_frequency(model.track)
 
 
-def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, order: int = FILTER_ORDER) -> np.ndarray:
-    """Zero-phase Butterworth low-pass (scipy.signal.sosfiltfilt) whose two-pass gain is −3 dB at f_max.
+def deck_band_modes(bridge: Bridge, span: float, rayleigh: tuple[float, float], filtered: bool = True) -> list[dict]:
+    """The bending modes of a span that the EN deck acceleration counts (f_n ≤ f_max, beam theory): per mode its
+    order n, frequency (Hz), the Rayleigh damping ratio ζ_n = α/(2ω_n) + βω_n/2 the model gives it (-) and the
+    gain of the deck acceleration's low-pass at f_n (-; 1 when the series was not filtered)."""
+    alpha, beta = rayleigh
+    _, _, f_max = bridge.en1991_band(span)
+    (f1,) = bridge.bending_frequencies(span, (1,))
+    out = []
+    for n in range(1, int(np.sqrt(f_max / f1 * (1 + 1e-12))) + 1):
+        frequency = n**2 * f1
+        omega = 2 * np.pi * frequency
+        out.append({"n": n, "frequency": frequency, "damping_ratio": alpha / (2 * omega) + beta * omega / 2,
+                    "filter_gain": lowpass_gain(frequency, f_max, EN_PASSBAND_GAIN) if filtered else 1.0})
+    return out
 
-    Two passes square the magnitude, |H|² = 1/(1 + (f/fc)^(2·order)); |H|² = 1/√2 at f_max puts the design cut-off
-    fc at f_max·(√2 − 1)^(−1/(2·order)). With f_max above 0.9 × Nyquist the step resolves nothing the standard
-    excludes, and the signal is returned unchanged.
+
+def lowpass_cutoff(f_max: float, gain: float = HALF_POWER, order: int = FILTER_ORDER) -> float:
+    """Design cut-off fc of one Butterworth pass for which the two-pass gain at f_max is `gain`, Hz.
+
+    Two passes square the magnitude, G(f) = |H|² = 1/(1 + (f/fc)^(2·order)); G(f_max) = gain puts fc at
+    f_max·(1/gain − 1)^(−1/(2·order)): for gain 1/√2 (−3 dB) at f_max·(√2 − 1)^(−1/(2·order)).
     """
-    nyquist = 0.5 / dt
-    cutoff = f_max * (np.sqrt(2.0) - 1.0) ** (-1.0 / (2 * order))
-    if cutoff >= 0.9 * nyquist or signal.size <= 3 * (2 * order + 1):
+    return f_max * (1.0 / gain - 1.0) ** (-1.0 / (2 * order))
+
+
+def lowpass_gain(frequency: float, f_max: float, gain: float = HALF_POWER, order: int = FILTER_ORDER) -> float:
+    """Two-pass gain of zero_phase_lowpass(..., f_max, gain, order) at a frequency, -."""
+    return 1.0 / (1.0 + (frequency / lowpass_cutoff(f_max, gain, order)) ** (2 * order))
+
+
+def lowpass_applies(samples: int, dt: float, f_max: float, gain: float = HALF_POWER,
+                    order: int = FILTER_ORDER) -> bool:
+    """Whether zero_phase_lowpass filters a series of `samples` at step dt: its cut-off is below 0.9 × Nyquist and
+    the series longer than the filter's padding."""
+    return dt > 0 and lowpass_cutoff(f_max, gain, order) < 0.9 * 0.5 / dt and samples > 3 * (2 * order + 1)
+
+
+def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, gain: float = HALF_POWER,
+                       order: int = FILTER_ORDER) -> np.ndarray:
+    """Zero-phase Butterworth low-pass (scipy.signal.sosfiltfilt) whose two-pass gain at f_max is `gain` (default
+    −3 dB; the design cut-off is lowpass_cutoff). With the cut-off above 0.9 × Nyquist the step resolves nothing
+    the filter would take out, and the signal is returned unchanged.
+    """
+    if not lowpass_applies(signal.size, dt, f_max, gain, order):
         return np.array(signal, dtype=float)
+    cutoff = lowpass_cutoff(f_max, gain, order)
     # Imported where a case filters its series, not with the solver: scipy.signal pulls in scipy.stats, about half of
     # the solver's import time (0.65 s), which the API, the CLI and a process about to start its first case need not
     # pay first (that case then pays it once, when it filters).

@@ -46,8 +46,18 @@ class Bridge(_Schema):
     )
     damping_ratio: Annotated[float, Field(ge=0, lt=1)] | Literal["en1991"] = Field(
         0.02,
-        description="Rayleigh damping ratio ζ, fitted to the first two vertical bending modes, -; or 'en1991': the "
-        "lower limit of EN 1991-2 Table 6.6 for bridge.construction and the span length (docs/model.md, 'EN 1991-2')",
+        description="Damping ratio ζ of the Rayleigh damping, met exactly at the two frequencies of "
+        "bridge.rayleigh_frequencies (smaller between them, larger outside), -; or 'en1991': the lower limit of "
+        "EN 1991-2 Table 6.6 for bridge.construction and the span length (docs/model.md, 'EN 1991-2')",
+    )
+    rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | list[float] | None = Field(
+        None,
+        description="Where the Rayleigh damping C = αM + βK of the girder equals bridge.damping_ratio, Hz: two "
+        "frequencies [f_a, f_b] with 0 < f_a < f_b; 'f1_f2': the first two vertical bending frequencies of the first "
+        "span (the paper's fit); 'f1_f_max': the lowest first bending frequency of the spans and the highest upper "
+        "limit of the EN 1991-2 deck acceleration, f_max = max(30 Hz, 1.5·f0, f3). Between the two frequencies every "
+        "mode is damped less than ζ, outside them more. Default: 'f1_f_max' with damping_ratio 'en1991' (no mode "
+        "the EN check counts more damped than Table 6.6 allows), else 'f1_f2'",
     )
     construction: Literal["steel", "composite", "prestressed_concrete", "filler_beam", "reinforced_concrete"] | None = (
         Field(None, description="Bridge type of EN 1991-2 Table 6.6, for damping_ratio 'en1991': steel, composite, "
@@ -70,6 +80,23 @@ class Bridge(_Schema):
             raise ValueError(f"{value} is not allowed: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 Table 6.6)")
         return value
 
+    @field_validator("rayleigh_frequencies", mode="before")
+    @classmethod
+    def _rayleigh_frequencies_value(cls, value: object) -> object:
+        # One clear message instead of one per member of the union.
+        allowed = "give 'f1_f2', 'f1_f_max' or two frequencies [f_a, f_b] in Hz with 0 < f_a < f_b"
+        if value is None or value in ("f1_f2", "f1_f_max"):
+            return value
+        if isinstance(value, str):
+            raise ValueError(f"{value!r} is not allowed: {allowed}")
+        numbers = list(value) if isinstance(value, list | tuple) else None
+        if (numbers is None or len(numbers) != 2
+                or not all(isinstance(f, int | float) and not isinstance(f, bool) for f in numbers)):
+            raise ValueError(f"{value!r} is not allowed: {allowed}")
+        if not all(math.isfinite(f) for f in numbers) or not 0 < numbers[0] < numbers[1]:
+            raise ValueError(f"{numbers} Hz is not allowed: {allowed}")
+        return [float(f) for f in numbers]
+
     @model_validator(mode="after")
     def _en_damping(self) -> Bridge:
         if self.damping_ratio == "en1991" and self.construction is None:
@@ -89,6 +116,29 @@ class Bridge(_Schema):
             return float(self.damping_ratio)
         assert self.construction is not None
         return min(en1991_damping_ratio(self.construction, span) for span in self.spans)
+
+    def bending_frequencies(self, span: float, orders: tuple[int, ...]) -> list[float]:
+        """Vertical bending frequencies f_n of a simply supported span of this girder (beam theory), Hz."""
+        return [bending_frequency(n, span, self.youngs_modulus * self.inertia_vertical, self.mass_per_length)
+                for n in orders]
+
+    def en1991_band(self, span: float) -> tuple[float, float, float]:
+        """f0, f3 and the upper limit f_max of the frequencies the EN 1991-2 deck acceleration counts, for a span, Hz."""
+        f0, f3 = self.bending_frequencies(span, (1, 3))
+        return f0, f3, en1991_deck_frequency_limit(f0, f3)
+
+    def rayleigh_fit_frequencies(self) -> tuple[float, float]:
+        """The two frequencies at which the Rayleigh damping equals zeta (bridge.rayleigh_frequencies resolved), Hz."""
+        rule = self.rayleigh_frequencies
+        if rule is None:
+            rule = "f1_f_max" if self.damping_ratio == "en1991" else "f1_f2"
+        if rule == "f1_f2":
+            f1, f2 = self.bending_frequencies(self.spans[0], (1, 2))
+            return f1, f2
+        if rule == "f1_f_max":
+            bands = [self.en1991_band(span) for span in self.spans]
+            return min(f0 for f0, _, _ in bands), max(f_max for _, _, f_max in bands)
+        return rule[0], rule[1]
 
     @property
     def torsional_mass(self) -> float:
@@ -715,9 +765,16 @@ class Model(_Schema):
         return math.floor(start / step + 1e-9) * step
 
     def duration(self) -> float:
-        """Run time: from the leading axle at the start to the last axle past the end of the section of interest, s."""
+        """Run time: from the leading axle at the start to the last axle past the end of the section of interest, s;
+        on the bridge alone (track: null, the EN 1991-2 practice) one period of the lowest first bending frequency
+        of the spans longer, for the free vibration after the train has left: off resonance the deck acceleration
+        can peak there (HSLM-A on the default span: up to 23 % above its peak during the passage, always within
+        0.42 periods of the exit)."""
         distance = self.section_of_interest_end() - self.start_position() + max(self.axle_offsets())
-        return distance / self.train.speed
+        passage = distance / self.train.speed
+        if self.track is None and self.bridge is not None:
+            return passage + 1.0 / min(self.bridge.en1991_band(span)[0] for span in self.bridge.spans)
+        return passage
 
     def step_count(self) -> int:
         return int(math.ceil(self.duration() / self.time_step - 1e-9))
@@ -761,6 +818,16 @@ def en1991_damping_ratio(construction: str, span: float) -> float:
                    "filler_beam": (1.5, 0.07), "reinforced_concrete": (1.5, 0.07)}[construction]
     percent = base + slope * (20.0 - span) if span < 20.0 else base
     return percent / 100.0
+
+
+def bending_frequency(n: int, length: float, bending_stiffness: float, mass_per_length: float) -> float:
+    """n-th bending frequency of a simply supported Euler–Bernoulli beam, f_n = n²π/(2L²)·√(EI/m), Hz."""
+    return n**2 * math.pi / (2.0 * length**2) * math.sqrt(bending_stiffness / mass_per_length)
+
+
+def en1991_deck_frequency_limit(f0: float, f3: float) -> float:
+    """Highest frequency EN 1991-2 6.4.6.5(3) counts in the deck acceleration: max(30 Hz, 1.5·f0, f3), Hz."""
+    return max(30.0, 1.5 * f0, f3)
 
 
 def sleeper_position(track: Track, sleeper: UnsupportedSleeper) -> float:

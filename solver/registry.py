@@ -60,12 +60,15 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
         "bridge_deck_acceleration_en_span{i}", "m/s²", "Bridge deck vertical acceleration (EN 1991-2), span {i}",
         "Vertical girder acceleration at mid-span of span i with the frequencies EN 1991-2 counts: up to "
         "f_max = max(30 Hz, 1.5·f0, f3), f0 and f3 the first and third vertical bending frequencies of the simply "
-        "supported span from beam theory, f_n = n²π/(2L²)·√(EI/m) (`meta.deck_acceleration_filter_hz`). "
+        "supported span from beam theory, f_n = n²π/(2L²)·√(EI/m) (`meta.deck_acceleration_filter_hz`); every mode "
+        "up to f_max counted in full, with its damping ratio and filter gain in `meta.deck_acceleration_modes`. "
         "The value the EN 1990 deck-acceleration check uses.",
-        "low-pass at f_max: Butterworth of order 4 run forward and backward (scipy.signal.sosfiltfilt, zero phase, "
-        "order 8 roll-off), design cut-off set so that the two-pass gain is −3 dB at f_max; no filtering when f_max "
-        "is above 0.9 × the Nyquist frequency of the time step (the run resolves nothing beyond it)",
-        "whole run", "EN 1991-2 6.4.6.5(3) (frequencies considered); limit EN 1990 A2.4.4.2.1", DEFAULT_STEP,
+        "low-pass flat to f_max: Butterworth of order 4 run forward and backward (scipy.signal.sosfiltfilt, zero "
+        "phase, order 8 roll-off), design cut-off set so that the two-pass gain is 0.99 at f_max (−3 dB at "
+        "1.78·f_max); no filtering when that cut-off is above 0.9 × the Nyquist frequency of the time step (the run "
+        "resolves nothing beyond it)",
+        "whole run (on the bridge alone, up to one period of f0 after the last axle has left: the free vibration)",
+        "EN 1991-2 6.4.6.5(3) (frequencies considered); limit EN 1990 A2.4.4.2.1", DEFAULT_STEP,
         "m/s²", 1.0),
     MetricSpec(
         "bridge_deck_acceleration_utilisation", "-", "Bridge deck acceleration utilisation",
@@ -403,9 +406,12 @@ def render_markdown() -> str:
         "`wall_time` (s), `setup_time` (s: assembly, factorization, flexibility and static start, part of "
         "`wall_time`), `lift_off_events` (vertical contacts that opened), `max_contact_iterations_used`, "
         "`contact_iteration_limit_hits`, `contact_grazing_resolutions` (docs/model.md), `contacts`, `duration` (s), "
-        "`rayleigh_alpha` (1/s), `rayleigh_beta` (s), `rayleigh_fit_frequencies_hz`, `static_wheel_load` (N), "
+        "`rayleigh_alpha` (1/s), `rayleigh_beta` (s), `rayleigh_fit_frequencies_hz` (the two frequencies of "
+        "`bridge.rayleigh_frequencies` where the Rayleigh damping equals ζ, Hz), `static_wheel_load` (N), "
         "`train_weight` (N), `deck_type`, `deck_acceleration_limit` (m/s²), `deck_acceleration_ok`, "
-        "`deck_acceleration_filter_hz` (per span: f0, f3 and f_max, Hz), `rail_acceleration_filter_hz` (Hz), "
+        "`deck_acceleration_filter_hz` (per span: f0, f3 and f_max, Hz), `deck_acceleration_modes` (per span, "
+        "every bending mode up to f_max: order n, frequency in Hz, the Rayleigh damping ratio the model gives it "
+        "and the EN low-pass's gain at it, both -), `rail_acceleration_filter_hz` (Hz), "
         "`gap_closures` and `gap_openings` (how "
         "often the gaps of voided sleepers closed and opened again, all seats; not counted in `lift_off_events`), "
         "`gap_closures_per_seat` (per rail seat with a gap: void number, side, x in m, closures, time closed in s), "

@@ -411,12 +411,10 @@ def _gap_supports(model: Model, structure_springs: dict[str, SpringGroup], seats
 
 
 def vertical_bending_frequencies(model: Model, count: int = 2) -> list[float]:
-    """Beam-theory vertical bending frequencies of the first span, Hz (used to fit Rayleigh damping)."""
+    """Beam-theory vertical bending frequencies f_1 ... f_count of the first span, Hz."""
     b = model.bridge
     assert b is not None
-    L = b.spans[0]
-    return [(n * np.pi / L) ** 2 * np.sqrt(b.youngs_modulus * b.inertia_vertical / b.mass_per_length) / (2 * np.pi)
-            for n in range(1, count + 1)]
+    return b.bending_frequencies(b.spans[0], tuple(range(1, count + 1)))
 
 
 def build_structure(model: Model) -> Structure:
@@ -468,7 +466,8 @@ def build_structure(model: Model) -> Structure:
     alpha = beta = 0.0
     freqs = (0.0, 0.0)
     if model.bridge is not None and model.bridge.zeta > 0:
-        f1, f2 = vertical_bending_frequencies(model, 2)
+        # ζ(ω) = α/(2ω) + βω/2 equals ζ at both fit frequencies and is below it between them.
+        f1, f2 = model.bridge.rayleigh_fit_frequencies()
         w1, w2 = 2 * np.pi * f1, 2 * np.pi * f2
         zeta = model.bridge.zeta
         alpha, beta = 2 * zeta * w1 * w2 / (w1 + w2), 2 * zeta / (w1 + w2)

@@ -56,3 +56,49 @@ def winkler_deflection(P: float, EI: float, k_foundation: float) -> float:
     """Deflection under a point load on an infinite beam on a Winkler foundation: P·β/(2k), β = (k/4EI)^¼."""
     beta = (k_foundation / (4 * EI)) ** 0.25
     return P * beta / (2 * k_foundation)
+
+
+def _sine_from_rest(tau: np.ndarray, omega: float, zeta: float, Omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """q and q̈ of q̈ + 2ζωq̇ + ω²q = sin(Ωτ) for τ > 0 from rest at τ = 0 (zero for τ ≤ 0), in closed form:
+    the steady state A sin Ωτ + B cos Ωτ plus the damped free vibration that starts it from rest."""
+    omega_d = omega * np.sqrt(1.0 - zeta**2)
+    denominator = (omega**2 - Omega**2) ** 2 + (2 * zeta * omega * Omega) ** 2
+    A, B = (omega**2 - Omega**2) / denominator, -2 * zeta * omega * Omega / denominator
+    C1 = -B  # q(0) = 0
+    C2 = (zeta * omega * C1 - A * Omega) / omega_d  # q̇(0) = 0
+    t = np.maximum(tau, 0.0)
+    decay, c, s = np.exp(-zeta * omega * t), np.cos(omega_d * t), np.sin(omega_d * t)
+    q = A * np.sin(Omega * t) + B * np.cos(Omega * t) + decay * (C1 * c + C2 * s)
+    qd = (A * Omega * np.cos(Omega * t) - B * Omega * np.sin(Omega * t)
+          + decay * ((omega_d * C2 - zeta * omega * C1) * c - (omega_d * C1 + zeta * omega * C2) * s))
+    qdd = np.sin(Omega * t) - 2 * zeta * omega * qd - omega**2 * q
+    on = tau > 0
+    return q * on, qdd * on
+
+
+def moving_forces_midspan(L: float, EI: float, m: float, damping: dict[int, float], offsets: np.ndarray,
+                          loads: np.ndarray, v: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mid-span deflection (m, downward positive) and acceleration (m/s²) at times t of a simply supported
+    Euler–Bernoulli beam crossed at speed v by constant point forces `loads` (N) `offsets` (m) behind a leading one
+    that enters at t = 0, summed exactly over the modes n of `damping` (n -> constant damping ratio ζ_n).
+
+    Mode n, w = Σ q_n sin(nπx/L): q̈_n + 2ζ_nω_n q̇_n + ω_n² q_n = 2/(mL)·Σ P sin(nπx_P/L) while 0 ≤ x_P ≤ L. A force
+    entering at t_P contributes sin(Ω_n(t − t_P)), Ω_n = nπv/L, switched off at t_P + L/v; since
+    sin(Ω_n(τ + L/v)) = (−1)ⁿ sin(Ω_nτ), that window is r(t − t_P) − (−1)ⁿ r(t − t_P − L/v), r the response to a
+    sine from rest (closed form): no time stepping, the free vibration after the train has left included.
+    """
+    deflection, acceleration = np.zeros_like(t), np.zeros_like(t)
+    crossing = L / v
+    for n, zeta in damping.items():
+        shape = np.sin(n * np.pi / 2)  # at mid-span: ±1, or 0 for the antisymmetric modes
+        if abs(shape) < 1e-12:
+            continue
+        omega, Omega = (n * np.pi / L) ** 2 * np.sqrt(EI / m), n * np.pi * v / L
+        for offset, load in zip(offsets, loads, strict=True):
+            entry = offset / v
+            q_on, a_on = _sine_from_rest(t - entry, omega, zeta, Omega)
+            q_off, a_off = _sine_from_rest(t - entry - crossing, omega, zeta, Omega)
+            scale = shape * 2.0 * load / (m * L)
+            deflection += scale * (q_on - (-1) ** n * q_off)
+            acceleration += scale * (a_on - (-1) ** n * a_off)
+    return deflection, acceleration

@@ -16,10 +16,13 @@ from pydantic import ValidationError
 from service.study import StudyDefinition, StudyError, expand
 from solver import Model, simulate
 from solver.metrics import (
+    EN_PASSBAND_GAIN,
     Recorder,
     apply_floors,
     bending_frequency,
     en1991_deck_frequency_limit,
+    lowpass_cutoff,
+    lowpass_gain,
     sliding_mean,
     zero_phase_lowpass,
 )
@@ -53,18 +56,27 @@ def test_deck_filter_passes_10_hz_removes_200_hz_with_zero_phase() -> None:
     assert f_max == 40.9
     t, low = _sine(10.0)
     _, high = _sine(200.0)
-    filtered = zero_phase_lowpass(low + high, 1e-3, f_max)
+    filtered = zero_phase_lowpass(low + high, 1e-3, f_max, EN_PASSBAND_GAIN)
     middle = slice(200, -200)  # away from the ends, where any filter has edge effects
     # 10 Hz passes unchanged in amplitude and in phase (no delay): the difference is tiny sample by sample.
     assert np.max(np.abs(filtered[middle] - low[middle])) < 2e-3
     lag = np.argmax(np.correlate(filtered[middle], low[middle], "full")) - (low[middle].size - 1)
     assert lag == 0
-    # 200 Hz is removed.
-    assert np.max(np.abs(zero_phase_lowpass(high, 1e-3, f_max)[middle])) < 1e-3
-    # The two-pass gain is -3 dB at f_max itself.
+    # 200 Hz (4.9·f_max) is removed.
+    assert np.max(np.abs(zero_phase_lowpass(high, 1e-3, f_max, EN_PASSBAND_GAIN)[middle])) < 1e-3
+
+
+@pytest.mark.parametrize("gain", [EN_PASSBAND_GAIN, 2**-0.5])
+def test_lowpass_gain_at_f_max_is_the_one_asked_for(gain: float) -> None:
+    # The EN deck filter passes f_max with 0.99 (the pass band is flat up to the last frequency EN 1991-2 counts);
+    # the default (the rail band) has its -3 dB point there. Measured on a sine at f_max, 2 % for the sampling of
+    # its crests at 1 ms.
+    f_max = 40.9
     _, edge = _sine(f_max, duration=4.0)
-    gain = np.max(np.abs(zero_phase_lowpass(edge, 1e-3, f_max)[500:-500]))
-    assert gain == pytest.approx(2**-0.5, rel=0.02)
+    measured = np.max(np.abs(zero_phase_lowpass(edge, 1e-3, f_max, gain)[500:-500]))
+    assert measured == pytest.approx(gain, rel=0.02)
+    assert lowpass_gain(f_max, f_max, gain) == pytest.approx(gain, rel=1e-12)
+    assert lowpass_gain(lowpass_cutoff(f_max, gain), f_max, gain) == pytest.approx(0.5)  # two passes of -3 dB
 
 
 def test_deck_filter_is_identity_when_the_step_resolves_nothing_above_f_max() -> None:
