@@ -766,13 +766,14 @@ class Model(_Schema):
 
     def duration(self) -> float:
         """Run time: from the leading axle at the start to the last axle past the end of the section of interest, s;
-        on the bridge alone (track: null, the EN 1991-2 practice) one period of the lowest first bending frequency
-        of the spans longer, for the free vibration after the train has left: off resonance the deck acceleration
-        can peak there (HSLM-A on the default span: up to 23 % above its peak during the passage, always within
-        0.42 periods of the exit)."""
+        for constant forces on the bridge alone (track: null, the EN 1991-2 practice) one period of the lowest first
+        bending frequency of the spans longer, for the free vibration after the train has left: off resonance the
+        deck acceleration can peak there (HSLM-A on the default span: up to 23 % above its peak during the passage,
+        always within 0.42 periods of the exit). A vehicle with dynamics of its own keeps the passage's window."""
         distance = self.section_of_interest_end() - self.start_position() + max(self.axle_offsets())
         passage = distance / self.train.speed
-        if self.track is None and self.bridge is not None:
+        constant_forces = isinstance(self.train.vehicle, MovingForceVehicle | HslmTrain)
+        if self.track is None and self.bridge is not None and constant_forces:
             return passage + 1.0 / min(self.bridge.en1991_band(span)[0] for span in self.bridge.spans)
         return passage
 

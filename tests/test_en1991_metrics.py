@@ -190,7 +190,7 @@ def test_hslm_at_resonance_matches_the_modal_series() -> None:
     # elements, the recommended step) against the damped modal series with each mode's Rayleigh ratio: the peak
     # deflection and the EN-filtered acceleration (the same filter on both histories) to 0.5 % (measured: 0.02 %
     # and 0.03 %; the margin is for the FE mesh and Newmark's period error on the modes the filter keeps).
-    from solver.metrics import zero_phase_lowpass
+    from solver.metrics import EN_PASSBAND_GAIN, zero_phase_lowpass
     from solver.model import HslmTrain
 
     model = _model(train={"speed": 104.7, "vehicle": {"kind": "hslm_a", "number": 1}})
@@ -206,5 +206,5 @@ def test_hslm_at_resonance_matches_the_modal_series() -> None:
                                                  np.array(train.axle_loads), 104.7, dt)
     assert result.peaks["bridge_displacement_vertical_span1"] == pytest.approx(np.max(np.abs(deflection)), rel=5e-3)
     f_max = result.meta["deck_acceleration_filter_hz"][0]["f_max"]
-    reference = np.max(np.abs(zero_phase_lowpass(acceleration, dt, f_max)))
+    reference = np.max(np.abs(zero_phase_lowpass(acceleration, dt, f_max, EN_PASSBAND_GAIN)))
     assert result.peaks["bridge_deck_acceleration_en_span1"] == pytest.approx(reference, rel=5e-3)
