@@ -81,7 +81,7 @@ def test_en1991_damping_follows_table_6_6(construction: str, span: float, percen
     model = Model.model_validate({"bridge": {"spans": [span], "damping_ratio": "en1991",
                                              "construction": construction}})
     assert model.bridge.zeta == pytest.approx(percent / 100, rel=1e-12)
-    # The Rayleigh damping is fitted to that ratio at the first two bending frequencies.
+    # The Rayleigh damping equals that ratio at its two fit frequencies (f1 and f_max for 'en1991').
     s = build_structure(model)
     alpha, beta = s.rayleigh
     for f in s.rayleigh_frequencies:
@@ -99,3 +99,53 @@ def test_en1991_damping_needs_a_construction_and_uses_the_longest_span() -> None
     two = Model.model_validate({"bridge": {"spans": [10.0, 30.0], "damping_ratio": "en1991", "construction": "steel"}})
     assert two.bridge.zeta == pytest.approx(0.005)
     assert Model.model_validate({"bridge": {"damping_ratio": 0.03}}).bridge.zeta == 0.03
+
+
+def _rayleigh_ratio(structure, frequency: float) -> float:
+    alpha, beta = structure.rayleigh
+    w = 2 * np.pi * frequency
+    return alpha / (2 * w) + beta * w / 2
+
+
+def test_en1991_damping_is_fitted_at_f1_and_f_max_so_no_mode_of_the_band_is_more_damped() -> None:
+    # Rayleigh ζ(f) = α/(2ω) + βω/2 is below its fit value between the two fit frequencies. Fitted at f1 and
+    # f_max = max(30 Hz, 1.5·f0, f3) no mode the EN deck acceleration counts is more damped than Table 6.6 gives;
+    # the paper's fit at f1 and f2 gave the 32 m span's third mode ζ = 1.89 % instead of 1 %.
+    bridge = {"damping_ratio": "en1991", "construction": "prestressed_concrete"}
+    model = Model.model_validate({"bridge": bridge, "track": None})
+    f1, f2, f3 = model.bridge.bending_frequencies(32.0, (1, 2, 3))
+    assert model.bridge.rayleigh_fit_frequencies() == pytest.approx((f1, max(30.0, 1.5 * f1, f3)))
+    s = build_structure(model)
+    assert [_rayleigh_ratio(s, f) for f in (f1, f2, f3)] == pytest.approx([0.01, 0.00625, 0.01])
+    assert all(_rayleigh_ratio(s, f) <= 0.01 * (1 + 1e-12) for f in np.linspace(f1, f3, 50))
+    paper = build_structure(Model.model_validate({"bridge": {**bridge, "rayleigh_frequencies": "f1_f2"},
+                                                  "track": None}))
+    assert _rayleigh_ratio(paper, f3) == pytest.approx(0.01 * (f1 * f2 / f3 + f3) / (f1 + f2))  # 1.89 %
+    assert _rayleigh_ratio(paper, f3) == pytest.approx(0.0189, abs=1e-4)
+    # Several spans: the lowest f1 and the highest f_max of the spans, so every span's band is covered.
+    two = Model.model_validate({"bridge": {**bridge, "spans": [20.0, 40.0]}, "track": None})
+    f1_long = two.bridge.bending_frequencies(40.0, (1,))[0]
+    f0_short, f3_short = two.bridge.bending_frequencies(20.0, (1, 3))
+    assert two.bridge.rayleigh_fit_frequencies() == pytest.approx((f1_long, max(30.0, 1.5 * f0_short, f3_short)))
+
+
+def test_rayleigh_frequencies_default_given_and_refused() -> None:
+    # A numeric ζ (the defect studies, the paper's 0.02) keeps the fit at f1 and f2 of the first span by default.
+    default = Model().bridge
+    assert default.rayleigh_frequencies is None
+    assert default.rayleigh_fit_frequencies() == pytest.approx(tuple(default.bending_frequencies(32.0, (1, 2))))
+    f_max = Model.model_validate({"bridge": {"rayleigh_frequencies": "f1_f_max"}}).bridge
+    assert f_max.rayleigh_fit_frequencies() == pytest.approx((default.bending_frequencies(32.0, (1,))[0],
+                                                              default.en1991_band(32.0)[2]))
+    given = Model.model_validate({"bridge": {"rayleigh_frequencies": [3, 50.5]}})
+    assert given.bridge.rayleigh_fit_frequencies() == (3.0, 50.5)
+    s = build_structure(given)
+    assert s.rayleigh_frequencies == (3.0, 50.5)
+    assert [_rayleigh_ratio(s, f) for f in (3.0, 50.5)] == pytest.approx([0.02, 0.02])
+    for bad in ([50.0, 3.0], [0.0, 10.0], [-1.0, 10.0], [5.0, 5.0], [5.0], [1.0, 2.0, 3.0], "f1_f3", [1.0, "x"],
+                [1.0, float("inf")], 5.0):
+        with pytest.raises(ValidationError) as error:
+            Model.model_validate({"bridge": {"rayleigh_frequencies": bad}})
+        (detail,) = error.value.errors()
+        assert detail["loc"] == ("bridge", "rayleigh_frequencies")
+        assert "give 'f1_f2', 'f1_f_max' or two frequencies [f_a, f_b] in Hz with 0 < f_a < f_b" in detail["msg"]
