@@ -1,6 +1,6 @@
-# EN 1991-2 dynamic check (6.4.6, Annex E) of the default bridge (the paper's 32 m prestressed concrete box girder,
-# f0 = 4.55 Hz): the ten HSLM-A universal trains over 140-420 km/h in 5 km/h steps (10 x 57 = 570 cases) as moving
-# forces on the bridge, the EN practice (track: null).
+# EN 1991-2 dynamic check (6.4.6) of the default bridge (the paper's 32 m prestressed concrete box girder,
+# f0 = 4.55 Hz): the ten HSLM-A universal trains of 6.4.6.1.1 (Table 6.3, Figure 6.12) over 140-420 km/h in 5 km/h
+# steps (10 x 57 = 570 cases) as moving forces on the bridge, the EN practice (track: null).
 # Run:   ttbi run examples/en1991_hslm.yaml                 (about 3 minutes on 2 cores; benchmarks/en1991_bench.py)
 # Then:  ttbi en1991 STUDY_ID --envelope --plots en1991     (max deck acceleration per train, pass/fail, both
 #        φ'_dyn, and the envelope and φ'_dyn figures; `ttbi run` also writes them under plots/en1991-hslm-32m/)

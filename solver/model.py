@@ -317,23 +317,24 @@ class MovingForceVehicle(_Schema):
         return self
 
 
-# EN 1991-2 Table E.4: HSLM-A train number -> (intermediate coaches N, coach length D m, bogie axle spacing d m,
+# EN 1991-2 Table 6.3 (6.4.6.1.1): HSLM-A train number -> (intermediate coaches N, coach length D m, bogie axle spacing d m,
 # point force P N).
 HSLM_A_TRAINS: dict[int, tuple[int, float, float, float]] = {
     1: (18, 18.0, 2.0, 170e3), 2: (17, 19.0, 3.5, 200e3), 3: (16, 20.0, 2.0, 180e3), 4: (15, 21.0, 3.0, 190e3),
     5: (14, 22.0, 2.0, 170e3), 6: (13, 23.0, 2.0, 180e3), 7: (13, 24.0, 2.0, 190e3), 8: (12, 25.0, 2.5, 190e3),
     9: (11, 26.0, 2.0, 210e3), 10: (11, 27.0, 2.0, 210e3),
 }
-HSLM_POWER_CAR_AXLES = (0.0, 3.0, 14.0, 17.0)  # m, behind the leading axle (EN 1991-2 Figure E.8)
-HSLM_POWER_CAR_TO_COACH = 3.525  # m, from the power car's last axle to the end coach's first axle (Figure E.8)
+HSLM_POWER_CAR_AXLES = (0.0, 3.0, 14.0, 17.0)  # m, behind the leading axle (EN 1991-2 Figure 6.12)
+HSLM_POWER_CAR_TO_COACH = 3.525  # m, from the power car's last axle to the end coach's first axle (Figure 6.12)
 
 
 class HslmTrain(_Schema):
-    """One HSLM-A universal train of EN 1991-2 Annex E (E.4, Table E.4) as constant point forces: two 4-axle power
-    cars, two end coaches and N intermediate coaches on N + 1 articulation bogies, 2N + 14 axles of load P."""
+    """One HSLM-A universal train of EN 1991-2 6.4.6.1.1 (Table 6.3, Figure 6.12) as constant point forces: two
+    4-axle power cars, two end coaches and N intermediate coaches on N + 1 articulation bogies, 2N + 14 axles of
+    load P."""
 
     kind: Literal["hslm_a"] = "hslm_a"
-    number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table E.4 (A1 ... A10), -")
+    number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
 
     @property
     def coaches(self) -> int:
@@ -357,7 +358,7 @@ class HslmTrain(_Schema):
 
     @property
     def axle_positions(self) -> list[float]:
-        """Axle positions behind the leading axle, m (Figure E.8). The front half, mirrored at the rear: power car
+        """Axle positions behind the leading axle, m (Figure 6.12). The front half, mirrored at the rear: power car
         axles at 0, 3, 14, 17 m; the coupling to the end coach half-way (3.525/2 m) between the power car's last
         axle and the end coach's bogie; the end coach of length D from that coupling to the first articulation
         bogie centre; then an articulation bogie every D (N + 1 in all)."""

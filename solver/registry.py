@@ -67,7 +67,8 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
         "phase, order 8 roll-off), design cut-off set so that the two-pass gain is 0.99 at f_max (−3 dB at "
         "1.78·f_max); no filtering when that cut-off is above 0.9 × the Nyquist frequency of the time step (the run "
         "resolves nothing beyond it)",
-        "whole run (for constant forces on the bridge alone up to one period of f0 after the last axle has left: the free vibration)",
+        "whole run (for constant forces on the bridge alone up to one period of f0 after the last axle has left: "
+        "the free vibration)",
         "EN 1991-2 6.4.6.5(3) (frequencies considered); limit EN 1990 A2.4.4.2.1", DEFAULT_STEP,
         "m/s²", 1.0),
     MetricSpec(

@@ -1,5 +1,5 @@
 """Vehicle models: the 27-DOF four-axle car, the sprung mass, and moving constant forces (given axle loads, or an
-HSLM-A train of EN 1991-2 Annex E).
+HSLM-A train of EN 1991-2 6.4.6.1.1, Table 6.3 and Figure 6.12).
 
 Axes: x forward (direction of travel), y lateral to the left, z up. Small rotations: roll φ about x,
 pitch θ about y, yaw ψ about z. A point at r = (rx, ry, rz) from a body's centre moves laterally by

@@ -1,4 +1,4 @@
-"""EN 1991-2 Annex E HSLM-A trains and EN 1991-2 Table 6.6 damping: schema, geometry, loads."""
+"""EN 1991-2 HSLM-A trains (6.4.6.1.1, Table 6.3, Figure 6.12) and EN 1991-2 Table 6.6 damping: schema, geometry, loads."""
 
 from __future__ import annotations
 
