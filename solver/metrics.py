@@ -579,10 +579,9 @@ def deck_band_modes(bridge: Bridge, span: float, rayleigh: tuple[float, float], 
     order n, frequency (Hz), the Rayleigh damping ratio ζ_n = α/(2ω_n) + βω_n/2 the model gives it (-) and the
     gain of the deck acceleration's low-pass at f_n (-; 1 when the series was not filtered)."""
     alpha, beta = rayleigh
-    _, _, f_max = bridge.en1991_band(span)
-    (f1,) = bridge.bending_frequencies(span, (1,))
+    f1, _, f_max = bridge.en1991_band(span)
     out = []
-    for n in range(1, int(np.sqrt(f_max / f1 * (1 + 1e-12))) + 1):
+    for n in bridge.en1991_band_orders(span):
         frequency = n**2 * f1
         omega = 2 * np.pi * frequency
         out.append({"n": n, "frequency": frequency, "damping_ratio": alpha / (2 * omega) + beta * omega / 2,

@@ -127,6 +127,11 @@ class Bridge(_Schema):
         f0, f3 = self.bending_frequencies(span, (1, 3))
         return f0, f3, en1991_deck_frequency_limit(f0, f3)
 
+    def en1991_band_orders(self, span: float) -> list[int]:
+        """Orders n of the bending modes of a span that the EN deck acceleration counts, f_n = n²·f1 ≤ f_max, -."""
+        f1, _, f_max = self.en1991_band(span)
+        return list(range(1, math.isqrt(int(f_max / f1 * (1 + 1e-12))) + 1))
+
     def rayleigh_fit_frequencies(self) -> tuple[float, float]:
         """The two frequencies at which the Rayleigh damping equals zeta (bridge.rayleigh_frequencies resolved), Hz."""
         rule = self.rayleigh_frequencies
@@ -139,6 +144,32 @@ class Bridge(_Schema):
             bands = [self.en1991_band(span) for span in self.spans]
             return min(f0 for f0, _, _ in bands), max(f_max for _, _, f_max in bands)
         return rule[0], rule[1]
+
+    def damping_warnings(self) -> list[dict]:
+        """A warning when a given bridge.rayleigh_frequencies damps a mode the EN deck acceleration counts more than
+        EN 1991-2 Table 6.6 gives (damping_ratio 'en1991'); the run goes ahead as asked."""
+        if self.damping_ratio != "en1991" or self.rayleigh_frequencies is None or self.zeta == 0:
+            return []
+        f_a, f_b = self.rayleigh_fit_frequencies()
+        for i, span in enumerate(self.spans, start=1):
+            f1 = self.en1991_band(span)[0]
+            for n in self.en1991_band_orders(span):
+                f = n**2 * f1
+                zeta = self.zeta * (f_a * f_b / f + f) / (f_a + f_b)  # Rayleigh ζ(f), equal to ζ at f_a and f_b
+                if zeta > self.zeta * (1 + 1e-9):
+                    metrics = ["bridge_deck_acceleration_*"]
+                    return [{
+                        "code": "rayleigh_damping_above_en1991",
+                        "field": "bridge.rayleigh_frequencies",
+                        "value": self.rayleigh_frequencies,
+                        "recommended": "f1_f_max",
+                        "metrics": metrics,
+                        "message": f"bridge.rayleigh_frequencies = {self.rayleigh_frequencies} damps bending mode {n} "
+                                   f"of span {i} ({f:.1f} Hz) at ζ = {100 * zeta:.2f} %, more than the "
+                                   f"{100 * self.zeta:.2f} % of EN 1991-2 Table 6.6: {', '.join(metrics)} may be "
+                                   "low (unsafe); set bridge.rayleigh_frequencies to f1_f_max or leave it unset",
+                    }]
+        return []
 
     @property
     def torsional_mass(self) -> float:

@@ -89,7 +89,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
         **({"spectral_radius": settings.spectral_radius} if settings.integrator == "generalized_alpha" else {}),
         "time_step_rule": {**model.time_step_rule(), "chosen_by": "user" if settings.time_step is not None else "default"},
         **({"mesh_rule": mesh_meta(model)} if model.track is not None else {}),
-        "warnings": model.discretization_warnings(),
+        "warnings": model.discretization_warnings() + (model.bridge.damping_warnings() if model.bridge else []),
         "duration": n_steps * dt,
         **integrator.counters_meta(),
         "rayleigh_alpha": float(structure.rayleigh[0]),

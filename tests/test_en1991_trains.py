@@ -149,3 +149,22 @@ def test_rayleigh_frequencies_default_given_and_refused() -> None:
         (detail,) = error.value.errors()
         assert detail["loc"] == ("bridge", "rayleigh_frequencies")
         assert "give 'f1_f2', 'f1_f_max' or two frequencies [f_a, f_b] in Hz with 0 < f_a < f_b" in detail["msg"]
+
+
+def test_a_fit_that_damps_a_mode_of_the_band_above_table_6_6_warns_naming_the_field() -> None:
+    # damping_ratio 'en1991' with the fit at f1 and f2 puts mode 3 of the 32 m span at 1.89 %: the case runs, and
+    # its meta.warnings say which field, which mode and what to set; the default fit and one around the band do not.
+    bridge = {"damping_ratio": "en1991", "construction": "prestressed_concrete"}
+    base = {"track": None, "train": {"speed": 60.0, "vehicle": {"kind": "hslm_a", "number": 1}},
+            "output": {"keep_series": False}}
+    paper = simulate(Model.model_validate({**base, "bridge": {**bridge, "rayleigh_frequencies": "f1_f2"}}))
+    (warning,) = paper.meta["warnings"]
+    assert warning["code"] == "rayleigh_damping_above_en1991" and warning["field"] == "bridge.rayleigh_frequencies"
+    assert warning["recommended"] == "f1_f_max" and warning["metrics"] == ["bridge_deck_acceleration_*"]
+    assert "mode 3 of span 1 (40.9 Hz) at ζ = 1.89 %, more than the 1.00 % of EN 1991-2 Table 6.6" in warning["message"]
+    modes = paper.meta["deck_acceleration_modes"][0]["modes"]
+    assert modes[2]["damping_ratio"] == pytest.approx(0.0189, abs=1e-4)
+    for quiet in (None, "f1_f_max", [4.0, 45.0]):
+        model = Model.model_validate({**base, "bridge": {**bridge, "rayleigh_frequencies": quiet}})
+        assert model.bridge.damping_warnings() == []
+    assert Model.model_validate({"bridge": {"rayleigh_frequencies": "f1_f2"}}).bridge.damping_warnings() == []
