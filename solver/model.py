@@ -84,7 +84,7 @@ class Bridge(_Schema):
     @classmethod
     def _rayleigh_frequencies_value(cls, value: object) -> object:
         # One clear message instead of one per member of the union.
-        allowed = "give 'f1_f2', 'f1_f_max' or two frequencies [f_a, f_b] in Hz with 0 < f_a < f_b"
+        allowed = "give 'f1_f2', 'f1_f_max' or a list of two frequencies f_a < f_b in Hz, both above 0 (e.g. 4.5, 40.9)"
         if value is None or value in ("f1_f2", "f1_f_max"):
             return value
         if isinstance(value, str):

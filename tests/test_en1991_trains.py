@@ -148,7 +148,8 @@ def test_rayleigh_frequencies_default_given_and_refused() -> None:
             Model.model_validate({"bridge": {"rayleigh_frequencies": bad}})
         (detail,) = error.value.errors()
         assert detail["loc"] == ("bridge", "rayleigh_frequencies")
-        assert "give 'f1_f2', 'f1_f_max' or two frequencies [f_a, f_b] in Hz with 0 < f_a < f_b" in detail["msg"]
+        assert ("give 'f1_f2', 'f1_f_max' or a list of two frequencies f_a < f_b in Hz, both above 0"
+                in detail["msg"])
 
 
 def test_a_fit_that_damps_a_mode_of_the_band_above_table_6_6_warns_naming_the_field() -> None:
