@@ -52,12 +52,12 @@ class Bridge(_Schema):
     )
     rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | list[float] | None = Field(
         None,
-        description="Where the Rayleigh damping C = αM + βK of the girder equals bridge.damping_ratio, Hz: two "
-        "frequencies [f_a, f_b] with 0 < f_a < f_b; 'f1_f2': the first two vertical bending frequencies of the first "
-        "span (the paper's fit); 'f1_f_max': the lowest first bending frequency of the spans and the highest upper "
-        "limit of the EN 1991-2 deck acceleration, f_max = max(30 Hz, 1.5·f0, f3). Between the two frequencies every "
-        "mode is damped less than ζ, outside them more. Default: 'f1_f_max' with damping_ratio 'en1991' (no mode "
-        "the EN check counts more damped than Table 6.6 allows), else 'f1_f2'",
+        description="Where the Rayleigh damping C = αM + βK of the girder equals bridge.damping_ratio (between the "
+        "two frequencies every mode is damped less than ζ, outside them more): 'f1_f2' the first two vertical bending "
+        "frequencies of the first span (the paper's fit); 'f1_f_max' the lowest first bending frequency of the spans "
+        "and the highest upper limit f_max = max(30 Hz, 1.5·f0, f3) of the EN 1991-2 deck acceleration; default "
+        "(null) 'f1_f_max' with damping_ratio 'en1991' (no mode the EN check counts more damped than Table 6.6 "
+        "allows), else 'f1_f2'; or two frequencies [f_a, f_b] with 0 < f_a < f_b, Hz",
     )
     construction: Literal["steel", "composite", "prestressed_concrete", "filler_beam", "reinforced_concrete"] | None = (
         Field(None, description="Bridge type of EN 1991-2 Table 6.6, for damping_ratio 'en1991': steel, composite, "
