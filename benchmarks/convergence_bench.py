@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -54,6 +55,7 @@ def case_model(spacing: float, speed: float, defect: bool | str, cars: int, step
     data: dict = {"track": track, "train": {"speed": speed, "cars": cars}, "output": {"keep_series": False}}
     x = DEFECTS.get(defect) if isinstance(defect, str) else (6.0 if defect else None)
     if x is not None:
+        x = round(round(x / spacing) * spacing, 9)  # the sleeper nearest to the point (B: 28.2 m at 0.6 m)
         data["unsupported_sleepers"] = [{"x": x}, {"x": round(x + spacing, 9)}]
     model = Model.model_validate(data)
     if step_factor != 1.0:
@@ -122,8 +124,11 @@ def amplifications(defect: dict, intact: dict) -> dict:
 def mesh_rows(args: argparse.Namespace) -> list[dict]:
     keys = [(float(s), float(v), defect, args.cars, factor) for s in args.spacings.split(",")
             for v in args.speeds.split(",") for defect in DEFECTS for factor in MESH_FACTORS]
+    runs = {}
     with ProcessPoolExecutor(args.jobs) as pool:
-        runs = dict(zip(keys, pool.map(run_mesh_case, keys), strict=True))
+        for key, run in zip(keys, pool.map(run_mesh_case, keys), strict=True):
+            runs[key] = run  # each run as it ends, so that a long table shows its progress
+            print(json.dumps({"run": list(key), **run}, ensure_ascii=False), file=sys.stderr, flush=True)
     rows = []
     for spacing, speed, defect, cars, factor in keys:
         if factor != MESH_FACTORS[0]:
