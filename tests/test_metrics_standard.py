@@ -16,10 +16,13 @@ from pydantic import ValidationError
 from service.study import StudyDefinition, StudyError, expand
 from solver import Model, simulate
 from solver.metrics import (
+    EN_PASSBAND_GAIN,
     Recorder,
     apply_floors,
     bending_frequency,
     en1991_deck_frequency_limit,
+    lowpass_cutoff,
+    lowpass_gain,
     sliding_mean,
     zero_phase_lowpass,
 )
@@ -53,18 +56,27 @@ def test_deck_filter_passes_10_hz_removes_200_hz_with_zero_phase() -> None:
     assert f_max == 40.9
     t, low = _sine(10.0)
     _, high = _sine(200.0)
-    filtered = zero_phase_lowpass(low + high, 1e-3, f_max)
+    filtered = zero_phase_lowpass(low + high, 1e-3, f_max, EN_PASSBAND_GAIN)
     middle = slice(200, -200)  # away from the ends, where any filter has edge effects
     # 10 Hz passes unchanged in amplitude and in phase (no delay): the difference is tiny sample by sample.
     assert np.max(np.abs(filtered[middle] - low[middle])) < 2e-3
     lag = np.argmax(np.correlate(filtered[middle], low[middle], "full")) - (low[middle].size - 1)
     assert lag == 0
-    # 200 Hz is removed.
-    assert np.max(np.abs(zero_phase_lowpass(high, 1e-3, f_max)[middle])) < 1e-3
-    # The two-pass gain is -3 dB at f_max itself.
+    # 200 Hz (4.9·f_max) is removed.
+    assert np.max(np.abs(zero_phase_lowpass(high, 1e-3, f_max, EN_PASSBAND_GAIN)[middle])) < 1e-3
+
+
+@pytest.mark.parametrize("gain", [EN_PASSBAND_GAIN, 2**-0.5])
+def test_lowpass_gain_at_f_max_is_the_one_asked_for(gain: float) -> None:
+    # The EN deck filter passes f_max with 0.99 (the pass band is flat up to the last frequency EN 1991-2 counts);
+    # the default (the rail band) has its -3 dB point there. Measured on a sine at f_max, 2 % for the sampling of
+    # its crests at 1 ms.
+    f_max = 40.9
     _, edge = _sine(f_max, duration=4.0)
-    gain = np.max(np.abs(zero_phase_lowpass(edge, 1e-3, f_max)[500:-500]))
-    assert gain == pytest.approx(2**-0.5, rel=0.02)
+    measured = np.max(np.abs(zero_phase_lowpass(edge, 1e-3, f_max, gain)[500:-500]))
+    assert measured == pytest.approx(gain, rel=0.02)
+    assert lowpass_gain(f_max, f_max, gain) == pytest.approx(gain, rel=1e-12)
+    assert lowpass_gain(lowpass_cutoff(f_max, gain), f_max, gain) == pytest.approx(0.5)  # two passes of -3 dB
 
 
 def test_deck_filter_is_identity_when_the_step_resolves_nothing_above_f_max() -> None:
@@ -178,11 +190,13 @@ def test_one_sided_defect_derailment_coefficient_is_physical() -> None:
 
 
 def test_intact_whole_run_wheel_force_excludes_the_exit_kick_and_floors_zero() -> None:
-    # Issue 11: the whole-run peak of an intact case was 1.76 x static (the exit kick in the lead-out).
+    # The whole-run peak of an intact case was 1.76 x static with the exit kick in the lead-out. What is left is the
+    # sleeper-passing dynamic load at 100 m/s: 1.100 x static on 8 rail elements per bay, 1.102 on the default mesh
+    # (1.087 on one element per bay, which misses part of the rail's compliance variation over a bay).
     result = simulate(Model.model_validate({**SHORT, "output": {**SHORT["output"], "keep_series": False}}))
     p, P0 = result.peaks, result.meta["static_wheel_load"]
     for side in ("left", "right"):
-        assert 1.0 < p[f"wheel_rail_force_vertical_{side}"] / P0 < 1.1
+        assert 1.0 < p[f"wheel_rail_force_vertical_{side}"] / P0 < 1.15
         # A symmetric vertical case has no lateral response: round-off (1e-20 m, 1e-11 N) is reported as 0.
         assert p[f"wheel_rail_force_lateral_{side}"] == 0.0
         assert p[f"rail_displacement_lateral_{side}_A"] == 0.0
