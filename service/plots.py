@@ -32,7 +32,7 @@ from matplotlib.figure import Figure
 from sqlalchemy import and_, select
 from sqlalchemy.orm import Session
 
-from solver.registry import UnknownMetricError, check_names, describe, metric_family, metric_label
+from solver.registry import MetricFamily, UnknownMetricError, check_names, describe, metric_family, metric_label
 
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, amplification_summary, peaks_of, series_of
@@ -618,17 +618,25 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
 
 def history_channel(study: Study, metric: str) -> str | None:
     """The stored channel a history of `metric` draws by default: the metric itself if the study stores it, else a
-    stored channel of the same quantity, else the study's first channel (None without channels)."""
+    stored channel of the same quantity, else one at the same place in the same unit (the unfiltered acceleration
+    of an EN-filtered one), else one at the same place, else the study's first channel (None without channels)."""
     channels = list(study.definition.get("channels") or [])
-    same = [c for c in channels if _family_key(c) == _family_key(metric)]
-    return metric if metric in channels else (same or channels or [None])[0]
+    if metric in channels:
+        return metric
+    wanted = _family(metric)
+    for alike in (lambda f: f.key == wanted.key, lambda f: (f.location, f.unit) == (wanted.location, wanted.unit),
+                  lambda f: f.location == wanted.location):
+        found = [c for c in channels if wanted.key and alike(_family(c))]
+        if found:
+            return found[0]
+    return channels[0] if channels else None
 
 
-def _family_key(name: str) -> str:
+def _family(name: str) -> MetricFamily:
     try:
-        return metric_family(name).key
+        return metric_family(name)
     except UnknownMetricError:
-        return ""
+        return MetricFamily("", "", "", "", "", 1.0)
 
 
 def write_standard_plots(session: Session, study: Study, directory, fmt: str = "png") -> list:

@@ -341,3 +341,19 @@ def test_a_metric_s_quantity_and_location_come_from_the_registry() -> None:
         assert (family.key, family.location) == (key, location), name
     assert metric_family("rail_acceleration_vertical_left_A").quantity == "Rail vertical acceleration"
     assert metric_family("bridge_dynamic_factor_span2").unit == "-"  # a ratio: not in the summary
+
+
+def test_a_history_draws_the_metric_or_a_stored_channel_at_its_place() -> None:
+    from types import SimpleNamespace
+
+    from service.plots import history_channel
+
+    study = SimpleNamespace(definition={"channels": ["bridge_displacement_vertical_span1",
+                                                     "bridge_acceleration_vertical_span1",
+                                                     "rail_acceleration_vertical_left_A"]})
+    assert history_channel(study, "bridge_acceleration_vertical_span1") == "bridge_acceleration_vertical_span1"
+    assert history_channel(study, "rail_acceleration_vertical_right_B") == "rail_acceleration_vertical_left_A"
+    # The EN-filtered deck acceleration is not stored: the unfiltered one at the same span.
+    assert history_channel(study, "bridge_deck_acceleration_en_span1") == "bridge_acceleration_vertical_span1"
+    assert history_channel(study, "car_body_acceleration_vertical") == "bridge_displacement_vertical_span1"
+    assert history_channel(SimpleNamespace(definition={"channels": []}), "wheel_unloading_ratio") is None

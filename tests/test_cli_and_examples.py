@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import yaml
@@ -59,10 +60,13 @@ def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
     assert len(done.stdout.splitlines()) < 40, done.stdout
     assert (tmp_path / "ttbi.db").exists()
     figures = sorted(p.name for p in (tmp_path / "plots" / study["name"]).glob("*.png"))
-    # The governing metric's figures (a stored channel of the study: its history too) and every point's.
-    governing = re.search(r"governing: [^(]*\((\w+)\)", done.stdout).group(1)
-    assert governing in study["channels"], done.stdout
-    assert {f"{kind}-{governing}.png" for kind in ("speed", "heatmap", "history")} <= set(figures), figures
+    # The governing metric's figures, its history (of a stored channel: the metric, or one at its place) and every
+    # point's.
+    from service.plots import history_channel
+
+    governing = re.search(r"governing: .*\((\w+)\), [\d.]+ × the intact peak", done.stdout).group(1)
+    channel = history_channel(SimpleNamespace(definition=study), governing)
+    assert {f"speed-{governing}.png", f"heatmap-{governing}.png", f"history-{channel}.png"} <= set(figures), figures
     assert {"speed-rail_acceleration_vertical_left_A.png", "speed-rail_acceleration_vertical_left_B.png"} <= \
         set(figures), figures
     again = _ttbi("run", str(tmp_path / "study.yaml"), cwd=tmp_path)  # the same study, shown again
