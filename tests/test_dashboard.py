@@ -5,6 +5,7 @@ The app runs as a real uvicorn process on loopback (SQLite store, local process 
 
 from __future__ import annotations
 
+import fnmatch
 import os
 import re
 import shutil
@@ -118,7 +119,7 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     listed = {row.locator("td").nth(0).inner_text(): row.locator("td").nth(4).inner_text()
               for row in page.locator("#cases tr").all()}
     assert listed == {c["id"][:8]: c["state"] for c in cases}
-    assert page.locator("#cases tr .warn").count() == sum(1 for c in cases if c["warnings"])
+    assert page.locator("#cases tr .warn").count() == sum(len(c["warnings"]) for c in cases)  # a ⚠ per warning
     # Throughput over the study's elapsed time, not per poll.
     assert re.search(r"\d+\.\d cases/min: 12 cases computed in ", page.locator("#throughput").inner_text())
     # Sorting by a heading is keyboard operable.
@@ -146,7 +147,9 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     peak_cells = page.locator("#peaks tr", has_text=metric).locator("td").all_inner_texts()
     assert peak_cells[1] == describe(metric).quantity  # "Rail vertical acceleration, left rail at A"
     assert peak_cells[2].endswith(f" {unit}")
-    assert page.locator("#peaks tr", has_text=metric).locator(".warn").count() == 1
+    shown = httpx.get(f"{base}/api/v1/cases/{page.url.rsplit('/', 1)[1]}").json()["warnings"]
+    concerning = [w for w in shown if any(fnmatch.fnmatchcase(metric, p) for p in w["metrics"] or ["*"])]
+    assert concerning and page.locator("#peaks tr", has_text=metric).locator(".warn").count() == len(concerning)
     # The list shows the study finished, with its counts, its short id and its creation time in the one format.
     page.goto(f"{base}/")
     row = page.locator("#studies tr", has_text="small")
