@@ -158,7 +158,7 @@ class FastIntegrator:
     def counters_meta(self) -> dict:
         c = self.counters
         meta = {"compile_seconds": round(self.compile_seconds, 3)} if self.compile_seconds else {}
-        return {**meta, "lift_off_events": int(c[kernel.LIFT_OFFS]),
+        return {**meta, "contact_openings": int(c[kernel.LIFT_OFFS]),
                 "max_contact_iterations_used": int(c[kernel.ITERATIONS_MAX]),
                 "contact_iteration_limit_hits": int(c[kernel.LIMIT_HITS]),
                 "contact_grazing_resolutions": int(c[kernel.GRAZING])}

@@ -267,6 +267,7 @@ class Recorder:
             peaks["contact_force_vertical"] = float(np.max(np.abs(force)))
             if keep:
                 series["contact_force_vertical"] = force[0]
+        self._lift_off_meta(meta, c, self.lam[:wheels])
         if train.car_body_dofs is not None:
             # While the car's centre is inside the section of interest (not the entry and exit kicks).
             lo, hi = section_of_interest(model)
@@ -310,9 +311,27 @@ class Recorder:
             if keep:
                 series[metric.name] = value
 
+    def _lift_off_meta(self, meta: dict, c, lam: np.ndarray) -> None:
+        """Lift-offs of the wheels, counted where the wheel is as it leaves the rail: `lift_off_events` inside the
+        section of interest, `lift_off_events_outside_section` in the lead-in and lead-out (the entry and exit
+        transients, no result). One count for both integrators, from the recorded forces: the contact law sets λ
+        of an open contact to exactly 0 and a closed vertical contact always carries a compressive λ, so a lift-off
+        is a step whose λ is 0 after a nonzero one."""
+        lo, hi = section_of_interest(self.model)
+        inside = outside = 0
+        for j in np.flatnonzero((c.direction == 0) & ~c.bonded):
+            closed = lam[j] != 0.0
+            opened = np.flatnonzero(closed[:-1] & ~closed[1:]) + 1
+            if opened.size:
+                x = self.position(j)[opened]
+                here = int(np.count_nonzero((x >= lo) & (x <= hi)))
+                inside += here
+                outside += opened.size - here
+        meta["lift_off_events"] = inside
+        meta["lift_off_events_outside_section"] = outside
+
     def _gap_meta(self, meta: dict) -> None:
-        """Closures and openings of the gaps (a support's λ is nonzero exactly while it is closed). Both integrators
-        count every vertical contact that opens as a lift-off; the gap openings are taken out of that count."""
+        """Closures and openings of the gaps (a support's λ is nonzero exactly while it is closed)."""
         gaps = self.gap_supports
         closed = self.lam[self.wheels :] != 0.0  # (gaps, steps)
         closures = np.count_nonzero(~closed[:, :-1] & closed[:, 1:], axis=1)
@@ -320,8 +339,6 @@ class Recorder:
         dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.0
         meta["gap_closures"] = int(closures.sum())
         meta["gap_openings"] = int(openings.sum())
-        if "lift_off_events" in meta:
-            meta["lift_off_events"] = int(meta["lift_off_events"] - openings.sum())
         meta["gap_closures_per_seat"] = [
             {"void": int(gaps.void[c]) + 1, "side": SIDES[int(gaps.side[c])], "x": float(gaps.x[c]),
              "closures": int(closures[c]), "closed_time": float(np.count_nonzero(closed[c]) * dt)}

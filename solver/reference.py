@@ -37,7 +37,7 @@ class ReferenceIntegrator:
         A_s = structure.K + newmark.mass_coefficient * structure.M + newmark.damping_coefficient * structure.C
         self.A = block_diag(A_s, vehicle_block(train, newmark.mass_coefficient, newmark.damping_coefficient)).tocsc()
         self.active = np.ones(train.contacts.size, bool)
-        self.lift_offs = 0
+        self.openings = 0
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray, active: np.ndarray, inp, lam: np.ndarray) -> None:
         """Start from the static state; `inp` and `lam` (its contact forces) at t = 0 for generalized-α's carry."""
@@ -84,7 +84,7 @@ class ReferenceIntegrator:
 
         lam, active, du = self.law.settle(solve, self.active)
         if active is not self.active:
-            self.lift_offs += int(np.count_nonzero(self.active & ~active & self.law.is_vertical))
+            self.openings += int(np.count_nonzero(self.active & ~active & self.law.is_vertical))
             self.active = active
         state.advance(du)
         self._carry(inp, B, lam)
@@ -92,6 +92,6 @@ class ReferenceIntegrator:
 
     def counters_meta(self) -> dict:
         law = self.law
-        return {"lift_off_events": self.lift_offs, "max_contact_iterations_used": law.iterations_max,
+        return {"contact_openings": self.openings, "max_contact_iterations_used": law.iterations_max,
                 "contact_iteration_limit_hits": law.iteration_limit_hits,
                 "contact_grazing_resolutions": law.grazing_resolutions}

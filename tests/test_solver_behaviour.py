@@ -61,6 +61,7 @@ def test_fast_path_equals_reference_path(integrator: str) -> None:
     for name, value in reference.peaks.items():
         assert fast.peaks[name] == pytest.approx(value, rel=1e-7, abs=1e-9 * max(1e-3, abs(value))), name
     assert fast.meta["lift_off_events"] == reference.meta["lift_off_events"] > 0
+    assert fast.meta["lift_off_events_outside_section"] == reference.meta["lift_off_events_outside_section"]
     # Wheels on the verge of lift-off, which the plain state iteration flips for ever, are resolved as grazing
     # (the same in both paths), so the iteration always ends.
     for result in (fast, reference):
@@ -181,3 +182,23 @@ def test_first_sample_is_the_static_state_in_both_paths() -> None:
     name = "rail_displacement_vertical_left_A"
     assert reference.series[name][0] < -1e-5  # loaded by the wheels standing on the lead-in
     assert fast.series[name][0] == pytest.approx(reference.series[name][0], rel=1e-9)
+
+
+def _hertz_track(**overrides) -> Model:
+    """One car on 10 m of track on subgrade with Hertz contact: the exit kick at the end lifts wheels."""
+    return Model.model_validate({"bridge": None, "track": {"length": 10.0, "lead_in": 10.0, "lead_out": 10.0},
+                                 "train": {"cars": 1}, "contact": {"kind": "hertz"},
+                                 "output": {"keep_series": False, "points": {"A": 5.0}}, **overrides})
+
+
+def test_lift_offs_in_the_lead_out_are_counted_apart_from_the_section() -> None:
+    smooth = simulate(_hertz_track()).meta
+    assert smooth["lift_off_events"] == 0  # an intact smooth track: no wheel leaves the rail in the section
+    assert smooth["lift_off_events_outside_section"] > 0  # the exit kick at the end of the lead-out
+    assert smooth["lift_off_events"] + smooth["lift_off_events_outside_section"] == smooth["contact_openings"]
+    # A 5 mm step down in both rails at x = 5 m: the wheels fly over it inside the section.
+    step = {"kind": "profile", "x": [-20.0, 5.0, 5.0001, 40.0], "vertical_left": [0.0, 0.0, -5e-3, -5e-3],
+            "vertical_right": [0.0, 0.0, -5e-3, -5e-3]}
+    stepped = simulate(_hertz_track(irregularity=step)).meta
+    assert stepped["lift_off_events"] >= 2
+    assert stepped["lift_off_events"] + stepped["lift_off_events_outside_section"] == stepped["contact_openings"]

@@ -210,7 +210,8 @@ def test_a_wheel_leaving_the_rail_flies_and_lands_as_derived_by_hand(method: str
     result = simulate(model, method=method)
     t = result.time
     dt = model.solver.time_step
-    assert result.meta["lift_off_events"] >= 2  # both wheels of the leading axle (at least)
+    # Both wheels of the leading axle (at least); the step is beyond the 2 m section of interest.
+    assert result.meta["lift_off_events_outside_section"] >= 2
     for side in ("left", "right"):
         force = result.series[f"wheel_rail_force_vertical_{side}_wheel1"]
         before = t < hand["onset"]
