@@ -638,6 +638,43 @@ def validate(
                   f"({duration(total)} of computing at {number(rate * 1e3)} ms per step, {source}; identical cases "
                   "already stored are reused and take no time)", highlight=False, soft_wrap=True)
     _print_warnings(Counter(coarse))
+    _print_layouts(definition, models)
+
+
+MAX_LAYOUTS_SHOWN = 3  # distinct layouts `validate` prints (axes that move the bridge or points make more)
+
+
+def _given_paths(definition) -> set[str]:
+    """Dotted model fields the study sets (in its base or as an axis, with the fields of a mapping's values)."""
+    found: set[str] = set()
+
+    def walk(data: object, prefix: str) -> None:
+        if isinstance(data, dict):
+            for key, value in data.items():
+                path = f"{prefix}{key}"
+                found.add(path)
+                walk(value, path + ".")
+
+    walk(definition.base, "")
+    for path, values in definition.axes.items():
+        found.add(path)
+        for value in values.values() if isinstance(values, dict) else values:
+            walk(value, path + ".")
+    return found
+
+
+def _print_layouts(definition, models: list) -> None:
+    """Where the section of interest, the spans and the output points are, per distinct layout of the cases."""
+    from solver.layout import layout_lines
+
+    given = _given_paths(definition)
+    layouts = list(dict.fromkeys(tuple(layout_lines(m, given)) for m in models))
+    for k, lines in enumerate(layouts[:MAX_LAYOUTS_SHOWN], start=1):
+        console.print("layout" + (f" {k} of {len(layouts)}" if len(layouts) > 1 else "") + ":", highlight=False)
+        for line in lines:
+            console.print(f"  {line}", highlight=False, soft_wrap=True)
+    if len(layouts) > MAX_LAYOUTS_SHOWN:
+        console.print(f"  … and {len(layouts) - MAX_LAYOUTS_SHOWN} more layouts", highlight=False)
 
 
 @app.command()

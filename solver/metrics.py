@@ -542,7 +542,7 @@ RELATIVE_FLOOR = 1e-9  # displacements (of the case's largest displacement peak)
 
 def section_of_interest(model: Model) -> tuple[float, float]:
     """x range of the section of interest, m: 0..track.length, or the bridge when there is no track."""
-    return (0.0, model.track.length) if model.track is not None else model.section()
+    return (0.0, model.track.section_length) if model.track is not None else model.section()
 
 
 def apply_floors(peaks: dict[str, float], static_wheel_load: float) -> None:

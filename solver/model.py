@@ -10,13 +10,14 @@ import math
 import warnings
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 GRAVITY = 9.81  # m/s², standard gravity used for all weights
 MAX_TIME_STEP = 1e-3  # s, the paper's step: the recommended step is never coarser
 # Steps per period of the highest frequency the discretization carries, for peaks within 5 % of their Δt → 0
 # limit (measured: benchmarks/convergence_bench.py, docs/model.md 'Time step').
 STEPS_PER_PERIOD = 40
+DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track on each side of its 32 m bridge)
 
 
 class _Schema(BaseModel):
@@ -60,8 +61,8 @@ class Bridge(_Schema):
     deck_type: Literal["ballasted", "direct_fastening"] = Field(
         "direct_fastening",
         description="Track form on the deck, for the EN 1990 A2.4.4.2.1 deck acceleration limit: 'ballasted' "
-        "3.5 m/s², 'direct_fastening' 5.0 m/s². Default direct_fastening: the modelled track is rails on discrete "
-        "pads/fasteners resting straight on the deck, with no ballast layer",
+        "3.5 m/s², 'direct_fastening' 5.0 m/s². Unless given it follows track.kind: 'ballasted' for a ballasted "
+        "track, else direct_fastening (rails on discrete pads/fasteners straight on the deck, or no track)",
     )
 
     @field_validator("damping_ratio", mode="before")
@@ -164,7 +165,11 @@ class BallastLayers(_Schema):
 class Track(_Schema):
     """Left and right rails on discrete supports over the whole modelled track."""
 
-    length: float = Field(56.0, gt=0, le=2000, description="Length of the section of interest, from x = 0, m")
+    length: float | None = Field(
+        None, gt=0, le=2000, description="Length of the section of interest, from x = 0, m; it must cover the "
+        "bridge (bridge.start + sum of bridge.spans ≤ track.length). Default (null): "
+        f"max({DEFAULT_TRACK_LENGTH:g} m, bridge.start + bridge end), as much track after the bridge as before it "
+        f"({DEFAULT_TRACK_LENGTH:g} m for the default bridge or no bridge; meta.track_length_rule)")
     lead_in: float = Field(
         80.0, ge=0, le=500, description="Modelled subgrade track before x = 0 (absorbs the entry transient), m"
     )
@@ -186,6 +191,13 @@ class Track(_Schema):
         "lateral rail support as in track.support")
     support: Support = Field(default_factory=Support)
     ballast: BallastLayers = Field(default_factory=BallastLayers, description="Layers of kind 'ballasted'")
+    # The length used when `length` is null: set by Model from the bridge (default_track_length).
+    _derived_length: float = PrivateAttr(DEFAULT_TRACK_LENGTH)
+
+    @property
+    def section_length(self) -> float:
+        """Length of the section of interest, m: track.length, or the default derived from the bridge."""
+        return self.length if self.length is not None else self._derived_length
 
     @property
     def x_min(self) -> float:
@@ -193,7 +205,7 @@ class Track(_Schema):
 
     @property
     def x_max(self) -> float:
-        return self.length + self.lead_out
+        return self.section_length + self.lead_out
 
 
 class UnsupportedSleeper(_Schema):
@@ -597,11 +609,12 @@ class Model(_Schema):
                 raise ValueError("irregularity needs a track (track is null)")
         else:
             track = self.track
-            if self.bridge is not None and (self.bridge.start < track.x_min or self.bridge.end > track.x_max):
-                raise ValueError(
-                    f"bridge ({self.bridge.start}–{self.bridge.end} m) must lie on the modelled track "
-                    f"({track.x_min}–{track.x_max} m)"
-                )
+            if track.length is None:
+                track._derived_length = default_track_length(self.bridge)
+            if self.bridge is not None:
+                self._bridge_on_section(track, self.bridge)
+                if track.kind == "ballasted" and "deck_type" not in self.bridge.model_fields_set:
+                    self.bridge.deck_type = "ballasted"  # the EN 1990 limit of the track form modelled
             for i, sleeper in enumerate(self.unsupported_sleepers):
                 x = sleeper_position(track, sleeper)
                 if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
@@ -624,7 +637,9 @@ class Model(_Schema):
                                          "and one has a gap: give each rail seat once")
             for name, x in self.output.points.items():
                 if not track.x_min <= x <= track.x_max:
-                    raise ValueError(f"output.points.{name}: x = {x} m is outside the track")
+                    raise ValueError(f"output.points.{name}: x = {x:g} m is outside the modelled track: allowed "
+                                     f"range {track.x_min:g} m ≤ x ≤ {track.x_max:g} m (lead-in, section of "
+                                     "interest, lead-out)")
         if self.solver.integrator == "generalized_alpha":
             gapped = [i for i, s in enumerate(self.unsupported_sleepers) if s.gap is not None]
             if gapped:
@@ -645,6 +660,33 @@ class Model(_Schema):
             raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")
         return self
 
+    @staticmethod
+    def _bridge_on_section(track: Track, bridge: Bridge) -> None:
+        """The section of interest (0 ≤ x ≤ track.length) must cover the bridge: its wheel forces, car-body
+        accelerations and the run's end (the last axle past track.length) are taken over it."""
+        spans = f"{bridge.start:g}–{bridge.end:g} m"
+        if bridge.start < 0:
+            raise ValueError(f"bridge.start = {bridge.start:g} m puts the bridge ({spans}) into the lead-in: allowed "
+                             "range bridge.start ≥ 0 m (the section of interest, 0 ≤ x ≤ track.length, must cover "
+                             "the bridge)")
+        if bridge.end > track.section_length + 1e-9:
+            raise ValueError(
+                f"track.length = {track.section_length:g} m ends before the bridge does ({spans}): allowed range "
+                f"{bridge.end:g} m ≤ track.length ≤ 2000 m (the section of interest must cover the bridge, or the "
+                f"run ends with the train on it); leave track.length out for "
+                f"{default_track_length(bridge):g} m, as much track after the bridge as before it")
+
+    def track_length_rule(self) -> dict | None:
+        """The section of interest's length and where it comes from (meta.track_length_rule), None without a
+        track: chosen_by 'user' (track.length given), 'bridge' (not given, lengthened past 56 m to cover the
+        bridge: bridge.start + bridge end) or 'default' (not given: 56 m)."""
+        if self.track is None:
+            return None
+        default = default_track_length(self.bridge)
+        chosen_by = "user" if self.track.length is not None else "bridge" if default > DEFAULT_TRACK_LENGTH else "default"
+        return {"length": self.track.section_length, "chosen_by": chosen_by, "default": default,
+                "rule": f"max({DEFAULT_TRACK_LENGTH:g} m, bridge.start + bridge end)"}
+
     # Derived layout -------------------------------------------------------------------------------------------
     def element_lengths(self) -> list[float]:
         lengths = []
@@ -662,7 +704,7 @@ class Model(_Schema):
         return self.bridge.start, self.bridge.end
 
     def section_of_interest_end(self) -> float:
-        return self.track.length if self.track is not None else self.bridge.end  # type: ignore[union-attr]
+        return self.track.section_length if self.track is not None else self.bridge.end  # type: ignore[union-attr]
 
     def axle_offsets(self) -> list[float]:
         """Distance of every axle (or contact point) behind the leading one, m."""
@@ -791,6 +833,14 @@ def en1991_damping_ratio(construction: str, span: float) -> float:
                    "filler_beam": (1.5, 0.07), "reinforced_concrete": (1.5, 0.07)}[construction]
     percent = base + slope * (20.0 - span) if span < 20.0 else base
     return percent / 100.0
+
+
+def default_track_length(bridge: Bridge | None) -> float:
+    """track.length when not given, m: at least the paper's 56 m, and long enough to leave as much track after the
+    bridge as before it (bridge.start + bridge end), so that the section of interest always covers the bridge."""
+    if bridge is None:
+        return DEFAULT_TRACK_LENGTH
+    return max(DEFAULT_TRACK_LENGTH, round(bridge.start + bridge.end, 9))
 
 
 def sleeper_position(track: Track, sleeper: UnsupportedSleeper) -> float:

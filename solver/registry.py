@@ -383,14 +383,16 @@ def render_markdown() -> str:
         "applied here (no filter: the contact forces of this model are the forces themselves, not measurements).",
         "- **EN 1991-2 deck acceleration**: EN 1991-2 6.4.6.5(3) counts the deck acceleration in the frequencies up "
         "to the greatest of 30 Hz, 1.5 × the first and the third vertical bending frequency of the member; the limits "
-        "(EN 1990 A2.4.4.2.1) are 3.5 m/s² for ballasted track and 5 m/s² for direct fastening. The default "
-        "`bridge.deck_type` is `direct_fastening` because the modelled track is rails on discrete pads/fasteners "
-        "resting straight on the deck (no ballast layer is modelled); set `ballasted` for a ballasted deck.",
+        "(EN 1990 A2.4.4.2.1) are 3.5 m/s² for ballasted track and 5 m/s² for direct fastening. Unless given, "
+        "`bridge.deck_type` follows `track.kind`: `ballasted` for a ballasted track, else `direct_fastening` (rails "
+        "on discrete pads/fasteners straight on the deck, or no track).",
         "",
         "`meta`: `solver_version`, `solver_fingerprint` (hash of the solver's source and numeric libraries; results "
         "are reused only on an equal one), `method`, `dofs`, `dofs_structure`, `dofs_vehicles`, `steps`, `time_step` "
         "(s, the step used), `time_step_rule` (the recommended step, what governs it, the frequencies it is derived "
-        "from in Hz, and `chosen_by`: default or user), `warnings` (a list of {code, field, value, recommended, "
+        "from in Hz, and `chosen_by`: default or user), `track_length_rule` (the section of interest's length in m "
+        "and `chosen_by`: user, default (56 m) or bridge (track.length not given and lengthened to cover the "
+        "bridge: max(56 m, bridge.start + bridge end))), `warnings` (a list of {code, field, value, recommended, "
         "metrics, message}: e.g. a solver.time_step coarser than recommended), `compile_seconds` (s, when this case "
         "compiled or loaded the fast path's kernel), "
         "`wall_time` (s), `setup_time` (s: assembly, factorization, flexibility and static start, part of "

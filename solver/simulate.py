@@ -88,6 +88,7 @@ def simulate(model: Model, progress: Callable[[float], bool | None] | None = Non
         **({"spectral_radius": settings.spectral_radius} if settings.integrator == "generalized_alpha" else {}),
         "time_step_rule": {**model.time_step_rule(), "chosen_by": "user" if settings.time_step is not None else "default"},
         "warnings": model.time_step_warnings(),
+        **({"track_length_rule": model.track_length_rule()} if model.track is not None else {}),
         "duration": n_steps * dt,
         **integrator.counters_meta(),
         "rayleigh_alpha": float(structure.rayleigh[0]),
