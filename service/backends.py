@@ -32,6 +32,7 @@ class Backend(Protocol):
     def cases(self, study_id: str, state: str | None = None) -> list[dict]: ...
     def peaks(self, study_id: str, metrics: list[str] | None = None) -> dict[str, dict[str, float]]: ...
     def amplification(self, study_id: str, metric: str) -> list[dict]: ...
+    def amplification_reason(self, study_id: str, metric: str) -> str: ...
     def warnings(self, study_id: str) -> Counter: ...
     def cancel(self, study_id: str) -> None: ...
     def retry(self, study_id: str) -> int: ...
@@ -107,6 +108,13 @@ class LocalBackend:
 
         with session_scope(self.url) as session:
             return amplification(session, self._study(session, study_id).id, metric)
+
+    def amplification_reason(self, study_id: str, metric: str) -> str:
+        """Why the study has no amplification of `metric`, in one sentence."""
+        from .db.queries import amplification_unavailable
+
+        with session_scope(self.url) as session:
+            return amplification_unavailable(session, self._study(session, study_id).id, metric)
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))
@@ -186,6 +194,10 @@ class ServerBackend:
 
     def amplification(self, study_id: str, metric: str) -> list[dict]:
         return self._get(f"/api/v1/studies/{study_id}/amplification", metric=metric)["items"]
+
+    def amplification_reason(self, study_id: str, metric: str) -> str:
+        body = self._get(f"/api/v1/studies/{study_id}/amplification", metric=metric)
+        return body.get("reason") or "the server gave no reason"
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))

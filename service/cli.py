@@ -364,10 +364,11 @@ def _axis_title(axis: str) -> str:
     return {"train.speed": "speed (m/s)", "unsupported_sleepers": "defect"}.get(axis, axis)
 
 
-def print_amplification(rows: list[dict], metric: str, title: str | None = None) -> None:
+def print_amplification(rows: list[dict], metric: str, title: str | None = None, reason: str | None = None) -> None:
     if not rows:
-        console.print(f"no amplification factors of {metric} yet (defect cases and their intact baselines must "
-                      "have succeeded)")
+        console.print(f"no amplification factors of {metric}: "
+                      + (reason or "no defect case and its intact baseline have both finished"), highlight=False,
+                      soft_wrap=True)
         return
     axes = _axes_of(rows)
     table = Table(*(_axis_title(a) for a in axes), "peak", "intact peak", "amplification (-)",
@@ -401,17 +402,25 @@ def worst_amplifications(store: Backend, study_id: str, metrics: list[str]) -> l
     return out
 
 
+def _no_factor_reason(store: Backend, study_id: str, metric: str) -> str:
+    """Why a metric has no amplification factor: every intact peak is 0, or the store's reason for no pairs."""
+    if store.amplification(study_id, metric):
+        return "every defect case's intact baseline peak is 0"
+    return store.amplification_reason(study_id, metric)
+
+
 def print_summary(store: Backend, study_id: str, metrics: list[str], tables: bool) -> None:
     """Worst amplification per metric with its case, the warnings of the study's results; every table if asked."""
     if tables:
         for metric in metrics:
-            print_amplification(store.amplification(study_id, metric), metric)
+            rows = store.amplification(study_id, metric)
+            print_amplification(rows, metric, reason=None if rows else store.amplification_reason(study_id, metric))
         return
     table = Table("quantity", "worst amplification", "case", "peak", "intact peak",
                   title="Worst amplification (defect peak / intact baseline peak) per metric", title_justify="left")
     for metric, row in worst_amplifications(store, study_id, metrics):
         if row is None:
-            table.add_row(quantity(metric), "-", "no defect case with a non-zero intact peak", "", "")
+            table.add_row(quantity(metric), "-", _no_factor_reason(store, study_id, metric), "", "")
             continue
         other = ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(row["params"].items())
                           if k not in ("train.speed", "unsupported_sleepers"))
@@ -854,13 +863,14 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
     with backend(server, database, token) as store:
         _metrics_of(store, study_id, [metric], None)
         rows = store.amplification(study_id, metric)
+        reason = None if rows else store.amplification_reason(study_id, metric)
     if as_json:
-        _emit(json.dumps({"metric": metric, "unit": si_header(metric).rsplit(" ", 1)[1].strip("[]"), "items": rows},
-                         indent=2) + "\n", out)
+        _emit(json.dumps({"metric": metric, "unit": si_header(metric).rsplit(" ", 1)[1].strip("[]"), "items": rows,
+                          **({"reason": reason} if reason else {})}, indent=2) + "\n", out)
     elif as_csv:
         _emit(amplification_csv(rows, metric), out)
     else:
-        print_amplification(rows, metric)
+        print_amplification(rows, metric, reason=reason)
 
 
 @app.command()

@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session
 from solver.registry import UnknownMetricError, check_names, metric_label
 
 from .db.models import Case, Peak, Study
-from .db.queries import amplification, series_of
+from .db.queries import amplification, amplification_unavailable, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
@@ -253,8 +253,8 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
 def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axis: str) -> Figure:
     rows = amplification(session, study.id, metric)
     if not rows:
-        raise PlotError("metric", f"no amplification factors of '{metric}' yet (defect cases and their baselines "
-                        "must have succeeded)")
+        raise PlotError("metric", f"no amplification factors of '{metric}': "
+                        + amplification_unavailable(session, study.id, metric))
     axes = set(rows[0]["params"])
     for field, axis in (("x_axis", x_axis), ("y_axis", y_axis)):
         if axis not in axes:

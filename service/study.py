@@ -275,6 +275,7 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
             add(labels, values, added=True)
     if len(order) > max_cases:
         raise StudyError("axes", f"the study has {len(order)} cases (with baselines); the limit is {max_cases}")
+    _record_defect_seats(specs)
     if definition.channels:
         _, valid = names_of_models(specs[k].model for k in order)
         try:
@@ -283,6 +284,46 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
             hint = "" if valid else " (the cases keep no time histories: output.keep_series is false)"
             raise StudyError("channels", str(error) + hint) from None
     return sorted((specs[k] for k in order), key=lambda s: not s.is_baseline)
+
+
+def _record_defect_seats(specs: dict[str, CaseSpec]) -> None:
+    """Give every intact baseline the rail seats of the defect cases it serves as output.sleepers (the union of
+    their sleepers, each with the sides any of them voids), so that the void metrics of each defect case have the
+    same seats' intact values to compare with (solver.registry.same_seat_metric pairs them by sleeper and side).
+    Recording changes no other result; the baseline's content hash includes the seats, so it is reused only by a
+    case recording the same ones."""
+    sides: dict[str, dict[int, set[str]]] = {}
+    spacing: dict[str, float] = {}
+    for spec in specs.values():
+        if spec.baseline_key is None or spec.baseline_key not in specs:
+            continue
+        track = spec.model["track"]
+        if track is None:
+            continue
+        step = track["sleeper_spacing"]
+        spacing[spec.baseline_key] = step
+        seats = sides.setdefault(spec.baseline_key, {})
+        for sleeper in [*spec.model[DEFECT_AXIS], *spec.model["output"]["sleepers"]]:
+            x = sleeper["x"] if sleeper["x"] is not None else sleeper["index"] * step
+            seats.setdefault(round(x / step), set()).update(
+                ("left", "right") if sleeper["side"] == "both" else (sleeper["side"],))
+    for key, seats in sides.items():
+        baseline = specs[key]
+        recorded = [{"x": round(index * spacing[key], 9), "index": None,
+                     "side": "both" if len(found) == 2 else next(iter(found))}
+                    for index, found in sorted(seats.items())]
+        if recorded == baseline.model["output"]["sleepers"]:
+            continue
+        model = copy.deepcopy(baseline.model)
+        model["output"]["sleepers"] = recorded
+        try:
+            baseline.model = Model.model_validate(model).model_dump(mode="json")
+        except ValidationError as error:  # e.g. more seats than output.sleepers takes
+            first = error.errors()[0]
+            raise StudyError(".".join(str(p) for p in first["loc"]) or "output.sleepers",
+                             f"the intact baseline {baseline.params} cannot record its defect cases' seats: "
+                             f"{first['msg']}") from None
+        baseline.model_hash = model_hash(baseline.model)
 
 
 def names_of_models(models) -> tuple[list[str], list[str]]:

@@ -542,13 +542,33 @@ class SolverSettings(_Schema):
     max_steps: int = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
 
 
+class RecordedSleeper(_Schema):
+    """A sleeper whose rail seats are recorded as a void's are, with its support intact (output.sleepers)."""
+
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start)")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel")
+    side: Literal["left", "right", "both"] = Field("both", description="Which rail seats are recorded")
+
+    @model_validator(mode="after")
+    def _one_locator(self) -> RecordedSleeper:
+        if (self.x is None) == (self.index is None):
+            raise ValueError("give exactly one of 'x' (m) or 'index' for a recorded sleeper")
+        return self
+
+
 class Output(_Schema):
     """What to measure."""
 
     points: dict[str, float] = Field(
         default_factory=lambda: {"A": 6.0, "B": 28.0},
-        description="Named rail measuring points, x in m; names are letters/digits",
+        description="Named rail measuring points, x in m; names are letters/digits. Given, they replace A and B",
     )
+    sleepers: list[RecordedSleeper] = Field(
+        default_factory=list, max_length=200,
+        description="Sleepers recorded like the unsupported ones but with their support intact: the void metrics "
+        "(sleeper motion, support forces and pressures at the sleeper and its neighbours) of entry m are named "
+        "void{n} with n = len(unsupported_sleepers) + m. A study's intact baseline gets the seats of its defect "
+        "cases here, so that their void metrics have an amplification (docs/study.md)")
     force_window_half_width: float = Field(
         5.0, gt=0, description="Half-width of the window around each point for wheel-rail force peaks, m"
     )
@@ -603,8 +623,9 @@ class Model(_Schema):
         if self.bridge is None and self.track is None:
             raise ValueError("a model needs a bridge, a track or both")
         if self.track is None:
-            if self.unsupported_sleepers:
-                raise ValueError("unsupported_sleepers need a track (track is null)")
+            if self.unsupported_sleepers or self.output.sleepers:
+                field = "unsupported_sleepers" if self.unsupported_sleepers else "output.sleepers"
+                raise ValueError(f"{field} need a track (track is null)")
             if self.irregularity.kind != "none":
                 raise ValueError("irregularity needs a track (track is null)")
         else:
@@ -615,16 +636,14 @@ class Model(_Schema):
                 self._bridge_on_section(track, self.bridge)
                 if track.kind == "ballasted" and "deck_type" not in self.bridge.model_fields_set:
                     self.bridge.deck_type = "ballasted"  # the EN 1990 limit of the track form modelled
-            for i, sleeper in enumerate(self.unsupported_sleepers):
+            located = [(f"unsupported_sleepers.{i}", s) for i, s in enumerate(self.unsupported_sleepers)]
+            for where, sleeper in located + [(f"output.sleepers.{i}", s) for i, s in enumerate(self.output.sleepers)]:
                 x = sleeper_position(track, sleeper)
                 if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
-                    raise ValueError(
-                        f"unsupported_sleepers.{i}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)"
-                    )
+                    raise ValueError(f"{where}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)")
                 if abs(x / track.sleeper_spacing - round(x / track.sleeper_spacing)) > 1e-6:
                     raise ValueError(
-                        f"unsupported_sleepers.{i}: no sleeper at x = {x} m; sleepers are every "
-                        f"{track.sleeper_spacing} m from x = 0"
+                        f"{where}: no sleeper at x = {x} m; sleepers are every {track.sleeper_spacing} m from x = 0"
                     )
             seats: dict[tuple[int, str], int] = {}
             for i, sleeper in enumerate(self.unsupported_sleepers):
@@ -843,5 +862,5 @@ def default_track_length(bridge: Bridge | None) -> float:
     return max(DEFAULT_TRACK_LENGTH, round(bridge.start + bridge.end, 9))
 
 
-def sleeper_position(track: Track, sleeper: UnsupportedSleeper) -> float:
+def sleeper_position(track: Track, sleeper: UnsupportedSleeper | RecordedSleeper) -> float:
     return sleeper.x if sleeper.x is not None else sleeper.index * track.sleeper_spacing  # type: ignore[operator]

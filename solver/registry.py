@@ -162,8 +162,9 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
 )
 
 _VOID_WINDOW = "whole run"
-_VOID_WHERE = ("Rail seat on the {side} rail of the n-th entry of `unsupported_sleepers` (void{n}), or of the sleeper "
-               "before it (`_prev`, smaller x) or after it (`_next`) in the direction of travel.")
+_VOID_WHERE = ("Rail seat on the {side} rail of the n-th entry of `unsupported_sleepers` (void{n}; after them, the "
+               "entries of `output.sleepers`, recorded with their support intact), or of the sleeper before it "
+               "(`_prev`, smaller x) or after it (`_next`) in the direction of travel.")
 _CATALOGUE += (
     MetricSpec(
         "sleeper_displacement_{side}_void{n}{adjacent}", "m", "Sleeper vertical displacement, {side} rail seat, void {n}",
@@ -296,13 +297,14 @@ def void_seats(model: Model) -> list[tuple[str, int, str, int, str]]:
     entry of unsupported_sleepers, its rail seats, the seat itself and the sleepers before and after it (those on
     the modelled track)."""
     track = model.track
-    if track is None or not model.unsupported_sleepers:
+    sleepers = [*model.unsupported_sleepers, *model.output.sleepers]
+    if track is None or not sleepers:
         return []
     s = track.sleeper_spacing
     first, last = int(math.ceil(track.x_min / s - 1e-9)), int(math.floor(track.x_max / s + 1e-9))
     quantities = BALLASTED_VOID_QUANTITIES if track.kind == "ballasted" else DIRECT_VOID_QUANTITIES
     out = []
-    for n, sleeper in enumerate(model.unsupported_sleepers, start=1):
+    for n, sleeper in enumerate(sleepers, start=1):
         index = round((sleeper.x if sleeper.x is not None else sleeper.index * s) / s)  # type: ignore[operator]
         for side in (SIDES if sleeper.side == "both" else (sleeper.side,)):
             for suffix, offset in zip(ADJACENT, (0, -1, 1), strict=True):
@@ -313,6 +315,33 @@ def void_seats(model: Model) -> list[tuple[str, int, str, int, str]]:
 
 def void_metric_name(quantity: str, n: int, side: str, suffix: str) -> str:
     return f"{quantity}_{side}_void{n}{suffix}"
+
+
+def seat_metric_names(model: Model) -> dict[tuple[str, str, int], str]:
+    """(quantity, side, sleeper index) -> the first void metric name of `model` that reads that rail seat (a
+    sleeper next to two voids has two names with the same value)."""
+    out: dict[tuple[str, str, int], str] = {}
+    for quantity, n, side, sleeper, suffix in void_seats(model):
+        out.setdefault((quantity, side, sleeper), void_metric_name(quantity, n, side, suffix))
+    return out
+
+
+def same_seat_metric(name: str, source: Model, target: Model) -> str | None:
+    """The void metric of `target` that reads the same quantity at the same rail seat as void metric `name` of
+    `source` (a defect case's void{n} in its baseline, whose output.sleepers record those seats); None if
+    `target` does not record that seat or `name` is not a void metric of `source`."""
+    for quantity, n, side, sleeper, suffix in void_seats(source):
+        if void_metric_name(quantity, n, side, suffix) == name:
+            return seat_metric_names(target).get((quantity, side, sleeper))
+    return None
+
+
+def is_void_metric(name: str) -> bool:
+    """A name of the void metric families (`..._void{n}`, `..._void{n}_prev`, `..._void{n}_next`)."""
+    try:
+        return "_void{n}" in describe(name).pattern
+    except UnknownMetricError:
+        return False
 
 
 def metric_names(model: Model) -> list[str]:

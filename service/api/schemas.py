@@ -130,6 +130,8 @@ class Amplification(BaseModel):
     study_id: str
     metric: str
     items: list[AmplificationRow]
+    reason: str | None = Field(None, description="Why there are no items (no defect cases, no results yet, a "
+                               "baseline that does not record the metric's seat, ...); null when there are items")
 
 
 class ResultRow(BaseModel):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import json
 import zlib
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -11,6 +12,8 @@ import numpy as np
 from sqlalchemy import Float, and_, cast, func, insert, literal, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
+
+from solver.registry import is_void_metric
 
 from ..study import DEFECT_AXIS, MAX_LABEL, MAX_SEED, CaseSpec, StudyDefinition, StudyError, spec_key
 from .models import CASE_STATES, Case, CaseState, Peak, Series, Study, new_id, utcnow
@@ -304,8 +307,20 @@ def case_filters(params: dict[str, str] | None = None, state: str | None = None,
     return clauses
 
 
+def _amplification_row(case_id: str, base_id: str, params: dict, speed: float, defect: str, metric: str,
+                       value: float, base_value: float, meta: dict | None, base_meta: dict | None) -> dict:
+    # A warning of either case that concerns this metric (the same one twice only once).
+    warnings = {w.get("message", ""): w for w in warnings_of(meta, metric) + warnings_of(base_meta, metric)}
+    return {"case_id": case_id, "baseline_case_id": base_id, "params": params, "speed": speed, "defect": defect,
+            "metric": metric, "peak": value, "baseline_peak": base_value,
+            "amplification": value / base_value if base_value else None, "warnings": list(warnings.values())}
+
+
 def amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
-    """Peak of every defect case over the peak of its baseline, by one SQL join."""
+    """Peak of every defect case over the peak of its baseline, by one SQL join; a void metric over its
+    baseline's peak at the same rail seat (seat_amplification)."""
+    if is_void_metric(metric):
+        return seat_amplification(session, study_id, metric, filters)
     baseline = aliased(Case)
     defect_peak = aliased(Peak)
     base_peak = aliased(Peak)
@@ -318,15 +333,101 @@ def amplification(session: Session, study_id: str, metric: str, filters: list | 
         .where(Case.study_id == study_id, *(filters or []))
         .order_by(Case.position)
     )
+    return [_amplification_row(case_id, base_id, params, speed, defect, metric, value, base_value, meta, base_meta)
+            for case_id, params, speed, defect, _state, base_id, value, base_value, meta, base_meta
+            in session.execute(stmt)]
+
+
+def seat_amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
+    """A void metric (`..._void{n}[_prev|_next]`) of every defect case over its baseline's value at the same rail
+    seat: void{n} numbers each case's own sleepers, and the baseline records the seats of all its defect cases
+    (output.sleepers, service/study.py), so the pair is found by sleeper and side in the two models."""
+    from solver import Model
+    from solver.registry import same_seat_metric
+
+    baseline = aliased(Case)
+    defect_peak = aliased(Peak)
+    found = session.execute(
+        select(Case.id, Case.params, Case.speed, Case.defect, baseline.id, baseline.result_case_id, defect_peak.value,
+               Case.model, baseline.model, Case.meta, baseline.meta)
+        .join(baseline, baseline.id == Case.baseline_case_id)
+        .join(defect_peak, and_(defect_peak.case_id == Case.result_case_id, defect_peak.metric == metric))
+        .where(Case.study_id == study_id, baseline.result_case_id.is_not(None), *(filters or []))
+        .order_by(Case.position)).all()
+    models: dict[str, Model] = {}
+
+    def model_of(data: dict) -> Model:
+        key = json.dumps(data, sort_keys=True)
+        if key not in models:
+            models[key] = Model.model_validate(data)
+        return models[key]
+
+    wanted = [same_seat_metric(metric, model_of(row[7]), model_of(row[8])) for row in found]
+    results = sorted({row[5] for row, name in zip(found, wanted, strict=True) if name is not None})
+    names = sorted({name for name in wanted if name is not None})
+    values: dict[tuple[str, str], float] = {}
+    for chunk in range(0, len(results), 500):
+        for case_id, name, value in session.execute(
+                select(Peak.case_id, Peak.metric, Peak.value)
+                .where(Peak.case_id.in_(results[chunk : chunk + 500]), Peak.metric.in_(names))):
+            values[(case_id, name)] = value
     rows = []
-    for case_id, params, speed, defect, _state, base_id, value, base_value, meta, base_meta in session.execute(stmt):
-        # A warning of either case that concerns this metric (the same one twice only once).
-        warnings = {w.get("message", ""): w for w in warnings_of(meta, metric) + warnings_of(base_meta, metric)}
-        rows.append({"case_id": case_id, "baseline_case_id": base_id, "params": params, "speed": speed,
-                     "defect": defect, "metric": metric, "peak": value, "baseline_peak": base_value,
-                     "amplification": value / base_value if base_value else None,
-                     "warnings": list(warnings.values())})
+    for (case_id, params, speed, defect, base_id, base_result, value, _, _, meta, base_meta), name in zip(
+            found, wanted, strict=True):
+        base_value = values.get((base_result, name)) if name is not None else None
+        if base_value is not None:
+            rows.append(_amplification_row(case_id, base_id, params, speed, defect, metric, value, base_value, meta,
+                                           base_meta))
     return rows
+
+
+def _state_counts(states: list[str]) -> str:
+    counted: dict[str, int] = {}
+    for state in states:
+        counted[state] = counted.get(state, 0) + 1
+    return ", ".join(f"{n} {state}" for state, n in sorted(counted.items()))
+
+
+def amplification_unavailable(session: Session, study_id: str, metric: str) -> str:
+    """Why a study has no amplification of `metric` (for an empty amplification table), in one sentence."""
+    baseline = aliased(Case)
+    defects = session.execute(
+        select(Case.state, Case.result_case_id, Case.baseline_case_id, baseline.state, baseline.result_case_id)
+        .outerjoin(baseline, baseline.id == Case.baseline_case_id)
+        .where(Case.study_id == study_id, Case.is_baseline.is_(False))).all()
+    if not defects:
+        return f"the study has no defect cases ({DEFECT_AXIS}): there is nothing to compare with an intact baseline"
+    paired = [d for d in defects if d[2] is not None]
+    if not paired:
+        return (f"none of the {len(defects)} defect cases has an intact baseline (the study's baseline is 'none', "
+                "or no case without unsupported sleepers matches them)")
+    computed = [d for d in paired if d[1] is not None]
+    if not computed:
+        return (f"none of the {len(paired)} defect cases has a result yet ({_state_counts([d[0] for d in paired])}); "
+                "a factor appears when a defect case and its intact baseline have both finished")
+    both = [d for d in computed if d[4] is not None]
+    if not both:
+        return (f"{len(computed)} defect cases have a result, but none of their intact baselines does yet (baselines: "
+                f"{_state_counts(list({d[2]: d[3] for d in computed}.values()))})")
+    results = sorted({d[1] for d in both})
+    bases = sorted({d[4] for d in both})
+    if not _has_peak(session, results, metric):
+        return f"the finished defect cases do not compute {metric} (list a case's metrics with 'ttbi results')"
+    if is_void_metric(metric):
+        return (f"the intact baselines do not record the rail seat of {metric}: their output.sleepers lack that "
+                "sleeper (a study stored before intact baselines recorded their defect cases' seats; "
+                "'ttbi run FILE --new' records them)")
+    if not _has_peak(session, bases, metric):
+        return f"the intact baselines do not compute {metric}"
+    return f"no defect case with a result has a baseline with a result for {metric}"
+
+
+def _has_peak(session: Session, case_ids: list[str], metric: str) -> bool:
+    for chunk in range(0, len(case_ids), 500):
+        if session.execute(select(Peak.case_id).where(Peak.case_id.in_(case_ids[chunk : chunk + 500]),
+                                                      Peak.metric == metric).limit(1)).first():
+            return True
+    return False
 
 
 def peaks_of(session: Session, case: Case) -> dict[str, float]:

@@ -11,7 +11,7 @@ from fastapi.responses import PlainTextResponse
 
 from solver.registry import UnknownMetricError, check_names, describe
 
-from ...db.queries import amplification, results_page, study_models
+from ...db.queries import amplification, amplification_unavailable, results_page, study_models
 from ...study import names_of_models
 from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, decode_cursor, encode_cursor, owner_filter, study_or_404
 from ..schemas import Amplification, Page, ResultRow
@@ -29,15 +29,17 @@ def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDe
     """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
     study_or_404(session, study_id, principal)
     rows = amplification(session, study_id, metric, filters)
+    reason = None
     if not rows:  # an unknown name, or no results yet: only the first is an error (checked only then: it costs)
         peaks, _ = names_of_models(study_models(session, study_id))
         try:
             check_names([metric], peaks, "metric")
         except UnknownMetricError as error:
             raise HTTPException(422, f"metric: {error}") from None
+        reason = amplification_unavailable(session, study_id, metric)
     if format == "csv":
         return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
-    return Amplification(study_id=study_id, metric=metric, items=rows)
+    return Amplification(study_id=study_id, metric=metric, items=rows, reason=reason)
 
 
 @router.get("/results", operation_id="list_results", response_model=Page[ResultRow])
