@@ -30,9 +30,12 @@ PositiveFloat = Annotated[float, Field(gt=0)]
 class Bridge(_Schema):
     """One or more simply supported spans in a row (default: the paper's 32 m box girder)."""
 
-    start: float = Field(12.0, description="x of the first span's left bearing, m (track coordinates)")
+    start: float = Field(12.0, description="x of the first span's left bearing, m (track coordinates); ≥ 0 with a "
+                         "track: the section of interest 0 ≤ x ≤ track.length covers the bridge")
     spans: list[PositiveFloat] = Field(
-        default_factory=lambda: [32.0], min_length=1, max_length=50, description="Span lengths in travel order, m"
+        default_factory=lambda: [32.0], min_length=1, max_length=50,
+        description="Span lengths in travel order, m; the spans follow each other from bridge.start, simply "
+        "supported, and all share the section and material of the fields below"
     )
     youngs_modulus: float = Field(34.5e9, gt=0, description="Young's modulus E_b, Pa")
     poisson_ratio: float = Field(0.2, ge=0, lt=0.5, description="Poisson ratio ν (shear modulus G = E/2(1+ν)), -")
@@ -211,8 +214,10 @@ class Track(_Schema):
 class UnsupportedSleeper(_Schema):
     """A sleeper whose support has failed (hanging sleeper)."""
 
-    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start)")
-    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel")
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
+                            "of track.sleeper_spacing (sleepers lie every sleeper_spacing from x = 0)")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
+                              "(x = index · track.sleeper_spacing); give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail loses its support")
     residual_fraction: float = Field(
         0.0, ge=0, le=1, description="Fraction of the vertical stiffness and damping that remains, -"
@@ -247,7 +252,7 @@ class UnsupportedSleeper(_Schema):
 class MovingForceVehicle(_Schema):
     """Constant axle loads moving at the train speed (no vehicle dynamics)."""
 
-    kind: Literal["moving_force"] = "moving_force"
+    kind: Literal["moving_force"] = Field("moving_force", description="Selects this vehicle type")
     length: float = Field(24.775, gt=0, description="Car length (car-to-car spacing), m")
     axle_positions: list[float] = Field(
         default_factory=lambda: [2.45, 4.95, 19.825, 22.325],
@@ -282,7 +287,7 @@ class HslmTrain(_Schema):
     """One HSLM-A universal train of EN 1991-2 Annex E (E.4, Table E.4) as constant point forces: two 4-axle power
     cars, two end coaches and N intermediate coaches on N + 1 articulation bogies, 2N + 14 axles of load P."""
 
-    kind: Literal["hslm_a"] = "hslm_a"
+    kind: Literal["hslm_a"] = Field("hslm_a", description="Selects this vehicle type")
     number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table E.4 (A1 ... A10), -")
 
     @property
@@ -334,7 +339,7 @@ class HslmTrain(_Schema):
 class SprungMassVehicle(_Schema):
     """A mass on a spring (the 1/4 car of the paper's Example 1), bonded to the surface it runs on."""
 
-    kind: Literal["sprung_mass"] = "sprung_mass"
+    kind: Literal["sprung_mass"] = Field("sprung_mass", description="Selects this vehicle type")
     length: float = Field(24.775, gt=0, description="Car length (spacing between successive sprung masses), m")
     position: float = Field(0.0, ge=0, description="Contact point behind the car front, m")
     mass: float = Field(5757.0, gt=0, description="Sprung mass M_v, kg")
@@ -344,7 +349,7 @@ class SprungMassVehicle(_Schema):
 class RailCar(_Schema):
     """A four-axle, two-bogie car with 27 DOFs (defaults: ICE3-type trailer car)."""
 
-    kind: Literal["car27"] = "car27"
+    kind: Literal["car27"] = Field("car27", description="Selects this vehicle type (the default)")
     preset: Literal["ice3_trailer", "ice3_power"] | None = Field(
         None, description="Start from a named parameter set; explicitly given fields override it"
     )
@@ -545,8 +550,10 @@ class SolverSettings(_Schema):
 class RecordedSleeper(_Schema):
     """A sleeper whose rail seats are recorded as a void's are, with its support intact (output.sleepers)."""
 
-    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start)")
-    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel")
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
+                            "of track.sleeper_spacing")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
+                              "give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail seats are recorded")
 
     @model_validator(mode="after")

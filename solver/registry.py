@@ -363,6 +363,38 @@ def check_names(names: Iterable[str], valid: Iterable[str], what: str = "metric"
         raise UnknownMetricError(bad, valid, what)
 
 
+def metric_table(specs: Iterable[MetricSpec]) -> list[str]:
+    """The lines of docs/metrics.md's table for these registry entries (header included)."""
+    lines = ["| name | unit (display) | meaning | filter | window | standard | kind |", "|---|---|---|---|---|---|---|"]
+    for s in specs:
+        kind = " + ".join(k for k, on in (("peak", s.peak), ("series", s.series)) if on)
+        meaning = f"**{s.quantity}.** {s.description}" + (f" ({s.series_note})" if s.series_note else "")
+        unit = s.unit if s.display_unit == s.unit else f"{s.unit} ({s.display_unit})"
+        cells = [f"`{s.pattern}`", unit, meaning, s.filter, s.window, s.standard or "-", kind]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return lines
+
+
+def metric_reference(pattern: str | None = None) -> str:
+    """What `ttbi metrics [PATTERN]` prints: the table rows of docs/metrics.md for the registry entries whose pattern
+    matches PATTERN (a glob such as 'rail_*', a concrete name such as rail_seat_force_left_void1, or a part of a
+    pattern), all of them without one; UnknownMetricError when none matches."""
+    if not pattern:
+        return "\n".join(metric_table(_CATALOGUE)) + "\n"
+    import fnmatch
+
+    chosen = [s for s in _CATALOGUE if fnmatch.fnmatchcase(s.pattern, pattern)]
+    if not chosen:
+        try:
+            concrete = describe(pattern)
+            chosen = [concrete]
+        except UnknownMetricError:
+            chosen = [s for s in _CATALOGUE if pattern in s.pattern]
+    if not chosen:
+        raise UnknownMetricError([pattern], [s.pattern for s in _CATALOGUE], "metric")
+    return "\n".join(metric_table(chosen)) + "\n"
+
+
 def render_markdown() -> str:
     """docs/metrics.md, generated from the registry (tests assert that the committed file equals this text)."""
     lines = [
@@ -382,15 +414,8 @@ def render_markdown() -> str:
         "(that sleeper), `_prev` or `_next` (the sleeper before or after it). `ttbi`, the API and study `channels` "
         "reject names that the case does not yield and list the valid ones.",
         "",
-        "| name | unit (display) | meaning | filter | window | standard | kind |",
-        "|---|---|---|---|---|---|---|",
+        *metric_table(_CATALOGUE),
     ]
-    for s in _CATALOGUE:
-        kind = " + ".join(k for k, on in (("peak", s.peak), ("series", s.series)) if on)
-        meaning = f"**{s.quantity}.** {s.description}" + (f" ({s.series_note})" if s.series_note else "")
-        unit = s.unit if s.display_unit == s.unit else f"{s.unit} ({s.display_unit})"
-        cells = [f"`{s.pattern}`", unit, meaning, s.filter, s.window, s.standard or "-", kind]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     converged = sorted({s.converged_for for s in _CATALOGUE})
     lines += [
         "",

@@ -35,7 +35,9 @@ def test_every_example_validates(path: str) -> None:
         specs = expand(StudyDefinition.model_validate(data), 5000, 10**6)
         # 5 speeds x 9 scenarios (the intact one included); the EN 1991-2 sweep: 10 trains x 29 speeds; the
         # voided sleeper on ballast: 4 speeds x (intact, 4 gaps, removed).
-        assert len(specs) == {"en1991_hslm.yaml": 570, "ballasted_voided_sleeper.yaml": 24}.get(path, 45)
+        # The three-span ballasted example: 2 speeds x (intact, 2 gaps).
+        assert len(specs) == {"en1991_hslm.yaml": 570, "ballasted_voided_sleeper.yaml": 24,
+                              "three_span_ballasted.yaml": 6}.get(path, 45)
     else:
         Model.model_validate(data)
 
