@@ -98,16 +98,21 @@ def test_an_unavailable_amplification_says_why(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'ttbi.db'}"
     migrations.upgrade(url)
     metric = "rail_acceleration_vertical_left_A"
-    reasons = {}
+    reasons, ids = {}, {}
     for name, study in (("speeds", {"name": "speeds", "base": BASE, "axes": {"train.speed": [100]}}),
                         ("queued", STUDY), ("none", {**STUDY, "name": "none", "baseline": "none"})):
         definition = StudyDefinition.model_validate(study)
         with session_scope(url) as session:
             created = create_study(session, definition, expand(definition, 100, 10**7), None)
             reasons[name] = amplification_unavailable(session, created.id, metric)
+            ids[name] = created.id
     assert reasons["speeds"].startswith("the study has no defect cases (unsupported_sleepers)")
     assert reasons["queued"].startswith("none of the 2 defect cases has a result yet (2 queued)")
     assert reasons["none"].startswith("none of the 2 defect cases has an intact baseline")
+    # The CLI prints the same reason (not "have not succeeded").
+    shown = _ttbi("amplification", ids["queued"], "--metric", metric, "--database", url, cwd=tmp_path)
+    assert f"no amplification factors of {metric}: none of the 2 defect cases has a result yet (2 queued)" in " ".join(
+        shown.split())
 
 
 def test_a_baseline_without_the_seat_says_so(tmp_path: Path) -> None:
