@@ -126,7 +126,7 @@ def _fake_recorder(x: np.ndarray, P: np.ndarray, Q: np.ndarray, P0: float, lengt
     contacts = SimpleNamespace(side=np.array([0, 0, 1, 1]), direction=np.array([0, 1, 0, 1]),
                                wheel=np.array([0, 0, 1, 1]), size=4)
     recorder.train = SimpleNamespace(contacts=contacts, static_wheel_load=P0)
-    recorder.model = SimpleNamespace(track=SimpleNamespace(length=length), output=SimpleNamespace(
+    recorder.model = SimpleNamespace(track=SimpleNamespace(section_length=length), output=SimpleNamespace(
         points={}, force_window_half_width=5.0, per_wheel_forces=False))
     recorder.lam = -np.stack([P, Q, np.full_like(P, P0), np.zeros_like(P)])  # λ = −force on the wheel, contact-major
     recorder.x = np.repeat(x[None, :], 4, axis=0)
