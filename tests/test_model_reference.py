@@ -3,12 +3,14 @@ schema` and `ttbi metrics` print the same text; a multi-span ballasted study wri
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from service.study import StudyDefinition, expand
@@ -124,3 +126,25 @@ def test_a_multi_span_ballasted_study_from_the_reference_validates() -> None:
     assert "point M2 (output.points): x = 28.5 m, at mid-span of span 2" in lines
     # The intact baselines record the voided sleeper, so its metrics amplify.
     assert specs[0].model["output"]["sleepers"] == [{"x": 28.2, "index": None, "side": "both"}]
+
+
+@pytest.mark.slow
+def test_the_multi_span_ballasted_example_runs_and_its_void_metrics_amplify(tmp_path: Path) -> None:
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
+
+    def ttbi(*args: str) -> str:
+        done = subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=900, env={**environment, "PYTHONPATH": str(ROOT)})
+        assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)
+        return done.stdout
+
+    out = ttbi("run", str(ROOT / "examples" / "three_span_ballasted.yaml"), "--workers", "2", "--plots", "")
+    assert "6 succeeded" in out
+    study_id = out.split("(", 1)[1].split(")", 1)[0]
+    for metric in ("ballast_pressure_left_void1_next", "sleeper_ballast_force_left_void1",
+                   "rail_acceleration_vertical_left_M2"):
+        rows = json.loads(ttbi("amplification", study_id, "--metric", metric, "--json"))["items"]
+        assert len(rows) == 4 and all(r["amplification"] is not None for r in rows), metric
+    # The voided sleeper's neighbour carries more than intact; the void itself less (its gap opens).
+    rows = json.loads(ttbi("amplification", study_id, "--metric", "ballast_pressure_left_void1_next", "--json"))
+    assert all(r["amplification"] > 1.2 for r in rows["items"])
