@@ -284,3 +284,16 @@ def test_physically_invalid_parameters_are_422_naming_field_and_range(client, ba
     assert r.headers["content-type"].startswith("application/problem+json")
     assert field in body["errors"][0]["field"] + " " + body["detail"], body
     assert says in body["detail"], body
+
+
+def test_an_empty_amplification_says_why(client) -> None:
+    study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    body = client.get(f"/api/v1/studies/{study_id}/amplification",
+                      params={"metric": "rail_acceleration_vertical_left_A"}).json()
+    assert body["items"] == []
+    assert body["reason"].startswith("none of the 8 defect cases has a result yet (8 queued)")
+    intact = client.post("/api/v1/studies", json={"name": "speeds", "base": SMALL_STUDY["base"],
+                                                  "axes": {"train.speed": [40, 60]}}).json()["id"]
+    body = client.get(f"/api/v1/studies/{intact}/amplification",
+                      params={"metric": "rail_acceleration_vertical_left_A"}).json()
+    assert body["reason"].startswith("the study has no defect cases")

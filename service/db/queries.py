@@ -403,12 +403,17 @@ def amplification_unavailable(session: Session, study_id: str, metric: str) -> s
                 "or no case without unsupported sleepers matches them)")
     computed = [d for d in paired if d[1] is not None]
     if not computed:
-        return (f"none of the {len(paired)} defect cases has a result yet ({_state_counts([d[0] for d in paired])}); "
-                "a factor appears when a defect case and its intact baseline have both finished")
+        states = [d[0] for d in paired]
+        if any(state in ("queued", "running") for state in states):
+            return (f"none of the {len(paired)} defect cases has a result yet ({_state_counts(states)}); a factor "
+                    "appears when a defect case and its intact baseline have both finished")
+        return f"none of the {len(paired)} defect cases has a result ({_state_counts(states)})"
     both = [d for d in computed if d[4] is not None]
     if not both:
-        return (f"{len(computed)} defect cases have a result, but none of their intact baselines does yet (baselines: "
-                f"{_state_counts(list({d[2]: d[3] for d in computed}.values()))})")
+        states = list({d[2]: d[3] for d in computed}.values())
+        pending = any(state in ("queued", "running") for state in states)
+        return (f"{len(computed)} defect cases have a result, but none of their intact baselines does"
+                + (" yet" if pending else "") + f" (baselines: {_state_counts(states)})")
     results = sorted({d[1] for d in both})
     bases = sorted({d[4] for d in both})
     if not _has_peak(session, results, metric):

@@ -388,6 +388,7 @@ async function studyPage(studyId) {
   }
 
   let rows = [];
+  let emptyReason = null; // the server's reason when a metric has no amplification rows
   let spec = null;
   let paramCells = new Map();
   function renderTable() {
@@ -409,10 +410,12 @@ async function studyPage(studyId) {
     if (!rows.length) {
       body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, !hasDefects
         ? `This study has no defect axis (${DEFECT_AXIS}): there are no defect/baseline pairs to compare.`
-        : hasBaselines
-          ? "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline have " +
-            "both finished."
-          : "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above.")));
+        : !hasBaselines
+          ? "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above."
+          : emptyReason
+            ? `No amplification factors of this metric: ${emptyReason}.`
+            : "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline " +
+              "have both finished.")));
     }
     for (const header of document.querySelectorAll("th[data-key]")) {
       const active = header.dataset.key === key;
@@ -427,6 +430,7 @@ async function studyPage(studyId) {
     document.getElementById("csv").disabled = !metric;
     if (!metric) {
       rows = [];
+      emptyReason = null;
       renderTable();
       return;
     }
@@ -438,6 +442,7 @@ async function studyPage(studyId) {
     paramCells = new Map();
     for (const r of body.items) paramCells.set(r.case_id, await paramsText(r.params, ["train.speed", DEFECT_AXIS]));
     rows = body.items;
+    emptyReason = body.reason || null;
     renderTable();
     for (const [id, kind] of [["fig-heatmap", "heatmap"], ["fig-speed", "speed"], ["fig-sleepers", "sleepers"]]) {
       const img = document.getElementById(id);
