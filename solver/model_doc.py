@@ -99,8 +99,7 @@ def _range(field: FieldInfo) -> str:
     annotation = field.annotation
     for arg in typing.get_args(annotation):  # Annotated members of unions and lists: their own bounds
         if typing.get_origin(arg) is typing.Annotated:
-            bound = _bounds(typing.get_args(arg)[1:][0].metadata if hasattr(typing.get_args(arg)[1], "metadata")
-                            else [])
+            bound = _bounds([m for extra in typing.get_args(arg)[1:] for m in getattr(extra, "metadata", [])])
             if bound:
                 prefix = "each " if typing.get_origin(annotation) is list else "number "
                 parts.append(prefix + " and ".join(bound))
