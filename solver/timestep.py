@@ -117,14 +117,16 @@ def section_elements_per_bay(track: Track) -> int:
 
 
 def probe_zones(model: Model) -> list[tuple[float, float]]:
-    """Where the rail accelerations, displacements and seat forces are read, m: every output point and unsupported
-    sleeper, ± output.force_window_half_width + track.probe_margin (so a point's wheel-force window is inside)."""
+    """Where the rail accelerations, displacements and seat forces are read, m: every output point, unsupported
+    sleeper and recorded sleeper (output.sleepers: an intact baseline's seats of its defect cases, meshed as theirs),
+    ± output.force_window_half_width + track.probe_margin (so a point's wheel-force window is inside)."""
     from .model import sleeper_position
 
     track = model.track
     assert track is not None
     half = model.output.force_window_half_width + track.probe_margin
-    xs = list(model.output.points.values()) + [sleeper_position(track, s) for s in model.unsupported_sleepers]
+    sleepers = [*model.unsupported_sleepers, *model.output.sleepers]
+    xs = list(model.output.points.values()) + [sleeper_position(track, s) for s in sleepers]
     return [(x - half, x + half) for x in xs]
 
 
