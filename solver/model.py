@@ -261,15 +261,15 @@ class Track(_Schema):
         "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
     elements_per_sleeper_bay: int | None = Field(
-        None, ge=1, le=16, description="Rail beam elements between two sleepers near the rail probes (every output "
+        None, ge=1, le=32, description="Rail beam elements between two sleepers near the rail probes (every output "
         "point and unsupported sleeper, ± output.force_window_half_width + track.probe_margin), -; unset: the mesh "
-        "rule's (meta.mesh_rule: 4 for sleeper spacings of 0.5–1 m)")
+        "rule's (meta.mesh_rule: 5 for sleeper spacings of 0.5–1 m)")
     section_elements_per_sleeper_bay: int | None = Field(
-        None, ge=1, le=16, description="Rail beam elements between two sleepers in the rest of the section of "
+        None, ge=1, le=32, description="Rail beam elements between two sleepers in the rest of the section of "
         "interest and track.refined_margin either side, -; unset: the mesh rule's (2 for sleeper spacings of "
         "0.5–1 m), at most elements_per_sleeper_bay")
     lead_elements_per_sleeper_bay: int = Field(
-        1, ge=1, le=16, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
+        1, ge=1, le=32, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
         "refined zone, -")
     refined_margin: float = Field(
         10.0, ge=0, le=500, description="How far the section's rail mesh reaches beyond the section of interest into "

@@ -31,20 +31,23 @@ STEPS_PER_PERIOD = 40
 PINNED_PINNED_ERROR = {
     1: 0.11, 2: 0.00395, 3: 0.00081, 4: 0.00026, 5: 0.000107, 6: 5.18e-05, 7: 2.8e-05, 8: 1.64e-05,
     9: 1.03e-05, 10: 6.75e-06, 11: 4.61e-06, 12: 3.26e-06, 13: 2.36e-06, 14: 1.76e-06, 15: 1.33e-06, 16: 1.03e-06,
+    17: 8.09e-07, 18: 6.44e-07, 19: 5.19e-07, 20: 4.22e-07, 21: 3.48e-07, 22: 2.89e-07, 23: 2.42e-07, 24: 2.04e-07,
+    25: 1.73e-07, 26: 1.48e-07, 27: 1.27e-07, 28: 1.1e-07, 29: 9.57e-08, 30: 8.35e-08, 31: 7.32e-08, 32: 6.43e-08,
 }
 # The mesh rule's tolerances. The undamped pinned-pinned mode rings between harmonics of v/s, so the rail
-# acceleration is very sensitive to its frequency: at 1 m sleepers and 100 m/s it moved by 12 % from 2 to 4
-# elements per bay (the mode 0.39 % high) and by 3.5 % from 3 to 4 (0.08 %), and by 1 % from 4 to 8 (docs/model.md,
-# 'Rail mesh'). Hence the frequency within 0.05 %; and the bending a mesh misses under a wheel between two nodes (at
-# most h³/(192 EI): a clamped-clamped element loaded at its middle) at most 0.2 % of the track's point-load
-# receptance, a small part of the 7 % by which that receptance varies from over a sleeper to mid-bay (1 m).
-PINNED_PINNED_TOLERANCE = 0.0005
-LOCAL_BENDING_TOLERANCE = 0.002
+# acceleration is very sensitive to its frequency and to the compliance variation over a bay: at 1 m sleepers
+# (2 cars, intact, rail acceleration at A against 16 elements per bay) it was 12 % low at 100 m/s with 2 elements
+# per bay (the mode 0.39 % high) and 5 % low at 60 m/s with 4 (0.026 %), 0.5 % with 5 (0.011 %) and 0.1 % with 6
+# (docs/model.md, 'Rail mesh'). Hence the frequency within 0.02 %, and the bending a mesh misses under a wheel
+# between two nodes (at most h³/(192 EI): a clamped-clamped element loaded at its middle) at most 0.1 % of the
+# track's point-load receptance, a small part of the 7 % by which that receptance varies over a bay (1 m).
+PINNED_PINNED_TOLERANCE = 0.0002
+LOCAL_BENDING_TOLERANCE = 0.001
 # Away from the rail probes only the bridge, the wheel forces and the train are read: they moved by < 2 % from 2 to
 # 8 elements per bay (docs/model.md, 'Rail mesh'), so the section's mesh meets looser tolerances.
 SECTION_PINNED_PINNED_TOLERANCE = 0.005
 SECTION_LOCAL_BENDING_TOLERANCE = 0.02
-MAX_ELEMENTS_PER_BAY = 16
+MAX_ELEMENTS_PER_BAY = 32
 
 
 def pinned_pinned_frequency(track: Track, plane: str = "vertical") -> float:

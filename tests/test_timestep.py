@@ -37,7 +37,7 @@ def _simply_supported_first_frequency(elements: int) -> float:
     return float(np.sqrt(sla.eigh(K[np.ix_(free, free)], M[np.ix_(free, free)], eigvals_only=True)[0]))
 
 
-@pytest.mark.parametrize("elements", [1, 2, 3, 4, 8, 16])
+@pytest.mark.parametrize("elements", [1, 2, 3, 4, 5, 8, 16, 32])
 def test_pinned_pinned_error_table_is_the_hermite_element_s(elements: int) -> None:
     """The exact first frequency of a simply supported span is π²·√(EI/(m L⁴)); the table holds the mesh's
     relative error to its 3 significant digits."""
@@ -82,7 +82,7 @@ def test_mesh_rule_meets_its_tolerances_with_the_fewest_elements(spacing: float,
     track = Model.model_validate({"track": {"sleeper_spacing": spacing, "kind": kind}}).track
     rule = mesh_rule(track)
     n = rule["recommended"]
-    assert n == 4  # measured in docs/model.md, 'Rail mesh', for these spacings
+    assert n == 5  # measured in docs/model.md, 'Rail mesh', for these spacings
     assert PINNED_PINNED_ERROR[n] <= PINNED_PINNED_TOLERANCE
     assert max(local_bending_fraction(track, n, p) for p in ("vertical", "lateral")) <= LOCAL_BENDING_TOLERANCE
     fewer = n - 1
@@ -105,7 +105,7 @@ def test_a_coarser_mesh_than_recommended_runs_with_a_warning_naming_the_field() 
     (warning,) = coarse.discretization_warnings()
     assert warning["code"] == "mesh_coarser_than_recommended"
     assert warning["field"] == "track.elements_per_sleeper_bay"
-    assert warning["recommended"] == 4
+    assert warning["recommended"] == 5
     assert "track.elements_per_sleeper_bay" in warning["message"]
     section = Model.model_validate({"track": {"section_elements_per_sleeper_bay": 1}})
     (warning,) = section.discretization_warnings()
@@ -119,20 +119,20 @@ def test_graded_mesh_is_finest_at_the_probes_finer_in_the_section_and_coarse_in_
     rail = build_structure(model).rails["left"]
     track = model.track
     rule = model.mesh_rule()
-    assert (rule["recommended"], rule["section_recommended"]) == (4, 2)
+    assert (rule["recommended"], rule["section_recommended"]) == (5, 2)
     half = model.output.force_window_half_width + track.probe_margin
     centre = rail.x_start + rail.length / 2
     probes = np.zeros(centre.size, bool)
     for x in (6.0, 28.0, 40.0):  # A, B and the unsupported sleeper
         probes |= (centre > x - half) & (centre < x + half)
-    section = (centre > -track.refined_margin) & (centre < track.length + track.refined_margin)
-    assert np.allclose(rail.length[probes], track.sleeper_spacing / 4)
+    section = (centre > -track.refined_margin) & (centre < track.section_length + track.refined_margin)
+    assert np.allclose(rail.length[probes], track.sleeper_spacing / 5)
     assert np.allclose(rail.length[section & ~probes], track.sleeper_spacing / 2)
     assert np.allclose(rail.length[~section], track.sleeper_spacing)
     assert np.allclose(rail.x_start[1:], rail.x_start[:-1] + rail.length[:-1])  # contiguous
     # Every sleeper is a node.
     nodes = np.append(rail.x_start, rail.x_start[-1] + rail.length[-1])
-    sleepers = np.arange(-track.lead_in, track.length + track.lead_out + 1e-9, track.sleeper_spacing)
+    sleepers = np.arange(-track.lead_in, track.section_length + track.lead_out + 1e-9, track.sleeper_spacing)
     assert np.isin(np.round(sleepers, 9), np.round(nodes, 9)).all()
     assert model.travel_cell() == track.sleeper_spacing
 
