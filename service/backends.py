@@ -33,6 +33,7 @@ class Backend(Protocol):
     def peaks(self, study_id: str, metrics: list[str] | None = None) -> dict[str, dict[str, float]]: ...
     def amplification(self, study_id: str, metric: str) -> list[dict]: ...
     def amplification_summary(self, study_id: str) -> dict: ...
+    def amplification_reason(self, study_id: str, metric: str) -> str: ...
     def warnings(self, study_id: str) -> Counter: ...
     def cancel(self, study_id: str) -> None: ...
 
@@ -117,6 +118,13 @@ class LocalBackend:
         with session_scope(self.url) as session:
             return amplification_summary(session, self._study(session, study_id).id)
 
+    def amplification_reason(self, study_id: str, metric: str) -> str:
+        """Why the study has no amplification of `metric`, in one sentence."""
+        from .db.queries import amplification_unavailable
+
+        with session_scope(self.url) as session:
+            return amplification_unavailable(session, self._study(session, study_id).id, metric)
+
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))
 
@@ -192,6 +200,10 @@ class ServerBackend:
 
     def amplification_summary(self, study_id: str) -> dict:
         return self._get(f"/api/v1/studies/{study_id}/amplification-summary")
+
+    def amplification_reason(self, study_id: str, metric: str) -> str:
+        body = self._get(f"/api/v1/studies/{study_id}/amplification", metric=metric)
+        return body.get("reason") or "the server gave no reason"
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))

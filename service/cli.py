@@ -416,10 +416,11 @@ class WarningMarks:
             console.print(f"[bold yellow]⚠{n}[/] {message}", highlight=False, soft_wrap=True)
 
 
-def print_amplification(rows: list[dict], metric: str, title: str | None = None) -> None:
+def print_amplification(rows: list[dict], metric: str, title: str | None = None, reason: str | None = None) -> None:
     if not rows:
-        console.print(f"no amplification factors of {metric} yet (defect cases and their intact baselines must "
-                      "have succeeded)")
+        console.print(f"no amplification factors of {metric}: "
+                      + (reason or "no defect case and its intact baseline have both finished"), highlight=False,
+                      soft_wrap=True)
         return
     axes = _axes_of(rows)
     marks = WarningMarks()
@@ -463,6 +464,13 @@ def _case_text(row: dict) -> str:
     return f"{row['defect']} at {number(row['speed'])} m/s" + (f" ({other})" if other else "")
 
 
+def _no_factor_reason(store: Backend, study_id: str, metric: str) -> str:
+    """Why a metric has no amplification factor: every intact peak is 0, or the store's reason for no pairs."""
+    if store.amplification(study_id, metric):
+        return "every defect case's intact baseline peak is 0"
+    return store.amplification_reason(study_id, metric)
+
+
 def print_summary(store: Backend, study_id: str, metrics: list[str] | None, tables: bool) -> None:
     """Per quantity the worst amplification over every span, point, side and void (service/db/queries.py:
     amplification_summary), the governing one and the factors' warnings; with `metrics`, the worst of each of
@@ -470,7 +478,8 @@ def print_summary(store: Backend, study_id: str, metrics: list[str] | None, tabl
     summary = store.amplification_summary(study_id) if metrics is None else None
     if tables:
         for metric in metrics or [r["metric"] for r in summary["quantities"]]:
-            print_amplification(store.amplification(study_id, metric), metric)
+            rows = store.amplification(study_id, metric)
+            print_amplification(rows, metric, reason=None if rows else store.amplification_reason(study_id, metric))
         return
     marks = WarningMarks()
     if summary is None:
@@ -478,7 +487,7 @@ def print_summary(store: Backend, study_id: str, metrics: list[str] | None, tabl
                       title="Worst amplification (defect peak / intact baseline peak) per metric", title_justify="left")
         for metric, row in worst_amplifications(store, study_id, metrics or []):
             if row is None:
-                table.add_row(quantity(metric), "-", "no defect case with a non-zero intact peak", "", "", "")
+                table.add_row(quantity(metric), "-", _no_factor_reason(store, study_id, metric), "", "", "")
                 continue
             table.add_row(quantity(metric), f"{row['amplification']:.3f}", _case_text(row),
                           with_unit(metric, row["peak"]), with_unit(metric, row["baseline_peak"]),
@@ -755,6 +764,43 @@ def validate(
                   + " / ".join(f"{number(dt * 1e6)} µs" for dt in step_sizes), highlight=False)
     _print_estimate(settings, definition, specs, steps)
     _print_warnings(Counter(coarse))
+    _print_layouts(definition, models)
+
+
+MAX_LAYOUTS_SHOWN = 3  # distinct layouts `validate` prints (axes that move the bridge or points make more)
+
+
+def _given_paths(definition) -> set[str]:
+    """Dotted model fields the study sets (in its base or as an axis, with the fields of a mapping's values)."""
+    found: set[str] = set()
+
+    def walk(data: object, prefix: str) -> None:
+        if isinstance(data, dict):
+            for key, value in data.items():
+                path = f"{prefix}{key}"
+                found.add(path)
+                walk(value, path + ".")
+
+    walk(definition.base, "")
+    for path, values in definition.axes.items():
+        found.add(path)
+        for value in values.values() if isinstance(values, dict) else values:
+            walk(value, path + ".")
+    return found
+
+
+def _print_layouts(definition, models: list) -> None:
+    """Where the section of interest, the spans and the output points are, per distinct layout of the cases."""
+    from solver.layout import layout_lines
+
+    given = _given_paths(definition)
+    layouts = list(dict.fromkeys(tuple(layout_lines(m, given)) for m in models))
+    for k, lines in enumerate(layouts[:MAX_LAYOUTS_SHOWN], start=1):
+        console.print("layout" + (f" {k} of {len(layouts)}" if len(layouts) > 1 else "") + ":", highlight=False)
+        for line in lines:
+            console.print(f"  {line}", highlight=False, soft_wrap=True)
+    if len(layouts) > MAX_LAYOUTS_SHOWN:
+        console.print(f"  … and {len(layouts) - MAX_LAYOUTS_SHOWN} more layouts", highlight=False)
 
 
 def _print_estimate(settings, definition, specs: list, steps: list[int]) -> None:
@@ -990,13 +1036,14 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
             fail(f"study {study_id} has no peaks yet: give --metric (docs/metrics.md) once cases have succeeded")
         _metrics_of(store, study_id, [metric], None)
         rows = store.amplification(study_id, metric)
+        reason = None if rows else store.amplification_reason(study_id, metric)
     if as_json:
-        _emit(json.dumps({"metric": metric, "unit": si_header(metric).rsplit(" ", 1)[1].strip("[]"), "items": rows},
-                         indent=2) + "\n", out)
+        _emit(json.dumps({"metric": metric, "unit": si_header(metric).rsplit(" ", 1)[1].strip("[]"), "items": rows,
+                          **({"reason": reason} if reason else {})}, indent=2) + "\n", out)
     elif as_csv:
         _emit(amplification_csv(rows, metric), out)
     else:
-        print_amplification(rows, metric)
+        print_amplification(rows, metric, reason=reason)
 
 
 @app.command()
@@ -1350,6 +1397,40 @@ def en1991_cmd(
             console.print(curve)
     if written:
         console.print("figures: " + ", ".join(str(p) for p in written))
+
+
+@app.command("schema")
+def schema_cmd(field: Annotated[str | None, typer.Argument(help="A field (track.length) or section (bridge, "
+                                                                  "train.vehicle); default: every field")] = None
+               ) -> None:
+    """Model fields with type, unit, default, range and meaning (as docs/model-reference.md).
+
+    Example: ttbi schema output.points
+    """
+    from solver.model_doc import UnknownFieldError, field_reference
+
+    try:
+        text = field_reference(field)
+    except UnknownFieldError as error:
+        fail(str(error))
+    sys.stdout.write(text if text.endswith("\n") else text + "\n")
+
+
+@app.command("metrics")
+def metrics_cmd(pattern: Annotated[str | None, typer.Argument(help="A name (rail_seat_force_left_void1), a glob "
+                                                                    "(rail_*) or part of a name; default: all")] = None
+                ) -> None:
+    """Metrics with unit, meaning, filter, window and standard (as docs/metrics.md).
+
+    Example: ttbi metrics 'bridge_deck_*'
+    """
+    from solver.registry import UnknownMetricError, metric_reference
+
+    try:
+        text = metric_reference(pattern)
+    except UnknownMetricError as error:
+        fail(str(error))
+    sys.stdout.write(text)
 
 
 def main() -> None:  # pragma: no cover

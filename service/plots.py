@@ -35,7 +35,7 @@ from sqlalchemy.orm import Session
 from solver.registry import MetricFamily, UnknownMetricError, check_names, describe, metric_family, metric_label
 
 from .db.models import Case, Peak, Study
-from .db.queries import amplification, amplification_summary, peaks_of, series_of
+from .db.queries import amplification, amplification_summary, amplification_unavailable, peaks_of, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
@@ -310,8 +310,8 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
 def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axis: str) -> Figure:
     rows = amplification(session, study.id, metric)
     if not rows:
-        raise PlotError("metric", f"no amplification factors of '{metric}' yet (defect cases and their baselines "
-                        "must have succeeded)")
+        raise PlotError("metric", f"no amplification factors of '{metric}': "
+                        + amplification_unavailable(session, study.id, metric))
     axes = set(rows[0]["params"])
     for field, axis in (("x_axis", x_axis), ("y_axis", y_axis)):
         if axis not in axes:

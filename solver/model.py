@@ -10,9 +10,10 @@ import math
 import warnings
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 GRAVITY = 9.81  # m/s², standard gravity used for all weights
+DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track on each side of its 32 m bridge)
 
 
 class _Schema(BaseModel):
@@ -25,9 +26,12 @@ PositiveFloat = Annotated[float, Field(gt=0)]
 class Bridge(_Schema):
     """One or more simply supported spans in a row (default: the paper's 32 m box girder)."""
 
-    start: float = Field(12.0, description="x of the first span's left bearing, m (track coordinates)")
+    start: float = Field(12.0, description="x of the first span's left bearing, m (track coordinates); ≥ 0 with a "
+                         "track: the section of interest 0 ≤ x ≤ track.length covers the bridge")
     spans: list[PositiveFloat] = Field(
-        default_factory=lambda: [32.0], min_length=1, max_length=50, description="Span lengths in travel order, m"
+        default_factory=lambda: [32.0], min_length=1, max_length=50,
+        description="Span lengths in travel order, m; the spans follow each other from bridge.start, simply "
+        "supported, and all share the section and material of the fields below"
     )
     youngs_modulus: float = Field(34.5e9, gt=0, description="Young's modulus E_b, Pa")
     poisson_ratio: float = Field(0.2, ge=0, lt=0.5, description="Poisson ratio ν (shear modulus G = E/2(1+ν)), -")
@@ -66,8 +70,8 @@ class Bridge(_Schema):
     deck_type: Literal["ballasted", "direct_fastening"] = Field(
         "direct_fastening",
         description="Track form on the deck, for the EN 1990 A2.4.4.2.1 deck acceleration limit: 'ballasted' "
-        "3.5 m/s², 'direct_fastening' 5.0 m/s². Default direct_fastening: the modelled track is rails on discrete "
-        "pads/fasteners resting straight on the deck, with no ballast layer",
+        "3.5 m/s², 'direct_fastening' 5.0 m/s². Unless given it follows track.kind: 'ballasted' for a ballasted "
+        "track, else direct_fastening (rails on discrete pads/fasteners straight on the deck, or no track)",
     )
 
     @field_validator("damping_ratio", mode="before")
@@ -241,7 +245,11 @@ class BallastLayers(_Schema):
 class Track(_Schema):
     """Left and right rails on discrete supports over the whole modelled track."""
 
-    length: float = Field(56.0, gt=0, le=2000, description="Length of the section of interest, from x = 0, m")
+    length: float | None = Field(
+        None, gt=0, le=2000, description="Length of the section of interest, from x = 0, m; it must cover the "
+        "bridge (bridge.start + sum of bridge.spans ≤ track.length). Default (null): "
+        f"max({DEFAULT_TRACK_LENGTH:g} m, bridge.start + bridge end), as much track after the bridge as before it "
+        f"({DEFAULT_TRACK_LENGTH:g} m for the default bridge or no bridge; meta.track_length_rule)")
     lead_in: float = Field(
         80.0, ge=0, le=500, description="Modelled subgrade track before x = 0 (absorbs the entry transient), m"
     )
@@ -253,15 +261,15 @@ class Track(_Schema):
         "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
     elements_per_sleeper_bay: int | None = Field(
-        None, ge=1, le=16, description="Rail beam elements between two sleepers near the rail probes (every output "
+        None, ge=1, le=32, description="Rail beam elements between two sleepers near the rail probes (every output "
         "point and unsupported sleeper, ± output.force_window_half_width + track.probe_margin), -; unset: the mesh "
-        "rule's (meta.mesh_rule: 4 for sleeper spacings of 0.5–1 m)")
+        "rule's (meta.mesh_rule: 5 for sleeper spacings of 0.5–1 m)")
     section_elements_per_sleeper_bay: int | None = Field(
-        None, ge=1, le=16, description="Rail beam elements between two sleepers in the rest of the section of "
+        None, ge=1, le=32, description="Rail beam elements between two sleepers in the rest of the section of "
         "interest and track.refined_margin either side, -; unset: the mesh rule's (2 for sleeper spacings of "
         "0.5–1 m), at most elements_per_sleeper_bay")
     lead_elements_per_sleeper_bay: int = Field(
-        1, ge=1, le=16, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
+        1, ge=1, le=32, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
         "refined zone, -")
     refined_margin: float = Field(
         10.0, ge=0, le=500, description="How far the section's rail mesh reaches beyond the section of interest into "
@@ -279,6 +287,13 @@ class Track(_Schema):
         "lateral rail support as in track.support")
     support: Support = Field(default_factory=Support)
     ballast: BallastLayers = Field(default_factory=BallastLayers, description="Layers of kind 'ballasted'")
+    # The length used when `length` is null: set by Model from the bridge (default_track_length).
+    _derived_length: float = PrivateAttr(DEFAULT_TRACK_LENGTH)
+
+    @property
+    def section_length(self) -> float:
+        """Length of the section of interest, m: track.length, or the default derived from the bridge."""
+        return self.length if self.length is not None else self._derived_length
 
     @property
     def x_min(self) -> float:
@@ -286,14 +301,16 @@ class Track(_Schema):
 
     @property
     def x_max(self) -> float:
-        return self.length + self.lead_out
+        return self.section_length + self.lead_out
 
 
 class UnsupportedSleeper(_Schema):
     """A sleeper whose support has failed (hanging sleeper)."""
 
-    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start)")
-    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel")
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
+                            "of track.sleeper_spacing (sleepers lie every sleeper_spacing from x = 0)")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
+                              "(x = index · track.sleeper_spacing); give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail loses its support")
     residual_fraction: float = Field(
         0.0, ge=0, le=1, description="Fraction of the vertical stiffness and damping that remains, -"
@@ -328,7 +345,7 @@ class UnsupportedSleeper(_Schema):
 class MovingForceVehicle(_Schema):
     """Constant axle loads moving at the train speed (no vehicle dynamics)."""
 
-    kind: Literal["moving_force"] = "moving_force"
+    kind: Literal["moving_force"] = Field("moving_force", description="Selects this vehicle type")
     length: float = Field(24.775, gt=0, description="Car length (car-to-car spacing), m")
     axle_positions: list[float] = Field(
         default_factory=lambda: [2.45, 4.95, 19.825, 22.325],
@@ -364,7 +381,7 @@ class HslmTrain(_Schema):
     4-axle power cars, two end coaches and N intermediate coaches on N + 1 articulation bogies, 2N + 14 axles of
     load P."""
 
-    kind: Literal["hslm_a"] = "hslm_a"
+    kind: Literal["hslm_a"] = Field("hslm_a", description="Selects this vehicle type")
     number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
 
     @property
@@ -416,7 +433,7 @@ class HslmTrain(_Schema):
 class SprungMassVehicle(_Schema):
     """A mass on a spring (the 1/4 car of the paper's Example 1), bonded to the surface it runs on."""
 
-    kind: Literal["sprung_mass"] = "sprung_mass"
+    kind: Literal["sprung_mass"] = Field("sprung_mass", description="Selects this vehicle type")
     length: float = Field(24.775, gt=0, description="Car length (spacing between successive sprung masses), m")
     position: float = Field(0.0, ge=0, description="Contact point behind the car front, m")
     mass: float = Field(5757.0, gt=0, description="Sprung mass M_v, kg")
@@ -426,7 +443,7 @@ class SprungMassVehicle(_Schema):
 class RailCar(_Schema):
     """A four-axle, two-bogie car with 27 DOFs (defaults: ICE3-type trailer car)."""
 
-    kind: Literal["car27"] = "car27"
+    kind: Literal["car27"] = Field("car27", description="Selects this vehicle type (the default)")
     preset: Literal["ice3_trailer", "ice3_power"] | None = Field(
         None, description="Start from a named parameter set; explicitly given fields override it"
     )
@@ -624,13 +641,35 @@ class SolverSettings(_Schema):
     max_steps: int = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
 
 
+class RecordedSleeper(_Schema):
+    """A sleeper whose rail seats are recorded as a void's are, with its support intact (output.sleepers)."""
+
+    x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
+                            "of track.sleeper_spacing")
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
+                              "give x or index")
+    side: Literal["left", "right", "both"] = Field("both", description="Which rail seats are recorded")
+
+    @model_validator(mode="after")
+    def _one_locator(self) -> RecordedSleeper:
+        if (self.x is None) == (self.index is None):
+            raise ValueError("give exactly one of 'x' (m) or 'index' for a recorded sleeper")
+        return self
+
+
 class Output(_Schema):
     """What to measure."""
 
     points: dict[str, float] = Field(
         default_factory=lambda: {"A": 6.0, "B": 28.0},
-        description="Named rail measuring points, x in m; names are letters/digits",
+        description="Named rail measuring points, x in m; names are letters/digits. Given, they replace A and B",
     )
+    sleepers: list[RecordedSleeper] = Field(
+        default_factory=list, max_length=200,
+        description="Sleepers recorded like the unsupported ones but with their support intact: the void metrics "
+        "(sleeper motion, support forces and pressures at the sleeper and its neighbours) of entry m are named "
+        "void{n} with n = len(unsupported_sleepers) + m. A study's intact baseline gets the seats of its defect "
+        "cases here, so that their void metrics have an amplification (docs/study.md)")
     force_window_half_width: float = Field(
         5.0, gt=0, description="Half-width of the window around each point for wheel-rail force peaks, m"
     )
@@ -685,27 +724,27 @@ class Model(_Schema):
         if self.bridge is None and self.track is None:
             raise ValueError("a model needs a bridge, a track or both")
         if self.track is None:
-            if self.unsupported_sleepers:
-                raise ValueError("unsupported_sleepers need a track (track is null)")
+            if self.unsupported_sleepers or self.output.sleepers:
+                field = "unsupported_sleepers" if self.unsupported_sleepers else "output.sleepers"
+                raise ValueError(f"{field} need a track (track is null)")
             if self.irregularity.kind != "none":
                 raise ValueError("irregularity needs a track (track is null)")
         else:
             track = self.track
-            if self.bridge is not None and (self.bridge.start < track.x_min or self.bridge.end > track.x_max):
-                raise ValueError(
-                    f"bridge ({self.bridge.start}–{self.bridge.end} m) must lie on the modelled track "
-                    f"({track.x_min}–{track.x_max} m)"
-                )
-            for i, sleeper in enumerate(self.unsupported_sleepers):
+            if track.length is None:
+                track._derived_length = default_track_length(self.bridge)
+            if self.bridge is not None:
+                self._bridge_on_section(track, self.bridge)
+                if track.kind == "ballasted" and "deck_type" not in self.bridge.model_fields_set:
+                    self.bridge.deck_type = "ballasted"  # the EN 1990 limit of the track form modelled
+            located = [(f"unsupported_sleepers.{i}", s) for i, s in enumerate(self.unsupported_sleepers)]
+            for where, sleeper in located + [(f"output.sleepers.{i}", s) for i, s in enumerate(self.output.sleepers)]:
                 x = sleeper_position(track, sleeper)
                 if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
-                    raise ValueError(
-                        f"unsupported_sleepers.{i}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)"
-                    )
+                    raise ValueError(f"{where}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)")
                 if abs(x / track.sleeper_spacing - round(x / track.sleeper_spacing)) > 1e-6:
                     raise ValueError(
-                        f"unsupported_sleepers.{i}: no sleeper at x = {x} m; sleepers are every "
-                        f"{track.sleeper_spacing} m from x = 0"
+                        f"{where}: no sleeper at x = {x} m; sleepers are every {track.sleeper_spacing} m from x = 0"
                     )
             seats: dict[tuple[int, str], int] = {}
             for i, sleeper in enumerate(self.unsupported_sleepers):
@@ -718,7 +757,9 @@ class Model(_Schema):
                                          "and one has a gap: give each rail seat once")
             for name, x in self.output.points.items():
                 if not track.x_min <= x <= track.x_max:
-                    raise ValueError(f"output.points.{name}: x = {x} m is outside the track")
+                    raise ValueError(f"output.points.{name}: x = {x:g} m is outside the modelled track: allowed "
+                                     f"range {track.x_min:g} m ≤ x ≤ {track.x_max:g} m (lead-in, section of "
+                                     "interest, lead-out)")
         if self.solver.integrator == "generalized_alpha":
             gapped = [i for i, s in enumerate(self.unsupported_sleepers) if s.gap is not None]
             if gapped:
@@ -739,6 +780,33 @@ class Model(_Schema):
         if steps > self.solver.max_steps:
             raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")
         return self
+
+    @staticmethod
+    def _bridge_on_section(track: Track, bridge: Bridge) -> None:
+        """The section of interest (0 ≤ x ≤ track.length) must cover the bridge: its wheel forces, car-body
+        accelerations and the run's end (the last axle past track.length) are taken over it."""
+        spans = f"{bridge.start:g}–{bridge.end:g} m"
+        if bridge.start < 0:
+            raise ValueError(f"bridge.start = {bridge.start:g} m puts the bridge ({spans}) into the lead-in: allowed "
+                             "range bridge.start ≥ 0 m (the section of interest, 0 ≤ x ≤ track.length, must cover "
+                             "the bridge)")
+        if bridge.end > track.section_length + 1e-9:
+            raise ValueError(
+                f"track.length = {track.section_length:g} m ends before the bridge does ({spans}): allowed range "
+                f"{bridge.end:g} m ≤ track.length ≤ 2000 m (the section of interest must cover the bridge, or the "
+                f"run ends with the train on it); leave track.length out for "
+                f"{default_track_length(bridge):g} m, as much track after the bridge as before it")
+
+    def track_length_rule(self) -> dict | None:
+        """The section of interest's length and where it comes from (meta.track_length_rule), None without a
+        track: chosen_by 'user' (track.length given), 'bridge' (not given, lengthened past 56 m to cover the
+        bridge: bridge.start + bridge end) or 'default' (not given: 56 m)."""
+        if self.track is None:
+            return None
+        default = default_track_length(self.bridge)
+        chosen_by = "user" if self.track.length is not None else "bridge" if default > DEFAULT_TRACK_LENGTH else "default"
+        return {"length": self.track.section_length, "chosen_by": chosen_by, "default": default,
+                "rule": f"max({DEFAULT_TRACK_LENGTH:g} m, bridge.start + bridge end)"}
 
     # Derived layout -------------------------------------------------------------------------------------------
     def travel_cell(self) -> float:
@@ -774,7 +842,7 @@ class Model(_Schema):
         return self.bridge.start, self.bridge.end
 
     def section_of_interest_end(self) -> float:
-        return self.track.length if self.track is not None else self.bridge.end  # type: ignore[union-attr]
+        return self.track.section_length if self.track is not None else self.bridge.end  # type: ignore[union-attr]
 
     def axle_offsets(self) -> list[float]:
         """Distance of every axle (or contact point) behind the leading one, m."""
@@ -853,6 +921,14 @@ def en1991_damping_ratio(construction: str, span: float) -> float:
     return percent / 100.0
 
 
+def default_track_length(bridge: Bridge | None) -> float:
+    """track.length when not given, m: at least the paper's 56 m, and long enough to leave as much track after the
+    bridge as before it (bridge.start + bridge end), so that the section of interest always covers the bridge."""
+    if bridge is None:
+        return DEFAULT_TRACK_LENGTH
+    return max(DEFAULT_TRACK_LENGTH, round(bridge.start + bridge.end, 9))
+
+
 def bending_frequency(n: int, length: float, bending_stiffness: float, mass_per_length: float) -> float:
     """n-th bending frequency of a simply supported Euler–Bernoulli beam, f_n = n²π/(2L²)·√(EI/m), Hz."""
     return n**2 * math.pi / (2.0 * length**2) * math.sqrt(bending_stiffness / mass_per_length)
@@ -863,5 +939,5 @@ def en1991_deck_frequency_limit(f0: float, f3: float) -> float:
     return max(30.0, 1.5 * f0, f3)
 
 
-def sleeper_position(track: Track, sleeper: UnsupportedSleeper) -> float:
+def sleeper_position(track: Track, sleeper: UnsupportedSleeper | RecordedSleeper) -> float:
     return sleeper.x if sleeper.x is not None else sleeper.index * track.sleeper_spacing  # type: ignore[operator]

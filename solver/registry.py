@@ -168,8 +168,9 @@ _CATALOGUE: tuple[MetricSpec, ...] = (
 )
 
 _VOID_WINDOW = "whole run"
-_VOID_WHERE = ("Rail seat on the {side} rail of the n-th entry of `unsupported_sleepers` (void{n}), or of the sleeper "
-               "before it (`_prev`, smaller x) or after it (`_next`) in the direction of travel.")
+_VOID_WHERE = ("Rail seat on the {side} rail of the n-th entry of `unsupported_sleepers` (void{n}; after them, the "
+               "entries of `output.sleepers`, recorded with their support intact), or of the sleeper before it "
+               "(`_prev`, smaller x) or after it (`_next`) in the direction of travel.")
 _CATALOGUE += (
     MetricSpec(
         "sleeper_displacement_{side}_void{n}{adjacent}", "m", "Sleeper vertical displacement, {side} rail seat, void {n}",
@@ -334,13 +335,14 @@ def void_seats(model: Model) -> list[tuple[str, int, str, int, str]]:
     entry of unsupported_sleepers, its rail seats, the seat itself and the sleepers before and after it (those on
     the modelled track)."""
     track = model.track
-    if track is None or not model.unsupported_sleepers:
+    sleepers = [*model.unsupported_sleepers, *model.output.sleepers]
+    if track is None or not sleepers:
         return []
     s = track.sleeper_spacing
     first, last = int(math.ceil(track.x_min / s - 1e-9)), int(math.floor(track.x_max / s + 1e-9))
     quantities = BALLASTED_VOID_QUANTITIES if track.kind == "ballasted" else DIRECT_VOID_QUANTITIES
     out = []
-    for n, sleeper in enumerate(model.unsupported_sleepers, start=1):
+    for n, sleeper in enumerate(sleepers, start=1):
         index = round((sleeper.x if sleeper.x is not None else sleeper.index * s) / s)  # type: ignore[operator]
         for side in (SIDES if sleeper.side == "both" else (sleeper.side,)):
             for suffix, offset in zip(ADJACENT, (0, -1, 1), strict=True):
@@ -351,6 +353,33 @@ def void_seats(model: Model) -> list[tuple[str, int, str, int, str]]:
 
 def void_metric_name(quantity: str, n: int, side: str, suffix: str) -> str:
     return f"{quantity}_{side}_void{n}{suffix}"
+
+
+def seat_metric_names(model: Model) -> dict[tuple[str, str, int], str]:
+    """(quantity, side, sleeper index) -> the first void metric name of `model` that reads that rail seat (a
+    sleeper next to two voids has two names with the same value)."""
+    out: dict[tuple[str, str, int], str] = {}
+    for quantity, n, side, sleeper, suffix in void_seats(model):
+        out.setdefault((quantity, side, sleeper), void_metric_name(quantity, n, side, suffix))
+    return out
+
+
+def same_seat_metric(name: str, source: Model, target: Model) -> str | None:
+    """The void metric of `target` that reads the same quantity at the same rail seat as void metric `name` of
+    `source` (a defect case's void{n} in its baseline, whose output.sleepers record those seats); None if
+    `target` does not record that seat or `name` is not a void metric of `source`."""
+    for quantity, n, side, sleeper, suffix in void_seats(source):
+        if void_metric_name(quantity, n, side, suffix) == name:
+            return seat_metric_names(target).get((quantity, side, sleeper))
+    return None
+
+
+def is_void_metric(name: str) -> bool:
+    """A name of the void metric families (`..._void{n}`, `..._void{n}_prev`, `..._void{n}_next`)."""
+    try:
+        return "_void{n}" in describe(name).pattern
+    except UnknownMetricError:
+        return False
 
 
 def metric_names(model: Model) -> list[str]:
@@ -372,6 +401,38 @@ def check_names(names: Iterable[str], valid: Iterable[str], what: str = "metric"
         raise UnknownMetricError(bad, valid, what)
 
 
+def metric_table(specs: Iterable[MetricSpec]) -> list[str]:
+    """The lines of docs/metrics.md's table for these registry entries (header included)."""
+    lines = ["| name | unit (display) | meaning | filter | window | standard | kind |", "|---|---|---|---|---|---|---|"]
+    for s in specs:
+        kind = " + ".join(k for k, on in (("peak", s.peak), ("series", s.series)) if on)
+        meaning = f"**{s.quantity}.** {s.description}" + (f" ({s.series_note})" if s.series_note else "")
+        unit = s.unit if s.display_unit == s.unit else f"{s.unit} ({s.display_unit})"
+        cells = [f"`{s.pattern}`", unit, meaning, s.filter, s.window, s.standard or "-", kind]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return lines
+
+
+def metric_reference(pattern: str | None = None) -> str:
+    """What `ttbi metrics [PATTERN]` prints: the table rows of docs/metrics.md for the registry entries whose pattern
+    matches PATTERN (a glob such as 'rail_*', a concrete name such as rail_seat_force_left_void1, or a part of a
+    pattern), all of them without one; UnknownMetricError when none matches."""
+    if not pattern:
+        return "\n".join(metric_table(_CATALOGUE)) + "\n"
+    import fnmatch
+
+    chosen = [s for s in _CATALOGUE if fnmatch.fnmatchcase(s.pattern, pattern)]
+    if not chosen:
+        try:
+            concrete = describe(pattern)
+            chosen = [concrete]
+        except UnknownMetricError:
+            chosen = [s for s in _CATALOGUE if pattern in s.pattern]
+    if not chosen:
+        raise UnknownMetricError([pattern], [s.pattern for s in _CATALOGUE], "metric")
+    return "\n".join(metric_table(chosen)) + "\n"
+
+
 def render_markdown() -> str:
     """docs/metrics.md, generated from the registry (tests assert that the committed file equals this text)."""
     lines = [
@@ -391,15 +452,8 @@ def render_markdown() -> str:
         "(that sleeper), `_prev` or `_next` (the sleeper before or after it). `ttbi`, the API and study `channels` "
         "reject names that the case does not yield and list the valid ones.",
         "",
-        "| name | unit (display) | meaning | filter | window | standard | kind |",
-        "|---|---|---|---|---|---|---|",
+        *metric_table(_CATALOGUE),
     ]
-    for s in _CATALOGUE:
-        kind = " + ".join(k for k, on in (("peak", s.peak), ("series", s.series)) if on)
-        meaning = f"**{s.quantity}.** {s.description}" + (f" ({s.series_note})" if s.series_note else "")
-        unit = s.unit if s.display_unit == s.unit else f"{s.unit} ({s.display_unit})"
-        cells = [f"`{s.pattern}`", unit, meaning, s.filter, s.window, s.standard or "-", kind]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     converged = sorted({s.converged_for for s in _CATALOGUE})
     lines += [
         "",
@@ -421,9 +475,9 @@ def render_markdown() -> str:
         "applied here (no filter: the contact forces of this model are the forces themselves, not measurements).",
         "- **EN 1991-2 deck acceleration**: EN 1991-2 6.4.6.5(3) counts the deck acceleration in the frequencies up "
         "to the greatest of 30 Hz, 1.5 × the first and the third vertical bending frequency of the member; the limits "
-        "(EN 1990 A2.4.4.2.1) are 3.5 m/s² for ballasted track and 5 m/s² for direct fastening. The default "
-        "`bridge.deck_type` is `direct_fastening` because the modelled track is rails on discrete pads/fasteners "
-        "resting straight on the deck (no ballast layer is modelled); set `ballasted` for a ballasted deck.",
+        "(EN 1990 A2.4.4.2.1) are 3.5 m/s² for ballasted track and 5 m/s² for direct fastening. Unless given, "
+        "`bridge.deck_type` follows `track.kind`: `ballasted` for a ballasted track, else `direct_fastening` (rails "
+        "on discrete pads/fasteners straight on the deck, or no track).",
         "",
         "`meta`: `solver_version`, `solver_fingerprint` (hash of the solver's source and numeric libraries; results "
         "are reused only on an equal one), `method`, `dofs`, `dofs_structure`, `dofs_vehicles`, `steps`, `time_step` "
@@ -432,13 +486,18 @@ def render_markdown() -> str:
         "near the rail probes and in the rest of the section, the error of the pinned-pinned frequency and the "
         "bending missed under a wheel at that mesh, the section's refined zone and the probes' zones in m, the "
         "lead's elements per bay, the `elements_per_sleeper_bay` and `section_elements_per_sleeper_bay` used and "
-        "`chosen_by`), `warnings` (a list of {code, field, value, "
+        "`chosen_by`), `track_length_rule` (the section of interest's length in m and `chosen_by`: user, default "
+        "(56 m) or bridge (track.length not given and lengthened to cover the bridge: max(56 m, bridge.start + "
+        "bridge end))), `warnings` (a list of {code, field, value, "
         "recommended, metrics, message}: e.g. a solver.time_step or track.elements_per_sleeper_bay coarser than "
         "recommended, or a bridge.rayleigh_frequencies that damps a mode of the EN band more than EN 1991-2 "
         "Table 6.6), `compile_seconds` (s, when this case "
         "compiled or loaded the fast path's kernel), "
         "`wall_time` (s), `setup_time` (s: assembly, factorization, flexibility and static start, part of "
-        "`wall_time`), `lift_off_events` (vertical contacts that opened), `max_contact_iterations_used`, "
+        "`wall_time`), `lift_off_events` (wheels that left the rail inside the section of interest, counted where "
+        "the wheel was as it lifted), `lift_off_events_outside_section` (the same in the lead-in and lead-out: the "
+        "entry and exit transients), `contact_openings` (every vertical contact the contact law opened, wheels and "
+        "gaps, anywhere), `max_contact_iterations_used`, "
         "`contact_iteration_limit_hits`, `contact_grazing_resolutions` (docs/model.md), `contacts`, `duration` (s), "
         "`rayleigh_alpha` (1/s), `rayleigh_beta` (s), `rayleigh_fit_frequencies_hz` (the two frequencies of "
         "`bridge.rayleigh_frequencies` where the Rayleigh damping equals ζ, Hz), `static_wheel_load` (N), "

@@ -31,20 +31,23 @@ STEPS_PER_PERIOD = 40
 PINNED_PINNED_ERROR = {
     1: 0.11, 2: 0.00395, 3: 0.00081, 4: 0.00026, 5: 0.000107, 6: 5.18e-05, 7: 2.8e-05, 8: 1.64e-05,
     9: 1.03e-05, 10: 6.75e-06, 11: 4.61e-06, 12: 3.26e-06, 13: 2.36e-06, 14: 1.76e-06, 15: 1.33e-06, 16: 1.03e-06,
+    17: 8.09e-07, 18: 6.44e-07, 19: 5.19e-07, 20: 4.22e-07, 21: 3.48e-07, 22: 2.89e-07, 23: 2.42e-07, 24: 2.04e-07,
+    25: 1.73e-07, 26: 1.48e-07, 27: 1.27e-07, 28: 1.1e-07, 29: 9.57e-08, 30: 8.35e-08, 31: 7.32e-08, 32: 6.43e-08,
 }
 # The mesh rule's tolerances. The undamped pinned-pinned mode rings between harmonics of v/s, so the rail
-# acceleration is very sensitive to its frequency: at 1 m sleepers and 100 m/s it moved by 12 % from 2 to 4
-# elements per bay (the mode 0.39 % high) and by 3.5 % from 3 to 4 (0.08 %), and by 1 % from 4 to 8 (docs/model.md,
-# 'Rail mesh'). Hence the frequency within 0.05 %; and the bending a mesh misses under a wheel between two nodes (at
-# most h³/(192 EI): a clamped-clamped element loaded at its middle) at most 0.2 % of the track's point-load
-# receptance, a small part of the 7 % by which that receptance varies from over a sleeper to mid-bay (1 m).
-PINNED_PINNED_TOLERANCE = 0.0005
-LOCAL_BENDING_TOLERANCE = 0.002
+# acceleration is very sensitive to its frequency and to the compliance variation over a bay: at 1 m sleepers
+# (2 cars, intact, rail acceleration at A against 16 elements per bay) it was 12 % low at 100 m/s with 2 elements
+# per bay (the mode 0.39 % high) and 5 % low at 60 m/s with 4 (0.026 %), 0.5 % with 5 (0.011 %) and 0.1 % with 6
+# (docs/model.md, 'Rail mesh'). Hence the frequency within 0.02 %, and the bending a mesh misses under a wheel
+# between two nodes (at most h³/(192 EI): a clamped-clamped element loaded at its middle) at most 0.1 % of the
+# track's point-load receptance, a small part of the 7 % by which that receptance varies over a bay (1 m).
+PINNED_PINNED_TOLERANCE = 0.0002
+LOCAL_BENDING_TOLERANCE = 0.001
 # Away from the rail probes only the bridge, the wheel forces and the train are read: they moved by < 2 % from 2 to
 # 8 elements per bay (docs/model.md, 'Rail mesh'), so the section's mesh meets looser tolerances.
 SECTION_PINNED_PINNED_TOLERANCE = 0.005
 SECTION_LOCAL_BENDING_TOLERANCE = 0.02
-MAX_ELEMENTS_PER_BAY = 16
+MAX_ELEMENTS_PER_BAY = 32
 
 
 def pinned_pinned_frequency(track: Track, plane: str = "vertical") -> float:
@@ -98,7 +101,7 @@ def mesh_rule(track: Track) -> dict:
         "local_bending_fraction": round(max(local_bending_fraction(track, probe, p) for p in ("vertical", "lateral")),
                                         5),
         "pinned_pinned_hz": round(pinned_pinned_frequency(track), 1),
-        "refined_zone_m": [round(-track.refined_margin, 6), round(track.length + track.refined_margin, 6)],
+        "refined_zone_m": [round(-track.refined_margin, 6), round(track.section_length + track.refined_margin, 6)],
         "lead_elements_per_sleeper_bay": track.lead_elements_per_sleeper_bay,
     }
 
@@ -117,14 +120,16 @@ def section_elements_per_bay(track: Track) -> int:
 
 
 def probe_zones(model: Model) -> list[tuple[float, float]]:
-    """Where the rail accelerations, displacements and seat forces are read, m: every output point and unsupported
-    sleeper, ± output.force_window_half_width + track.probe_margin (so a point's wheel-force window is inside)."""
+    """Where the rail accelerations, displacements and seat forces are read, m: every output point, unsupported
+    sleeper and recorded sleeper (output.sleepers: an intact baseline's seats of its defect cases, meshed as theirs),
+    ± output.force_window_half_width + track.probe_margin (so a point's wheel-force window is inside)."""
     from .model import sleeper_position
 
     track = model.track
     assert track is not None
     half = model.output.force_window_half_width + track.probe_margin
-    xs = list(model.output.points.values()) + [sleeper_position(track, s) for s in model.unsupported_sleepers]
+    sleepers = [*model.unsupported_sleepers, *model.output.sleepers]
+    xs = list(model.output.points.values()) + [sleeper_position(track, s) for s in sleepers]
     return [(x - half, x + half) for x in xs]
 
 
@@ -136,7 +141,7 @@ def rail_elements(model: Model, bay_start: np.ndarray) -> np.ndarray:
     bay_end = bay_start + track.sleeper_spacing
     lead = track.lead_elements_per_sleeper_bay
     per_bay = np.full(bay_start.size, lead, dtype=np.int64)
-    section = (bay_end > -track.refined_margin + 1e-9) & (bay_start < track.length + track.refined_margin - 1e-9)
+    section = (bay_end > -track.refined_margin + 1e-9) & (bay_start < track.section_length + track.refined_margin - 1e-9)
     per_bay[section] = max(lead, section_elements_per_bay(track))
     for lo, hi in probe_zones(model):
         near = (bay_end > lo + 1e-9) & (bay_start < hi - 1e-9)

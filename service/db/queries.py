@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import json
 import zlib
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -11,6 +12,8 @@ import numpy as np
 from sqlalchemy import Float, and_, cast, func, insert, literal, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
+
+from solver.registry import is_void_metric
 
 from ..study import DEFECT_AXIS, MAX_LABEL, MAX_SEED, CaseSpec, StudyDefinition, StudyError, spec_key
 from .models import CASE_STATES, Case, CaseState, Peak, Series, Study, new_id, utcnow
@@ -391,23 +394,32 @@ def _pairs(study_id: str, filters: list, metric: str | None = None, details: boo
     return stmt, defect_peak, base_peak
 
 
-def _amplification_row(r) -> dict:
-    metric = r.metric
-    cases = [("defect case", r.unloading, r.meta), ("intact baseline", r.baseline_unloading, r.baseline_meta)]
+def _amplification_row(case_id: str, base_id: str, params: dict, speed: float, defect: str, metric: str,
+                       value: float, base_value: float, meta: dict | None, base_meta: dict | None,
+                       largest: float | None = None, unloading: float | None = None,
+                       base_unloading: float | None = None) -> dict:
+    cases = [("defect case", unloading, meta), ("intact baseline", base_unloading, base_meta)]
     # A warning of either case that concerns this metric (the same one twice only once), then the factor's own.
-    warnings = {w.get("message", ""): w for w in warnings_of(r.meta, metric) + warnings_of(r.baseline_meta, metric)
-                + amplification_warnings(metric, r.baseline_peak, r.largest, cases)}
-    return {"case_id": r.case_id, "baseline_case_id": r.baseline_case_id, "params": r.params, "speed": r.speed,
-            "defect": r.defect, "metric": metric, "peak": r.peak, "baseline_peak": r.baseline_peak,
-            "amplification": r.peak / r.baseline_peak if r.baseline_peak else None,
-            "warnings": list(warnings.values())}
+    warnings = {w.get("message", ""): w for w in warnings_of(meta, metric) + warnings_of(base_meta, metric)
+                + amplification_warnings(metric, base_value, largest, cases)}
+    return {"case_id": case_id, "baseline_case_id": base_id, "params": params, "speed": speed, "defect": defect,
+            "metric": metric, "peak": value, "baseline_peak": base_value,
+            "amplification": value / base_value if base_value else None, "warnings": list(warnings.values())}
+
+
+def _pair_row(r) -> dict:
+    return _amplification_row(r.case_id, r.baseline_case_id, r.params, r.speed, r.defect, r.metric, r.peak,
+                              r.baseline_peak, r.meta, r.baseline_meta, r.largest, r.unloading, r.baseline_unloading)
 
 
 def amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
-    """Peak of every defect case over the peak of its baseline, by one SQL join, with the warnings of each factor."""
+    """Peak of every defect case over the peak of its baseline, by one SQL join, with the warnings of each factor;
+    a void metric over its baseline's peak at the same rail seat (seat_amplification)."""
+    if is_void_metric(metric):
+        return seat_amplification(session, study_id, metric, filters)
     stmt, _, _ = _pairs(study_id, filters or [], metric)
     stmt = stmt.order_by(Case.position)
-    return [_amplification_row(r) for r in session.execute(stmt)]
+    return [_pair_row(r) for r in session.execute(stmt)]
 
 
 def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
@@ -434,28 +446,37 @@ def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
     best = session.execute(select(ranked.c.metric, ranked.c.case_id, ranked.c.significant, ranked.c.ratio)
                            .where(ranked.c.rank == 1)).all()
     stored = _study_metrics(session, study_id)
+    # Void metrics pair by rail seat, not by name (seat_amplification): their candidates are rows already.
+    candidates: list[tuple[bool, float, str, str, dict | None]] = [
+        (bool(is_significant), float(ratio_value), metric, case_id, None)
+        for metric, case_id, is_significant, ratio_value in best if not is_void_metric(metric)]
+    for metric in (m for m in stored if is_void_metric(m)):
+        for row in seat_amplification(session, study_id, metric):
+            if row["amplification"] is not None:
+                small = any(w["code"] == "small_baseline" for w in row["warnings"])
+                candidates.append((not small, row["amplification"], metric, row["case_id"], row))
     # Per family: the worst significant factor; the worst of any kind only when it has no significant one.
-    chosen: dict[str, tuple[bool, float, str, str]] = {}
-    for metric, case_id, is_significant, ratio_value in best:
+    chosen: dict[str, tuple[bool, float, str, str, dict | None]] = {}
+    for candidate in candidates:
         try:
-            family = metric_family(metric)
+            family = metric_family(candidate[2])
         except UnknownMetricError:
             continue
         if family.unit == "-":
             continue
-        candidate = (bool(is_significant), float(ratio_value), metric, case_id)
         current = chosen.get(family.key)
-        if current is None or _worse(candidate, current):
+        if current is None or _worse(candidate[:4], current[:4]):
             chosen[family.key] = candidate
     rows: list[dict] = []
     if chosen:
         detail, detail_peak, _ = _pairs(study_id, [])
-        wanted = {(metric, case_id) for _, _, metric, case_id in chosen.values()}
+        wanted = {(metric, case_id) for _, _, metric, case_id, row in chosen.values() if row is None}
         found = {(r.metric, r.case_id): r for r in session.execute(
-            detail.where(detail_peak.metric.in_({m for m, _ in wanted}), Case.id.in_({c for _, c in wanted})))}
-        for key, (is_significant, _, metric, case_id) in chosen.items():
+            detail.where(detail_peak.metric.in_({m for m, _ in wanted}), Case.id.in_({c for _, c in wanted})))
+            } if wanted else {}
+        for key, (is_significant, _, metric, case_id, row) in chosen.items():
             family = metric_family(metric)
-            row = _amplification_row(found[(metric, case_id)])
+            row = row or _pair_row(found[(metric, case_id)])
             rows.append({**row, "quantity_key": key, "quantity": family.quantity, "location": family.location,
                          "small_baseline": not is_significant})
     # Factors over a small intact peak last: they govern only when no quantity has another.
@@ -501,6 +522,109 @@ def _fallback_metric(stored: list[str]) -> str | None:
             if metric.startswith(prefix):
                 return metric
     return stored[0] if stored else None
+def seat_amplification(session: Session, study_id: str, metric: str, filters: list | None = None) -> list[dict]:
+    """A void metric (`..._void{n}[_prev|_next]`) of every defect case over its baseline's value at the same rail
+    seat: void{n} numbers each case's own sleepers, and the baseline records the seats of all its defect cases
+    (output.sleepers, service/study.py), so the pair is found by sleeper and side in the two models."""
+    from solver import Model
+    from solver.registry import same_seat_metric
+
+    baseline = aliased(Case)
+    defect_peak = aliased(Peak)
+    found = session.execute(
+        select(Case.id, Case.params, Case.speed, Case.defect, baseline.id, baseline.result_case_id, defect_peak.value,
+               Case.model, baseline.model, Case.meta, baseline.meta)
+        .join(baseline, baseline.id == Case.baseline_case_id)
+        .join(defect_peak, and_(defect_peak.case_id == Case.result_case_id, defect_peak.metric == metric))
+        .where(Case.study_id == study_id, baseline.result_case_id.is_not(None), *(filters or []))
+        .order_by(Case.position)).all()
+    models: dict[str, Model] = {}
+
+    def model_of(data: dict) -> Model:
+        key = json.dumps(data, sort_keys=True)
+        if key not in models:
+            models[key] = Model.model_validate(data)
+        return models[key]
+
+    wanted = [same_seat_metric(metric, model_of(row[7]), model_of(row[8])) for row in found]
+    results = sorted({row[5] for row, name in zip(found, wanted, strict=True) if name is not None})
+    names = sorted({name for name in wanted if name is not None})
+    values: dict[tuple[str, str], float] = {}
+    for chunk in range(0, len(results), 500):
+        for case_id, name, value in session.execute(
+                select(Peak.case_id, Peak.metric, Peak.value)
+                .where(Peak.case_id.in_(results[chunk : chunk + 500]), Peak.metric.in_(names))):
+            values[(case_id, name)] = value
+    # What the factor warnings need: both cases' ΔP/P0 peaks, and the largest intact peak of the seat's metric.
+    unloading: dict[str, float] = {}
+    cases = sorted({row[0] for row in found} | {row[4] for row in found})
+    for chunk in range(0, len(cases), 500):
+        unloading.update(session.execute(
+            select(Case.id, Peak.value).join(Peak, Peak.case_id == Case.result_case_id)
+            .where(Case.id.in_(cases[chunk : chunk + 500]), Peak.metric == UNLOADING_METRIC)).all())
+    paired = [(row, values.get((row[5], name)) if name is not None else None)
+              for row, name in zip(found, wanted, strict=True)]
+    largest = max((base for _, base in paired if base is not None), default=None)
+    rows = []
+    for (case_id, params, speed, defect, base_id, _, value, _, _, meta, base_meta), base_value in paired:
+        if base_value is not None:
+            rows.append(_amplification_row(case_id, base_id, params, speed, defect, metric, value, base_value, meta,
+                                           base_meta, largest, unloading.get(case_id), unloading.get(base_id)))
+    return rows
+
+
+def _state_counts(states: list[str]) -> str:
+    counted: dict[str, int] = {}
+    for state in states:
+        counted[state] = counted.get(state, 0) + 1
+    return ", ".join(f"{n} {state}" for state, n in sorted(counted.items()))
+
+
+def amplification_unavailable(session: Session, study_id: str, metric: str) -> str:
+    """Why a study has no amplification of `metric` (for an empty amplification table), in one sentence."""
+    baseline = aliased(Case)
+    defects = session.execute(
+        select(Case.state, Case.result_case_id, Case.baseline_case_id, baseline.state, baseline.result_case_id)
+        .outerjoin(baseline, baseline.id == Case.baseline_case_id)
+        .where(Case.study_id == study_id, Case.is_baseline.is_(False))).all()
+    if not defects:
+        return f"the study has no defect cases ({DEFECT_AXIS}): there is nothing to compare with an intact baseline"
+    paired = [d for d in defects if d[2] is not None]
+    if not paired:
+        return (f"none of the {len(defects)} defect cases has an intact baseline (the study's baseline is 'none', "
+                "or no case without unsupported sleepers matches them)")
+    computed = [d for d in paired if d[1] is not None]
+    if not computed:
+        states = [d[0] for d in paired]
+        if any(state in ("queued", "running") for state in states):
+            return (f"none of the {len(paired)} defect cases has a result yet ({_state_counts(states)}); a factor "
+                    "appears when a defect case and its intact baseline have both finished")
+        return f"none of the {len(paired)} defect cases has a result ({_state_counts(states)})"
+    both = [d for d in computed if d[4] is not None]
+    if not both:
+        states = list({d[2]: d[3] for d in computed}.values())
+        pending = any(state in ("queued", "running") for state in states)
+        return (f"{len(computed)} defect cases have a result, but none of their intact baselines does"
+                + (" yet" if pending else "") + f" (baselines: {_state_counts(states)})")
+    results = sorted({d[1] for d in both})
+    bases = sorted({d[4] for d in both})
+    if not _has_peak(session, results, metric):
+        return f"the finished defect cases do not compute {metric} (list a case's metrics with 'ttbi results')"
+    if is_void_metric(metric):
+        return (f"the intact baselines do not record the rail seat of {metric}: their output.sleepers lack that "
+                "sleeper (a study stored before intact baselines recorded their defect cases' seats; "
+                "'ttbi run FILE --new' records them)")
+    if not _has_peak(session, bases, metric):
+        return f"the intact baselines do not compute {metric}"
+    return f"no defect case with a result has a baseline with a result for {metric}"
+
+
+def _has_peak(session: Session, case_ids: list[str], metric: str) -> bool:
+    for chunk in range(0, len(case_ids), 500):
+        if session.execute(select(Peak.case_id).where(Peak.case_id.in_(case_ids[chunk : chunk + 500]),
+                                                      Peak.metric == metric).limit(1)).first():
+            return True
+    return False
 
 
 def peaks_of(session: Session, case: Case) -> dict[str, float]:

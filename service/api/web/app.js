@@ -376,12 +376,16 @@ async function studyPage(studyId) {
     document.getElementById("failed-section").hidden = !body.items.length;
   }
 
-  function noFactorsReason() {
+  // Why a factor table is empty: the study's layout, else the server's reason for a metric (when given).
+  function noFactorsReason(reason = null) {
     if (!hasDefects) return `This study has no defect axis (${DEFECT_AXIS}): there are no defect/baseline pairs to compare.`;
-    return hasBaselines
-      ? "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline have " +
-        "both finished."
-      : "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above.";
+    if (!hasBaselines) {
+      return "This study has no intact baselines (baseline: none), so there is nothing to compare: see the cases above.";
+    }
+    return reason
+      ? `No amplification factors of this metric: ${reason}.`
+      : "No finished defect/baseline pairs yet: a row appears when a defect case and its intact baseline have " +
+        "both finished.";
   }
 
   // The metric shown follows the study's governing one (the server's amplification summary, the same rule as
@@ -442,6 +446,7 @@ async function studyPage(studyId) {
   }
 
   let rows = [];
+  let emptyReason = null; // the server's reason when a metric has no amplification rows
   let spec = null;
   let paramCells = new Map();
   function renderTable() {
@@ -460,7 +465,9 @@ async function studyPage(studyId) {
       el("td", { class: "num" }, withUnit(spec, r.peak)), el("td", { class: "num" }, withUnit(spec, r.baseline_peak)),
       el("td", { class: "num" }, r.amplification === null ? "–" : r.amplification.toFixed(3)),
       el("td", {}, warn(r.warnings)))));
-    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, noFactorsReason())));
+    if (!rows.length) {
+      body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, noFactorsReason(emptyReason))));
+    }
     for (const header of document.querySelectorAll("th[data-key]")) {
       const active = header.dataset.key === key;
       header.setAttribute("aria-sort", active ? (sortState.descending ? "descending" : "ascending") : "none");
@@ -475,6 +482,7 @@ async function studyPage(studyId) {
     document.getElementById("csv").disabled = !metric;
     if (!metric) {
       rows = [];
+      emptyReason = null;
       renderTable();
       return;
     }
@@ -486,6 +494,7 @@ async function studyPage(studyId) {
     paramCells = new Map();
     for (const r of body.items) paramCells.set(r.case_id, await paramsText(r.params, ["train.speed", DEFECT_AXIS]));
     rows = body.items;
+    emptyReason = body.reason || null;
     renderTable();
     for (const [id, kind] of [["fig-heatmap", "heatmap"], ["fig-speed", "speed"], ["fig-sleepers", "sleepers"]]) {
       const img = document.getElementById(id);
