@@ -67,7 +67,8 @@ def _check_study(base: str) -> None:
     force = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification",
                       params={"metric": "wheel_rail_force_vertical_left_A"}).json()["items"]
     # Wheel forces are converged at 1 ms: no time-step warning for them; a wheel off the rail is warned of.
-    assert all(w["code"] == "wheel_off_rail" for r in force for w in r["warnings"])
+    codes = [w["code"] for r in force for w in r["warnings"]]
+    assert "time_step_coarser_than_recommended" not in codes and "wheel_off_rail" in codes
     summary = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification-summary").json()
     assert summary["governing"]["metric"] == summary["metric"] and summary["quantities"][0] == summary["governing"]
     series = httpx.get(f"{base}/api/v1/cases/{table[0]['case_id']}/series", params={"channels": metric}).json()
