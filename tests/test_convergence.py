@@ -52,8 +52,9 @@ def test_default_rail_mesh_is_within_5_percent_of_a_mesh_twice_as_fine() -> None
     """A subset of `benchmarks/convergence_bench.py --axis mesh`: the paper's 1 m sleepers at 100 m/s, two cars,
     intact and two unsupported sleepers at B, on the default mesh and on one with twice its elements per bay, each
     at its default step. Every peak above noise, and every amplification of the defect over the intact case of the
-    same mesh, agree within 5 % (measured: 1.5 % for the rail acceleration at B and 1 % for its amplification; one
-    element per bay was 13 % and 15 % off, docs/model.md 'Rail mesh')."""
+    same mesh, agree within 5 % (measured: 0.1 % for the rail acceleration at B and 0.2 % for its amplification,
+    0.8 % for the bridge acceleration's, 1.4 % at most over all peaks; one element per bay was 13 % and 15 % off,
+    docs/model.md 'Rail mesh')."""
     base = {"train": {"speed": 100.0, "cars": 2}, "output": {"keep_series": False}}
     voids = {"unsupported_sleepers": [{"x": 28.0}, {"x": 29.0}]}
     rule = Model.model_validate(base).mesh_rule()
