@@ -25,8 +25,10 @@ from .study import CaseSpec
 DEFAULT_SECONDS_PER_STEP = 1.6e-4
 RECENT_CASES = 5000  # stored cases whose rates are read (the newest first)
 HASH_CHUNK = 500
-# Model fields that do not change the DOF count (nor does train.speed; tests/test_estimates.py checks them).
-NOT_IN_SYSTEM_SIZE = ("unsupported_sleepers", "irregularity", "solver", "output")
+# Model fields that do not change the DOF count (nor do train.speed and what output keeps; tests/test_estimates.py
+# checks them). Unsupported sleepers and output points do: the rail mesh is refined around each of them.
+NOT_IN_SYSTEM_SIZE = ("irregularity", "solver")
+OUTPUT_NOT_IN_SYSTEM_SIZE = ("keep_series", "per_wheel_forces")
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ def method_of(model: dict) -> str:
 def _system_key(model: dict) -> str:
     reduced: dict[str, Any] = {k: v for k, v in model.items() if k not in NOT_IN_SYSTEM_SIZE}
     reduced["train"] = {k: v for k, v in (model.get("train") or {}).items() if k != "speed"}
+    reduced["output"] = {k: v for k, v in (model.get("output") or {}).items() if k not in OUTPUT_NOT_IN_SYSTEM_SIZE}
     return json.dumps(reduced, sort_keys=True)
 
 

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from .conftest import one_line_error
+
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 
@@ -16,14 +18,6 @@ TTBI = [sys.executable, "-m", "service.cli"]
 def _ttbi(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=120,
                           env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "COLUMNS": "200"})
-
-
-def _one_line(done: subprocess.CompletedProcess) -> str:
-    assert done.returncode == 2, (done.returncode, done.stdout, done.stderr)
-    assert "Traceback" not in done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1, done.stderr
-    return lines[0]
 
 
 @pytest.fixture
@@ -42,32 +36,32 @@ def files(tmp_path: Path) -> Path:
 @pytest.mark.parametrize(("name", "says"), [("binary.yaml", "not a text file"), ("folder", "is a directory"),
                                             ("empty.yaml", "is empty"), ("comments.yaml", "is empty"),
                                             ("list.yaml", "expected a mapping"), ("missing.yaml", "no such file")])
-def test_unusable_file_is_one_line(files: Path, command: str, name: str, says: str) -> None:
-    line = _one_line(_ttbi(command, name, cwd=files))
+def test_unusable_file_isone_line_error(files: Path, command: str, name: str, says: str) -> None:
+    line = one_line_error(_ttbi(command, name, cwd=files))
     assert line.startswith(f"error: {name}") and says in line, line
 
 
 def test_study_given_to_case_names_the_run_command(files: Path) -> None:
-    line = _one_line(_ttbi("case", "study.yaml", cwd=files))
+    line = one_line_error(_ttbi("case", "study.yaml", cwd=files))
     assert "is a study" in line and "ttbi run study.yaml" in line and "Extra inputs" not in line
 
 
 @pytest.mark.parametrize("command", ["run", "validate"])
 def test_case_given_to_run_names_the_case_command(files: Path, command: str) -> None:
-    line = _one_line(_ttbi(command, "case.yaml", cwd=files))
+    line = one_line_error(_ttbi(command, "case.yaml", cwd=files))
     assert "single case" in line and "ttbi case case.yaml" in line and "Field required" not in line
     assert not (files / "ttbi.db").exists()  # nothing was stored
 
 
 def test_reading_commands_without_a_store_say_how_to_make_one(tmp_path: Path) -> None:
     for args in (["studies"], ["status", "abc"], ["results", "abc"], ["export", "abc"], ["cases", "abc"]):
-        line = _one_line(_ttbi(*args, cwd=tmp_path))
+        line = one_line_error(_ttbi(*args, cwd=tmp_path))
         assert "no local store at ./ttbi.db" in line and "ttbi run" in line and "--server" in line, line
     assert not (tmp_path / "ttbi.db").exists()
 
 
 def test_server_and_database_together_is_an_error(tmp_path: Path) -> None:
-    line = _one_line(_ttbi("studies", "--server", "http://127.0.0.1:9", "--database", "x.db", cwd=tmp_path))
+    line = one_line_error(_ttbi("studies", "--server", "http://127.0.0.1:9", "--database", "x.db", cwd=tmp_path))
     assert "--server and --database" in line
 
 
@@ -92,7 +86,7 @@ def test_validate_counts_cases_and_steps_without_running(files: Path) -> None:
     ["plot", "abcdef01", "speed", "-o", "missing/speed.png"],
 ])
 def test_output_into_a_missing_directory_is_one_line_before_any_work(files: Path, args: list[str]) -> None:
-    line = _one_line(_ttbi(*args, cwd=files))
+    line = one_line_error(_ttbi(*args, cwd=files))
     assert line == (f"error: --out: {args[-1]}: the directory missing does not exist; create it first "
                     "(mkdir -p missing) or give another path"), line
     assert not (files / "ttbi.db").exists() and not (files / "missing").exists()
@@ -107,16 +101,16 @@ def test_output_into_a_missing_directory_is_one_line_before_any_work(files: Path
 ])
 def test_output_onto_a_directory_is_one_line_before_any_work(files: Path, args: list[str]) -> None:
     (files / "figure.png").mkdir()
-    line = _one_line(_ttbi(*args, cwd=files))
+    line = one_line_error(_ttbi(*args, cwd=files))
     assert line.startswith(f"error: --out: {args[-1]}: is a directory; give a file name"), line
 
 
 @pytest.mark.parametrize("plots", ["list.yaml", "list.yaml/figures"])
 def test_figure_directory_that_cannot_be_made_is_refused_before_running(files: Path, plots: str) -> None:
-    line = _one_line(_ttbi("run", "study.yaml", "--plots", plots, cwd=files))
+    line = one_line_error(_ttbi("run", "study.yaml", "--plots", plots, cwd=files))
     assert line == f"error: --plots: {plots}/paper-section4: list.yaml is a file, not a directory", line
     assert not (files / "ttbi.db").exists()  # nothing ran, nothing was stored
-    line = _one_line(_ttbi("en1991", "abcdef01", "--plots", plots, cwd=files))
+    line = one_line_error(_ttbi("en1991", "abcdef01", "--plots", plots, cwd=files))
     assert line == (f"error: --plots: {plots}: list.yaml is a file, not a directory" if "/" in plots else
                     f"error: --plots: {plots}: is a file; give a directory for the figures (it is created if "
                     "missing)"), line

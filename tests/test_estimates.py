@@ -50,11 +50,13 @@ def _store(url: str, study: dict, seconds_per_step: float, dofs: int | None = No
     return ids
 
 
-def test_speed_defects_seed_solver_and_output_leave_the_dof_count_alone() -> None:
+def test_speed_seed_solver_and_kept_series_leave_the_dof_count_alone_and_defects_do_not() -> None:
     variants = [
         {**BASE, "train": {"cars": 1, "speed": 40}},
-        {**BASE, "train": {"cars": 1, "speed": 90}, "unsupported_sleepers": [{"x": 6.0}, {"x": 7.0, "side": "left"}]},
+        {**BASE, "train": {"cars": 1, "speed": 90}, "solver": {"time_step": 1e-4}},
         {**BASE, "irregularity": {"kind": "german_low", "seed": 7}, "output": {"keep_series": False}},
+        # The rail mesh is refined around every unsupported sleeper: a defect away from A and B adds DOFs.
+        {**BASE, "train": {"cars": 1}, "unsupported_sleepers": [{"x": 17.0}, {"x": 18.0, "side": "left"}]},
         {**BASE, "track": {"kind": "ballasted", "lead_in": 20.0, "lead_out": 10.0}},
         {**BASE, "train": {"cars": 2}},
         {**BASE, "train": {"cars": 1, "vehicle": {"kind": "moving_force"}}},
@@ -62,7 +64,7 @@ def test_speed_defects_seed_solver_and_output_leave_the_dof_count_alone() -> Non
     models = [Model.model_validate(v) for v in variants]
     expected = [build_structure(m).n + build_train(m).n for m in models]
     assert [k.dofs for k in kinds_of([m.model_dump(mode="json") for m in models])] == expected
-    assert len(set(expected[:3])) == 1 and len(set(expected)) == 4  # the cache is keyed by what changes them
+    assert len(set(expected[:3])) == 1 and len(set(expected)) == 5  # the cache is keyed by what changes them
 
 
 def test_rates_come_from_like_cases_and_identical_cases_cost_nothing(sqlite_url) -> None:

@@ -30,7 +30,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 # Cases of about 0.5-2 s: long enough to be caught running, short enough for a bounded test.
 STUDY = {
     "name": "faults",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1},
+             "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1}, "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [30, 45, 60], "unsupported_sleepers": {"A1_both": [{"x": 6.0}]}},
     "channels": ["rail_acceleration_vertical_left_A"],
 }  # 3 speeds x (defect + baseline) = 6 cases
@@ -229,10 +230,13 @@ def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_ur
     # The hard time limit kills the worker process running the long case, every time it is delivered.
     base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
                          TTBI_MAX_DELIVERIES="2")
-    study = {"name": "poison", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0},
+    # The two good cases must finish well inside the 3 s limit on a loaded machine: the coarse 1 ms step and one
+    # rail element per sleeper bay (a fraction of a second each).
+    study = {"name": "poison", "base": {"train": {"cars": 1},
+                                        "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
                       "solver": {"time_step": 1e-3}},
              "axes": {"train.speed": [100.0, 90.0, 1.0], "train.cars": [1, 1, 5]}, "mode": "zip",
-             "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time (session 10's VM)
+             "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time
     study_id = _submit(base, study)
     summary = _wait(base, study_id, timeout=240)
     assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1

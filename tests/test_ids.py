@@ -17,14 +17,15 @@ from service.db.models import Study
 from service.db.session import session_scope
 from service.ids import AmbiguousId, case_id_of, study_id_of
 
-from .conftest import SMALL_STUDY
+from .conftest import SMALL_STUDY, one_line_error
 from .test_service_api import client  # noqa: F401 - the fixture
 
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 STUDY = {
     "name": "ids",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1},
+             "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1}, "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [80], "unsupported_sleepers": {"A2": [{"x": 6.0}, {"x": 7.0}]}},
     "channels": ["rail_acceleration_vertical_left_A"],
 }
@@ -49,14 +50,6 @@ def _ok(done: subprocess.CompletedProcess) -> str:
     assert done.returncode == 0, (done.stdout, done.stderr)
     assert "Traceback" not in done.stderr
     return done.stdout
-
-
-def _one_line(done: subprocess.CompletedProcess) -> str:
-    assert done.returncode == 2, (done.returncode, done.stdout, done.stderr)
-    assert "Traceback" not in done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1, done.stderr
-    return lines[0]
 
 
 def test_the_resolver_takes_whole_ids_and_unique_starts_of_eight_or_more(sqlite_url) -> None:
@@ -132,12 +125,12 @@ def test_the_cli_takes_id_starts_locally_and_with_a_server(store, processes) -> 
         figure = cwd / f"history{len(where)}.png"
         _ok(_ttbi("plot", start, "history", "--case", defect_case[:8], "-o", str(figure), *where, cwd=cwd))
         assert figure.read_bytes().startswith(b"\x89PNG")
-        line = _one_line(_ttbi("status", "abcdef012", *where, cwd=cwd))
+        line = one_line_error(_ttbi("status", "abcdef012", *where, cwd=cwd))
         assert "'abcdef012' is the start of several study ids" in line and TWINS[0] in line and TWINS[1] in line
     # en1991 resolves the start too (this study has no HSLM-A trains: its message, not "no study").
     done = _ttbi("en1991", start, cwd=cwd)
     assert "no study" not in done.stderr and "HSLM" in done.stderr, done.stderr
-    line = _one_line(_ttbi("en1991", "abcdef012", cwd=cwd))
+    line = one_line_error(_ttbi("en1991", "abcdef012", cwd=cwd))
     assert "start of several study ids" in line
 
 
