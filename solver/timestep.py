@@ -143,9 +143,10 @@ def rail_elements(model: Model, bay_start: np.ndarray) -> np.ndarray:
     per_bay = np.full(bay_start.size, lead, dtype=np.int64)
     section = (bay_end > -track.refined_margin + 1e-9) & (bay_start < track.section_length + track.refined_margin - 1e-9)
     per_bay[section] = max(lead, section_elements_per_bay(track))
+    near = np.zeros(bay_start.size, bool)
     for lo, hi in probe_zones(model):
-        near = (bay_end > lo + 1e-9) & (bay_start < hi - 1e-9)
-        per_bay[near] = np.maximum(per_bay[near], elements_per_bay(track))
+        near |= (bay_end > lo + 1e-9) & (bay_start < hi - 1e-9)
+    per_bay[near] = np.maximum(per_bay[near], elements_per_bay(track))
     return per_bay
 
 
