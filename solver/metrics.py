@@ -638,6 +638,11 @@ def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, gain: float 
     """Zero-phase Butterworth low-pass (scipy.signal.sosfiltfilt) whose two-pass gain at f_max is `gain` (default
     −3 dB; the design cut-off is lowpass_cutoff). With the cut-off above 0.9 × Nyquist the step resolves nothing
     the filter would take out, and the signal is returned unchanged.
+
+    The record's ends are padded by even reflection, not sosfiltfilt's default odd one: an odd extension mirrors the
+    signal about its last sample, so a last sample on a large out-of-band excursion (the near-Nyquist element modes
+    of a very fine rail mesh) becomes an offset that the low-pass passes, and the filtered record ended on that
+    excursion (twice the in-band peak on 20 elements per bay). A reflection keeps the local mean.
     """
     if not lowpass_applies(signal.size, dt, f_max, gain, order):
         return np.array(signal, dtype=float)
@@ -648,7 +653,7 @@ def zero_phase_lowpass(signal: np.ndarray, dt: float, f_max: float, gain: float 
     from scipy.signal import butter, sosfiltfilt
 
     sos = butter(order, cutoff, btype="low", fs=1.0 / dt, output="sos")
-    return sosfiltfilt(sos, signal)
+    return sosfiltfilt(sos, signal, padtype="even")
 
 
 def sliding_sums(x: np.ndarray, values: np.ndarray, lo: float, hi: float, length: float = SLIDING_WINDOW,

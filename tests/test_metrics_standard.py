@@ -79,6 +79,18 @@ def test_lowpass_gain_at_f_max_is_the_one_asked_for(gain: float) -> None:
     assert lowpass_gain(lowpass_cutoff(f_max, gain), f_max, gain) == pytest.approx(0.5)  # two passes of -3 dB
 
 
+def test_lowpass_does_not_carry_an_out_of_band_excursion_at_the_record_end() -> None:
+    # The unfiltered rail acceleration of a very fine mesh ends on a near-Nyquist oscillation (element modes the step
+    # does not resolve) many times the in-band response: the filtered record must keep the in-band peak, at its ends too.
+    dt, f_max = 1.7e-5, 2800.0
+    t = np.arange(0.0, 0.2, dt)
+    in_band = np.sin(2 * np.pi * 300.0 * t) * np.exp(-((t - 0.1) / 0.02) ** 2)  # peak 1 at mid-record, ~0 at the ends
+    alternating = (-1.0) ** np.arange(t.size) * 40.0 * (t / t[-1]) ** 4  # grows to ±40 at the last sample
+    filtered = zero_phase_lowpass(in_band + alternating, dt, f_max)
+    assert np.max(np.abs(filtered)) == pytest.approx(1.0, rel=0.01)
+    assert abs(filtered[-1]) < 0.05 and abs(filtered[0]) < 0.05
+
+
 def test_deck_filter_is_identity_when_the_step_resolves_nothing_above_f_max() -> None:
     _, signal = _sine(10.0, dt=0.01)  # Nyquist 50 Hz < f_max 60 Hz
     assert np.array_equal(zero_phase_lowpass(signal, 0.01, 60.0), signal)
