@@ -1,17 +1,21 @@
-"""A fingerprint of everything that can change a result for the same model: the solver's source and numerics.
+"""A fingerprint of everything that can change a result for the same model: the solver's code and numerics.
 
-Two runs of the same model give the same numbers when the solver package's source and the numeric libraries
-under it are the same. The service keys reuse of stored results on this fingerprint, so a store that existed
+Two runs of the same model give the same numbers when the solver package's code and the numeric libraries
+under it are the same. The code is hashed as syntax, not bytes: comments, docstrings, formatting, import lines
+and which file a definition sits in do not move a number, so they do not change the fingerprint; any changed
+expression, statement or name does. The service keys reuse of stored results on this fingerprint, so a store that existed
 before a solver change never serves old peaks to new studies (a version string is not enough: it is rarely
 bumped when results move).
 """
 
 from __future__ import annotations
 
+import ast
 import copy
 import hashlib
 import importlib.metadata
 import json
+import platform
 from functools import lru_cache
 from pathlib import Path
 
@@ -21,26 +25,60 @@ PACKAGE_ROOT = Path(__file__).resolve().parent
 NUMERIC_LIBRARIES = ("numpy", "scipy", "numba", "llvmlite")
 
 
-def source_hash(root: Path | str | None = None) -> str:
-    """SHA-256 over every .py file under `root` (default: this package): relative path and bytes, path-sorted."""
+def _source_files(root: Path | str | None) -> dict[str, bytes]:
+    """The bytes of every .py file under `root` (default: this package), by relative path."""
     base = Path(root).resolve() if root is not None else PACKAGE_ROOT
     if not base.is_dir():
         raise FileNotFoundError(f"solver source directory {base} does not exist")
-    digest = hashlib.sha256()
     files = sorted(p for p in base.rglob("*.py") if "__pycache__" not in p.relative_to(base).parts)
-    for path in files:
-        relative = path.relative_to(base).as_posix().encode()
-        content = path.read_bytes()
-        # Length-prefixed fields: no two different file sets can produce the same byte stream.
-        for part in (relative, content):
-            digest.update(len(part).to_bytes(8, "little"))
-            digest.update(part)
+    return {path.relative_to(base).as_posix(): path.read_bytes() for path in files}
+
+
+def _is_docstring(node: ast.stmt) -> bool:
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
+
+class _CodeOnly(ast.NodeTransformer):
+    """Drops what cannot change a computed number: docstrings (any bare string statement) and import statements
+    (a definition moved to another module changes only the lines that import it). An emptied body gets `pass`."""
+
+    def generic_visit(self, node: ast.AST) -> ast.AST:
+        super().generic_visit(node)
+        for field in ("body", "orelse", "finalbody"):
+            body = getattr(node, field, None)
+            if isinstance(body, list) and body and all(isinstance(s, ast.stmt) for s in body):
+                kept = [s for s in body if not _is_docstring(s) and not isinstance(s, ast.Import | ast.ImportFrom)]
+                setattr(node, field, kept or ([ast.Pass()] if field == "body" else []))
+        return node
+
+
+def _statements(source: bytes, name: str) -> list[str]:
+    """The module's top-level statements as position-free AST dumps, comments and docstrings gone."""
+    tree = _CodeOnly().visit(ast.parse(source, filename=name))
+    return [ast.dump(statement, annotate_fields=False, include_attributes=False) for statement in tree.body
+            if not isinstance(statement, ast.Pass)]
+
+
+def code_hash(files: dict[str, bytes]) -> str:
+    """SHA-256 over the sorted multiset of the package's top-level statements (see _CodeOnly), so that moving a
+    function to another file or rewording a comment keeps the hash and changing an expression does not."""
+    statements = sorted(s for name, source in files.items() for s in _statements(source, name))
+    digest = hashlib.sha256()
+    for statement in statements:  # length-prefixed: no two different statement lists give one byte stream
+        part = statement.encode()
+        digest.update(len(part).to_bytes(8, "little"))
+        digest.update(part)
     return digest.hexdigest()
 
 
-# Hashed when the package is imported, so the fingerprint describes the source this process loaded even if the files
-# change on disk later (a long-running worker after a deployment).
-_LOADED_SOURCE_HASH = source_hash(None)
+def source_hash(root: Path | str | None = None) -> str:
+    """code_hash of the solver package under `root` (default: this package, as it is on disk now)."""
+    return code_hash(_source_files(root))
+
+
+# Read when the package is imported, so the fingerprint describes the source this process loaded even if the files
+# change on disk later (a long-running worker after a deployment); parsed only when a fingerprint is first asked for.
+_LOADED_SOURCE = _source_files(None)
 
 
 def _version(distribution: str) -> str | None:
@@ -69,15 +107,22 @@ def _linear_algebra_backends() -> dict[str, dict[str, str | None]]:
 @lru_cache(maxsize=1)
 def _library_details() -> dict:
     return {
+        # The AST's form (and so code_hash) and the interpreter's math can change between Python versions.
+        "python": ".".join(platform.python_version_tuple()[:2]),
         "libraries": {name: _version(name) for name in NUMERIC_LIBRARIES},
         "linear_algebra": _linear_algebra_backends(),
     }
 
 
 def fingerprint_details(root: Path | str | None = None) -> dict:
-    """What the fingerprint covers: the source hash, the numeric library versions and the BLAS/LAPACK builds."""
-    source = _LOADED_SOURCE_HASH if root is None else source_hash(root)
-    return {"source_sha256": source, **copy.deepcopy(_library_details())}
+    """What the fingerprint covers: the code hash, the Python and numeric library versions and the BLAS/LAPACK builds."""
+    source = _loaded_code_hash() if root is None else source_hash(root)
+    return {"code_sha256": source, **copy.deepcopy(_library_details())}
+
+
+@lru_cache(maxsize=1)
+def _loaded_code_hash() -> str:
+    return code_hash(_LOADED_SOURCE)
 
 
 @lru_cache(maxsize=1)
@@ -90,7 +135,7 @@ def _digest(details: dict) -> str:
 
 
 def solver_fingerprint(root: Path | str | None = None) -> str:
-    """SHA-256 hex of the solver source and numeric library versions.
+    """SHA-256 hex of the solver code and numeric library versions.
 
     For the installed package (root None) it is computed once per process from the source hashed at import, so it
     describes the code this process runs; a `root` (a copy of the package's directory) is hashed afresh on every call.

@@ -479,7 +479,8 @@ def render_markdown() -> str:
         "`bridge.deck_type` follows `track.kind`: `ballasted` for a ballasted track, else `direct_fastening` (rails "
         "on discrete pads/fasteners straight on the deck, or no track).",
         "",
-        "`meta`: `solver_version`, `solver_fingerprint` (hash of the solver's source and numeric libraries; results "
+        "`meta`: `solver_version`, `solver_fingerprint` (hash of the solver's code — as syntax, without comments, "
+        "docstrings or imports — and of Python and the numeric libraries; results "
         "are reused only on an equal one), `method`, `dofs`, `dofs_structure`, `dofs_vehicles`, `steps`, `time_step` "
         "(s, the step used), `time_step_rule` (the recommended step, what governs it, the frequencies it is derived "
         "from in Hz, and `chosen_by`: default or user), `mesh_rule` (the recommended rail elements per sleeper bay "

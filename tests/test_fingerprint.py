@@ -42,7 +42,7 @@ def test_fingerprint_is_a_stable_sha256_covering_source_and_libraries() -> None:
     assert details["libraries"]["numpy"] == np.__version__
     assert details["libraries"]["scipy"] == scipy.__version__
     assert details["libraries"]["numba"]  # installed: the fast path's compiled kernel
-    assert details["source_sha256"] == fingerprint.source_hash(PACKAGE_ROOT)
+    assert details["code_sha256"] == fingerprint.source_hash(PACKAGE_ROOT)
 
 
 def test_changed_solver_source_in_a_copy_changes_the_fingerprint_and_the_reuse_key(tmp_path) -> None:
@@ -69,11 +69,42 @@ def test_changed_solver_source_in_a_copy_changes_the_fingerprint_and_the_reuse_k
     assert solver_fingerprint(copy) != changed
 
 
+def test_comments_docstrings_and_moved_definitions_keep_the_fingerprint(tmp_path) -> None:
+    copy = tmp_path / "solver"
+    shutil.copytree(PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = solver_fingerprint(copy)
+
+    # A reworded comment and docstring, and reformatting, are not code.
+    source = copy / "fingerprint.py"
+    text = source.read_text()
+    edited = text.replace('"""Drops what cannot change', '"""Removes what cannot change', 1)
+    edited = edited.replace("# Read when the package", "# Read at import, when the package", 1)
+    edited = edited.replace("def _is_docstring(node: ast.stmt) -> bool:", "def _is_docstring(node: ast.stmt)  ->  bool :", 1)
+    assert edited != text
+    source.write_text(edited)
+    assert solver_fingerprint(copy) == before
+
+    # A function moved to a module of its own, imported from there, is the same code.
+    moved = "def _is_docstring(node: ast.stmt) -> bool:\n"
+    text = source.read_text().replace("def _is_docstring(node: ast.stmt)  ->  bool :", moved.strip())
+    start = text.index(moved)
+    end = text.index("\n\n\n", start)
+    (copy / "docstrings.py").write_text("import ast\n\n\n" + text[start:end] + "\n")
+    source.write_text(text[:start] + "from .docstrings import _is_docstring\n" + text[end:])
+    assert solver_fingerprint(copy) == before
+
+    # A changed expression is another solver.
+    text = source.read_text()
+    source.write_text(text.replace('"python": ".".join(platform.python_version_tuple()[:2])',
+                                   '"python": ".".join(platform.python_version_tuple()[:3])', 1))
+    assert solver_fingerprint(copy) != before
+
+
 def test_another_numeric_library_version_changes_the_fingerprint(tmp_path, monkeypatch) -> None:
     copy = tmp_path / "solver"
     shutil.copytree(PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
     before = solver_fingerprint(copy)
-    libraries = {k: v for k, v in fingerprint_details().items() if k != "source_sha256"}
+    libraries = {k: v for k, v in fingerprint_details().items() if k != "code_sha256"}
     libraries["libraries"]["scipy"] = "0.0.1"
     monkeypatch.setattr(fingerprint, "_library_details", lambda: libraries)
     assert solver_fingerprint(copy) != before
