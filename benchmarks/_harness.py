@@ -17,6 +17,8 @@ import psycopg
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from service.config import available_cpus  # noqa: E402
+
 PG = os.environ.get("TTBI_BENCH_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 REDIS = os.environ.get("TTBI_BENCH_REDIS", "redis://127.0.0.1:6379/14")
 
@@ -51,7 +53,7 @@ def deployment(workers: int | None = None, api_workers: int = 1) -> Iterator[tup
         subprocess.run([sys.executable, "-c", f"import redis; redis.Redis.from_url('{REDIS}').flushdb()"], check=True)
         logs = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the processes
         procs.append(subprocess.Popen([sys.executable, "-m", "celery", "-A", "worker.celery_app:app", "worker",
-                                       "-Q", "ttbi", f"--concurrency={workers or os.cpu_count() or 1}",
+                                       "-Q", "ttbi", f"--concurrency={workers or available_cpus()}",
                                        "--loglevel=WARNING"], env=env, cwd=ROOT, stdout=logs, stderr=logs))
         port = free_port()
         procs.append(subprocess.Popen([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env",

@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/api_bodies.py [--repeat 5]
 Prints JSON per body: status, worst answer time in ms, and the server's resident-memory growth (VmRSS after minus
-before) and peak (VmHWM) in MB. Targets (issue 13): each answered 413/422 within 100 ms, adding at most 50 MB.
+before) and peak (VmHWM) in MB. Targets: each answered 413/422 within 100 ms, adding at most 50 MB.
 A real uvicorn process with an embedded SQLite store (the parsing path does not touch the store).
 """
 

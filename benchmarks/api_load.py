@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/api_load.py [--followers 200] [--clients 20] [--quick]
 Prints JSON: requests and errors per kind (with what the failed ones got), p50/p99 latency in ms. Targets: zero
-errors (issue 5); with 200 followers /healthz p99 <= 100 ms and GET /studies/{id} p99 <= 200 ms (issue 13). Real
+errors; with 200 followers /healthz p99 <= 100 ms and GET /studies/{id} p99 <= 200 ms. Real
 processes: uvicorn (2 processes), a Celery worker, Redis, a throw-away PostgreSQL database. Figures: README,
 "Benchmarks".
 """

@@ -33,6 +33,7 @@ from concurrent.futures import ProcessPoolExecutor
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from service.config import available_cpus  # noqa: E402
 from solver import Model, simulate  # noqa: E402
 from solver.registry import describe  # noqa: E402
 
@@ -163,7 +164,7 @@ def main() -> None:
     parser.add_argument("--spacings")
     parser.add_argument("--speeds")
     parser.add_argument("--cars", type=int)
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--jobs", type=int, default=available_cpus(), help="processes (default: the CPUs this process may use)")
     parser.add_argument("--json", help="also write the rows to this file")
     args = parser.parse_args()
     mesh = args.axis == "mesh"

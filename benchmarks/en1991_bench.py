@@ -1,7 +1,7 @@
 """EN 1991-2 sweep benchmark: the full HSLM-A check of examples/en1991_hslm.yaml as a user runs it; prints JSON.
 
 Run: .venv/bin/python benchmarks/en1991_bench.py [--workers N]
-Target (issue 15): the ten HSLM-A trains x 57 speeds (140-420 km/h in 5 km/h steps) as moving forces on the default
+Target: the ten HSLM-A trains x 57 speeds (140-420 km/h in 5 km/h steps) as moving forces on the default
 32 m bridge, on 2 cores, in <= 5 min from `ttbi run` to the stored envelope (solver, store and figures included).
 The study runs in a throw-away directory with the embedded store (SQLite) and the local executor.
 """

@@ -1,13 +1,14 @@
 """Service benchmark with real processes (uvicorn, a Celery worker, Redis, PostgreSQL): prints JSON figures.
 
 Run: .venv/bin/python benchmarks/service_bench.py [--quick]
-Targets (issue 3): scheduling overhead per case (submit to stored result, minus solver time) <= 50 ms median;
+Targets: scheduling overhead per case (submit to stored result, minus solver time) <= 50 ms median;
 a 200-case study keeps both cores >= 90 % busy with solver work; GET /studies/{id} and /amplification on a store
 holding 100 000 cases <= 100 ms median. Uses a throw-away database on the local PostgreSQL and Redis db 14.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
@@ -20,6 +21,7 @@ import httpx
 from _harness import deployment, percentile  # noqa: E402 - benchmarks/ is on sys.path when run as a script
 from sqlalchemy import insert, select
 
+from service.config import available_cpus  # noqa: E402
 from service.db.models import Case, Peak, Study  # noqa: E402
 from service.db.session import make_engine, session_scope  # noqa: E402
 
@@ -134,8 +136,10 @@ def query_latency(client: httpx.Client, study_id: str, repeats: int) -> dict:
 
 
 def main() -> None:
-    quick = "--quick" in sys.argv
-    cores = os.cpu_count() or 1
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer cases and a store of 10 000 instead of 100 000")
+    quick = parser.parse_args().quick
+    cores = available_cpus()
     out: dict = {"cores": cores}
     with deployment(cores) as (base, url), httpx.Client(base_url=base, timeout=60) as client:
         out["scheduling_overhead"] = scheduling_overhead(client, url, 10 if quick else 30)

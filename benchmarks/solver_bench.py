@@ -1,4 +1,4 @@
-"""Solver benchmark (issue 12): prints JSON figures of the fast path, its compile times and the reference path.
+"""Solver benchmark: prints JSON figures of the fast path, its compile times and the reference path.
 
 Run: .venv/bin/python benchmarks/solver_bench.py [--quick]
 
@@ -6,7 +6,7 @@ One core (BLAS threads 1). Figures:
 - default case at 100 m/s and 20 m/s, and the 0.6 m sleeper case at 100 m/s, each with its default step:
   ms/step (after warm-up, set-up excluded), total seconds, set-up seconds;
 - the reference path on the default case at 100 m/s in the same run, and the ratio;
-- the ballasted track (issue 16) against direct fastening, default case at the same Δt = 0.2 ms: ms/step of each
+- the ballasted track against direct fastening, default case at the same Δt = 0.2 ms: ms/step of each
   (CPU time of this process, best of the repeats, so that other load on the machine counts less) and the ratio;
 - compile time of the kernel with a cold numba cache, and for a new process with a warm cache (best of 3): the
   seconds to import the solver (numpy, scipy, numba, pydantic), to load the kernel from the cache (warm_up), so
@@ -21,6 +21,7 @@ with an earlier one only next to these.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -103,7 +104,7 @@ def subprocess_output(code: str, cache_dir: str) -> str:
 
 
 def main() -> None:
-    quick = "--quick" in sys.argv
+    quick = arguments().quick
     repeats = 1 if quick else 3
     out: dict = {}
     with tempfile.TemporaryDirectory() as cache:
@@ -156,6 +157,13 @@ def main() -> None:
         "ballasted_at_most_1.5x_direct_fastening": out["ballasted_vs_direct_fastening"]["ratio"] <= 1.5,
     }
     print(json.dumps(out, indent=2))
+
+
+def arguments():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     epilog="Figures and targets: see the module docstring.")
+    parser.add_argument("--quick", action="store_true", help="one repeat instead of three (rough figures)")
+    return parser.parse_args()
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-# A voided (hanging) sleeper on ballasted track (issue 16): the sleeper at x = 6 m (subgrade, point A) hangs from
+# A voided (hanging) sleeper on ballasted track: the sleeper at x = 6 m (subgrade, point A) hangs from
 # the rails over a void of 0–3 mm under both rail seats until the wheels push it onto the ballast (gap law,
 # docs/model.md "The gap law"), against the intact track and the fully removed support, across speeds.
 # Zhai's layered-track parameters are for 0.6 m sleepers, hence the spacing.

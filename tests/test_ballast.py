@@ -1,4 +1,4 @@
-"""Ballasted track and voided sleepers with a gap (issue 16): layered support against closed forms, the gap law's
+"""Ballasted track and voided sleepers with a gap: layered support against closed forms, the gap law's
 limits, symmetry, and fast = reference with gaps closing and opening."""
 
 from __future__ import annotations
