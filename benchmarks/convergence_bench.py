@@ -164,7 +164,8 @@ def main() -> None:
     parser.add_argument("--spacings")
     parser.add_argument("--speeds")
     parser.add_argument("--cars", type=int)
-    parser.add_argument("--jobs", type=int, default=available_cpus(), help="processes (default: the CPUs this process may use)")
+    parser.add_argument("--jobs", type=int, default=available_cpus(),
+                        help="processes (default: the CPUs this process may use)")
     parser.add_argument("--json", help="also write the rows to this file")
     args = parser.parse_args()
     mesh = args.axis == "mesh"
