@@ -18,12 +18,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import kernel
-from .contact import ContactSet, SurfaceMap, contact_dofs, contact_width
+from .errors import SolverError
 from .linalg import BandedCholesky
 from .loads import LoadChunk
 from .newmark import Newmark
+from .state import NewmarkState
 from .structure import Structure
-from .system import NewmarkState, SolverError, vehicle_block
+from .surface import ContactSet, SurfaceMap, contact_dofs, contact_width
+from .system import vehicle_block
 from .vehicle import TrainModel
 
 

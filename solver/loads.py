@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contact import SurfaceMap, contact_width, with_gap_supports
 from .irregularity import build_profile
 from .model import Model, RailCar
 from .structure import Structure
+from .surface import SurfaceMap, contact_width, with_gap_supports
 from .vehicle import TrainModel
 
 

@@ -9,12 +9,14 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .contact import ContactSet
 from .contact_law import ContactLaw
+from .errors import SolverError
 from .loads import LoadChunk
 from .newmark import Newmark
+from .state import NewmarkState
 from .structure import Structure
-from .system import NewmarkState, SolverError, block_diag, contact_vectors, vehicle_block
+from .surface import ContactSet
+from .system import block_diag, contact_vectors, vehicle_block
 from .vehicle import TrainModel
 
 

@@ -14,24 +14,20 @@ from collections.abc import Callable
 import numpy as np
 
 from . import __version__
+from .errors import SimulationCancelled, SolverError
 from .fast import FastIntegrator
 from .fingerprint import solver_fingerprint
 from .loads import MovingLoads
-from .metrics import Recorder, Result
 from .model import Model
 from .newmark import Newmark
+from .recorder import Recorder, Result
 from .reference import ReferenceIntegrator
 from .static import static_state
 from .structure import build_structure
-from .system import SolverError
 from .timestep import mesh_meta
 from .vehicle import build_train
 
 __all__ = ["SimulationCancelled", "SolverError", "simulate"]
-
-
-class SimulationCancelled(RuntimeError):
-    """The progress callback asked the run to stop."""
 
 
 def simulate(model: Model, progress: Callable[[float], bool | None] | None = None,

@@ -7,9 +7,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .contact_law import contact_state
+from .errors import SolverError
 from .loads import StepInput
 from .structure import Structure
-from .system import SolverError, block_diag, contact_vectors
+from .system import block_diag, contact_vectors
 from .vehicle import TrainModel
 
 

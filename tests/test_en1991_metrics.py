@@ -64,8 +64,8 @@ def test_static_moment_of_two_spans_and_on_the_rails() -> None:
     # (pads at nodes: exact), and the spreading over the pads makes it 3 % less than PL/4.
     import scipy.sparse.linalg as spla
 
-    from solver.contact import SurfaceMap
     from solver.metrics import midspan_moment_probes
+    from solver.surface import SurfaceMap
 
     two = _model(bridge={"start": 0.0, "spans": [20.0, 30.0]}, train={"cars": 1, "vehicle": ONE_FORCE})
     assert static_midspan_moments(two, build_structure(two), build_train(two)) == pytest.approx(

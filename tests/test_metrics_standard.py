@@ -17,7 +17,6 @@ from service.study import StudyDefinition, StudyError, expand
 from solver import Model, simulate
 from solver.metrics import (
     EN_PASSBAND_GAIN,
-    Recorder,
     apply_floors,
     bending_frequency,
     en1991_deck_frequency_limit,
@@ -26,6 +25,7 @@ from solver.metrics import (
     sliding_mean,
     zero_phase_lowpass,
 )
+from solver.recorder import Recorder
 from solver.registry import (
     UnknownMetricError,
     catalogue,

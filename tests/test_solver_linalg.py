@@ -8,10 +8,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from solver import Model, beam
-from solver.contact import SurfaceMap
 from solver.linalg import BandedCholesky
 from solver.newmark import Newmark
 from solver.structure import build_structure
+from solver.surface import SurfaceMap
 from solver.vehicle import build_train
 
 

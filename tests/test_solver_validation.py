@@ -11,11 +11,11 @@ import scipy.sparse.linalg as spla
 from scipy.integrate import quad
 
 from solver import Model, simulate
+from solver.errors import SolverError
 from solver.irregularity import GERMAN, build_profile, fra_vertical, german_vertical, sample
 from solver.loads import MovingLoads
 from solver.static import static_state
 from solver.structure import build_structure, vertical_bending_frequencies
-from solver.system import SolverError
 from solver.vehicle import build_train
 
 from .analytic import fryba_midspan_peak, sprung_mass_modal, winkler_deflection
@@ -126,8 +126,8 @@ def test_a_non_finite_state_stops_the_kernel_with_the_time_it_happened() -> None
     # The kernel returns a status instead of raising; the fast integrator turns it into a SolverError naming the
     # time (an unstable integration shows as this). A NaN put into the state after the static start stands in.
     from solver.fast import FastIntegrator
-    from solver.metrics import Recorder
     from solver.newmark import Newmark
+    from solver.recorder import Recorder
 
     model = Model.model_validate(_SMALL)
     s, train = build_structure(model), build_train(model)
