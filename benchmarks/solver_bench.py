@@ -74,7 +74,7 @@ def machine_speed() -> dict:
     band) alone: best of several, so that a slow VM is visible next to the case figures."""
     import numpy as np
 
-    from solver import kernel
+    from solver import band_layout, kernel
 
     rng = np.random.default_rng(0)
     a, b = rng.random((1000, 1000)), rng.random((1000, 1000))
@@ -85,7 +85,7 @@ def machine_speed() -> dict:
         dgemm = min(dgemm, time.perf_counter() - t0)
     n, kd = 1911, 16
     lower = np.vstack([2.0 + rng.random(n), 0.1 * rng.standard_normal((kd, n))])
-    lower_rows, _, inv_diag = kernel.band_segments(lower)  # a full band: one segment of width kd
+    lower_rows, _, inv_diag = band_layout.band_segments(lower)  # a full band: one segment of width kd
     rhs = rng.standard_normal(n)
     kernel.forward(*lower_rows, inv_diag, rhs.copy(), 0)
     band = float("inf")

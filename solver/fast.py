@@ -17,7 +17,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernel
+from . import band_layout, kernel
 from .errors import SolverError
 from .linalg import BandedCholesky
 from .loads import LoadChunk
@@ -44,12 +44,12 @@ class FastIntegrator:
         # Band factor rows in the layouts of the kernel's passes.
         n_s = structure.n
         (self.lower_table, self.lower_data), (self.upper_table, self.upper_data), self.inv_diag = \
-            kernel.band_segments(lu.lower)
+            band_layout.band_segments(lu.lower)
         # The full backward pass of a band whose rows are mostly as wide as its widest (the default track: 1.6 times
         # the segments' work) runs faster in the uniform layout; one with a few wide stretches (0.6 m sleepers:
         # 2.8 times) on segments.
-        if kernel.backward_runs_uniform(lu.lower):
-            self.upper_right = kernel.band_upper_rows(lu.lower)
+        if band_layout.backward_runs_uniform(lu.lower):
+            self.upper_right = band_layout.band_upper_rows(lu.lower)
         else:
             self.upper_right = np.zeros((0, 1))
         # Flexibility of the structure on the DOFs wheels can touch, flat: A_s⁻¹[d1, d2] = F[row_offset[d1] + local[d2]].
@@ -76,7 +76,7 @@ class FastIntegrator:
         # One sparse product per step gives the structural effective load and the vehicles' contact-free
         # increments A_v⁻¹ r_v together.
         history = sp.vstack([self.state.history_matrix[:n_s], Av_inv @ self.state.history_matrix[n_s:]]).tocsr()
-        self.history = kernel.history_segments(*_fold_history(history, self.state.history_weights, self.state.n))
+        self.history = band_layout.history_segments(*_fold_history(history, self.state.history_weights, self.state.n))
         self.c = nm.carry
         # Gravity is constant: f_{n+1} + c f_n = (1 + c) f (generalized-α; c = 0 for Newmark).
         self.r_const = (1.0 + self.c) * np.concatenate([np.zeros(n_s), Av_inv @ train.gravity])
@@ -107,7 +107,7 @@ class FastIntegrator:
         n = self.state.n
         self._x0, self._load = np.zeros(n_s), np.zeros(n_s)
         self._r = np.zeros(n)
-        self._packed_state = kernel.aligned_zeros(4 * n)  # (u, v, a, 0) per DOF for the history product
+        self._packed_state = band_layout.aligned_zeros(4 * n)  # (u, v, a, 0) per DOF for the history product
 
     def start(self, u_s: np.ndarray, u_v: np.ndarray, active: np.ndarray, inp, lam: np.ndarray) -> None:
         """Start from the static state; `inp` and `lam` (its contact forces) at t = 0 for generalized-α's carry."""

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver import Model, kernel
+from solver import Model, band_layout, kernel
 from solver.contact_law import ContactLaw, contact_state
 
 
@@ -168,9 +168,9 @@ def test_band_passes_equal_dense_triangular_solves(start: int, kd: int, layout: 
     lower = np.zeros((kd + 1, n))  # LAPACK lower band storage: lower[d, i] = L[i + d, i]
     for d in range(min(kd, n - 1) + 1):
         lower[d, : n - d] = np.diag(L, -d)
-    lower_rows, upper_rows, inv_diag = kernel.band_segments(lower)
+    lower_rows, upper_rows, inv_diag = band_layout.band_segments(lower)
     if layout == "uniform":  # kernel.backward_band on (n, kd) rows, as _backward_pass dispatches
-        upper_right = kernel.band_upper_rows(lower)
+        upper_right = band_layout.band_upper_rows(lower)
     else:
         upper_right = np.zeros((0, 1))
     b = rng.normal(size=n)
@@ -202,7 +202,7 @@ def test_band_passes_on_a_varying_envelope_equal_dense_solves(start: int) -> Non
     lower = np.zeros((kd + 1, n))
     for d in range(kd + 1):
         lower[d, : n - d] = np.diag(L, -d)
-    lower_rows, upper_rows, inv_diag = kernel.band_segments(lower)
+    lower_rows, upper_rows, inv_diag = band_layout.band_segments(lower)
     table, data = lower_rows
     assert table.shape[0] - 1 >= 3 and data.size < 0.6 * n * kd  # segments, not one band of the widest row
     b = rng.normal(size=n)
@@ -228,7 +228,7 @@ def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
     indptr = np.r_[0, np.cumsum(counts)]
     indices = np.concatenate([np.sort(rng.choice(n, c, replace=False)) for c in counts]).astype(np.uint64)
     values = rng.normal(size=(indices.size, 3))
-    table, columns, padded = kernel.history_segments(indptr, indices, values)
+    table, columns, padded = band_layout.history_segments(indptr, indices, values)
     assert table.shape[0] - 1 >= 3 and columns.size < counts.max() * n  # segments, not one padded width
     u, v, a = rng.normal(size=(3, n))
     r_const, carry = rng.normal(size=(2, n))
@@ -252,7 +252,7 @@ def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
     # Never narrower, at most 15 columns of padding, monotonic (the segments' dynamic programming relies on it), and
     # the measured cases: the 0.6 m sleepers' bridge rows (35) and the plain track's (9).
     width = np.arange(kernel._NEAR, 120)
-    padded = kernel.pass_width(width)
+    padded = band_layout.pass_width(width)
     assert np.all(padded >= width) and np.all(padded - width <= 15) and np.all(np.diff(padded) >= 0)
     chosen = dict(zip(width.tolist(), padded.tolist(), strict=True))
     assert [chosen[w] for w in (9, 16, 25, 35, 36)] == [9, 16, 36, 36, 36]
