@@ -24,7 +24,7 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 from rich.table import Table
 
 from .backends import Backend, LocalBackend, NotFound, ServerBackend, ServerError, as_time
-from .config import safe_url
+from .config import SettingsError, safe_url, settings_problem
 
 
 class _Cli(typer.Typer):
@@ -47,6 +47,11 @@ class _Cli(typer.Typer):
         except OperationalError as error:
             err.print(f"[bold red]error:[/] the database is unreachable ({str(error.orig).strip()[:200]})",
                       highlight=False, soft_wrap=True)
+            sys.exit(2)
+        except (SettingsError, ValidationError) as error:
+            if isinstance(error, ValidationError) and error.title != "Settings":
+                raise
+            err.print(f"[bold red]error:[/] {settings_problem(error)}", highlight=False, soft_wrap=True)
             sys.exit(2)
 
 
@@ -330,13 +335,32 @@ def backend(server: str | None, database: str | None, token: str | None) -> Iter
         if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
             fail(f"no local store at {url.removeprefix('sqlite:///')}: run a study first ('ttbi run STUDY.yaml' "
                  "writes ./ttbi.db), or give --database FILE or --server URL")
-        import migrations
-
-        migrations.upgrade(url)
+        require_schema(url)
         yield LocalBackend(settings)
     except NotFound as error:
         fail(str(error))
     except ServerError as error:
+        fail(str(error))
+
+
+def require_schema(url: str, create_new_sqlite: bool = False) -> None:
+    """Refuse (one line, exit 2) a store whose schema is not this version's: only `ttbi db upgrade` migrates, so that
+    a command run during an upgrade never changes the schema under the workers still running. With
+    `create_new_sqlite` (ttbi run, ttbi serve: the embedded store) a SQLite store that does not exist yet, or has no
+    tables, is created at the current revision: no other process can be using it."""
+    import migrations
+
+    sqlite_file = Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
+    if sqlite_file is not None and not sqlite_file.exists() and not create_new_sqlite:
+        fail(f"no store at {sqlite_file}: create it with 'ttbi db upgrade' (TTBI_DATABASE_URL={url}), or give "
+             "--database FILE")
+    if create_new_sqlite and sqlite_file is not None and (
+            not sqlite_file.exists() or migrations.current_revision(url) is None):
+        migrations.upgrade(url)
+        return
+    try:
+        migrations.check_current(url)
+    except migrations.SchemaNotCurrent as error:
         fail(str(error))
 
 
@@ -614,8 +638,6 @@ def run(
     of the file while this one lives is refused. Exit code 1 if a case failed, 3 if the study was cancelled.
     Example: ttbi run examples/paper_section4.yaml
     """
-    import migrations
-
     from .db.queries import same_study
     from .db.session import session_scope
     from .runner import claimant
@@ -637,7 +659,7 @@ def run(
         except UnknownMetricError as error:
             fail(f"--metric: {error}")
     metrics = metric or None  # None: every quantity of the study (amplification_summary)
-    migrations.upgrade(settings.database_url)
+    require_schema(settings.database_url, create_new_sqlite=True)
     with session_scope(settings.database_url) as session:
         previous = None if new else same_study(session, definition)
         previous = previous and (previous.id, previous.state, previous.finished_at)
@@ -1180,12 +1202,10 @@ app.add_typer(token_app, name="token")
 
 
 def _store_url(database: str | None) -> str:
-    import migrations
-
     from .config import Settings
 
     url = Settings().database_url if database is None else (database if "://" in database else f"sqlite:///{database}")
-    migrations.upgrade(url)
+    require_schema(url)
     return url
 
 
@@ -1246,13 +1266,10 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1,
 
     import uvicorn
 
-    import migrations
-
     from .config import get_settings
 
     settings = get_settings()
-    if settings.database_url.startswith("sqlite"):
-        migrations.upgrade(settings.database_url)
+    require_schema(settings.database_url, create_new_sqlite=True)
     required = auth or settings.auth_required or host not in ("127.0.0.1", "localhost", "::1")
     os.environ["TTBI_AUTH_REQUIRED"] = "true" if required else "false"  # read by the app factory in each worker
     get_settings.cache_clear()
@@ -1265,14 +1282,34 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int = 1,
 
 @app.command()
 def worker(concurrency: Annotated[int | None, typer.Option(help="Processes (default: cores)")] = None,
+           name: Annotated[str, typer.Option("--name", "-n", help="Node name, unique per worker; %h is the host "
+                                                                  "name")] = "worker@%h",
            loglevel: str = "INFO") -> None:
-    """Start a Celery worker (needs TTBI_BROKER_URL and TTBI_DATABASE_URL). Example: ttbi worker"""
+    """Start a Celery worker (needs TTBI_BROKER_URL and TTBI_DATABASE_URL). Example: ttbi worker -n w1@%h"""
     from worker.celery_app import app as celery_app
 
-    args = ["worker", f"--loglevel={loglevel}", "-Q", "ttbi"]
+    args = ["worker", f"--loglevel={loglevel}", "-Q", "ttbi", "-n", name]
     if concurrency:
         args.append(f"--concurrency={concurrency}")
     celery_app.worker_main(args)
+
+
+@app.command("worker-health")
+def worker_health(name: Annotated[str, typer.Option("--name", "-n", help="The worker's node name (%h: this host's "
+                                                                        "name)")] = "worker@%h",
+                  timeout: Annotated[float, typer.Option(help="How long to wait for its answer, s")] = 10.0) -> None:
+    """Health check of a worker on this host: exit 0 if it answers a ping through the broker, or if it is draining
+    (a warm shutdown finishing its running cases, when it takes no message); exit 1 otherwise.
+
+    Example: ttbi worker-health -n worker@%h
+    """
+    from celery.utils.nodenames import host_format
+
+    from worker.health import check_worker
+
+    healthy, text = check_worker(host_format(name), timeout)
+    print(text)
+    raise typer.Exit(0 if healthy else 1)
 
 
 WaitOpt = Annotated[float | None, typer.Option(help="Wait this long for the database to answer, s (default "
@@ -1280,6 +1317,8 @@ WaitOpt = Annotated[float | None, typer.Option(help="Wait this long for the data
 
 
 def _migrate(action: str, revision: str, wait: float | None) -> None:
+    from alembic.util import CommandError
+
     import migrations
 
     from .config import get_settings
@@ -1290,35 +1329,38 @@ def _migrate(action: str, revision: str, wait: float | None) -> None:
         wait_for_database(settings.database_url, settings.database_wait_seconds if wait is None else wait)
     except DatabaseUnavailable as error:
         fail(str(error))
-    getattr(migrations, action)(settings.database_url, revision)
-    from alembic.runtime.migration import MigrationContext
-
-    from .db.session import make_engine
-
-    engine = make_engine(settings.database_url)
-    with engine.connect() as connection:
-        current = MigrationContext.configure(connection).get_current_revision()
-    engine.dispose()
+    try:
+        getattr(migrations, action)(settings.database_url, revision)
+    except CommandError as error:  # an unknown revision, or more steps back than there are
+        fail(f"{action} to {revision}: {' '.join(str(error).split())}")
+    current = migrations.current_revision(settings.database_url)
     console.print(f"database at {safe_url(settings.database_url)} is at revision {current or 'base (empty)'}",
                   highlight=False, soft_wrap=True)
 
 
 @db_app.command("upgrade")
 def db_upgrade(revision: Annotated[str, typer.Argument(help="Target revision")] = "head", wait: WaitOpt = None) -> None:
-    """Run the migrations on TTBI_DATABASE_URL (SQLite or PostgreSQL), waiting for it to answer first.
+    """Run the migrations on TTBI_DATABASE_URL (SQLite or PostgreSQL), waiting for it to answer first. The only
+    command that changes the schema: every other one refuses a database that is not at this version's revision.
 
     Example: ttbi db upgrade
     """
     _migrate("upgrade", revision, wait)
 
 
-@db_app.command("downgrade")
-def db_downgrade(revision: Annotated[str, typer.Argument(help="Target revision, e.g. 0002 or -1 (one step back)")],
+# ignore_unknown_options: "-1" is a step count, not an option (Click would otherwise reject it as one).
+@db_app.command("downgrade", context_settings={"ignore_unknown_options": True})
+def db_downgrade(revision: Annotated[str, typer.Argument(
+                     help="Target: a revision (0002), base (no tables), or -N (N steps back)", metavar="REVISION")],
                  wait: WaitOpt = None) -> None:
     """Undo migrations down to REVISION (stop the API and the workers first; docs/operations.md, "Upgrades").
 
     Example: ttbi db downgrade -1
     """
+    import re
+
+    if revision.startswith("-") and not re.fullmatch(r"-[1-9][0-9]*", revision):
+        fail(f"no such option: {revision} (REVISION is a revision such as 0002, base, or -N for N steps back)")
     _migrate("downgrade", revision, wait)
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn
+from urllib.parse import quote, urlsplit, urlunsplit
 
 from pydantic import Field, SecretStr, ValidationError, model_validator
 from pydantic.fields import FieldInfo
@@ -79,6 +81,10 @@ def available_cpus(root: Path = Path("/"), affinity: int | None = None) -> int:
     return max(1, affinity)
 
 
+class SettingsError(ValueError):
+    """Settings that contradict each other or cannot be read (one line naming the variables)."""
+
+
 class _SecretFiles(PydanticBaseSettingsSource):
     """TTBI_<NAME>_FILE=/path: the setting's value is that file's content (compose/Docker secrets, Kubernetes
     secret volumes), so passwords need not sit in the environment or in docker-compose.yml."""
@@ -94,16 +100,19 @@ class _SecretFiles(PydanticBaseSettingsSource):
             if not path:
                 continue
             if os.environ.get(variable):
-                raise ValueError(f"both {variable} and {variable}_FILE are set: set only one of them")
+                raise SettingsError(f"both {variable} and {variable}_FILE are set: set only one of them (an empty "
+                                    f"{variable}= counts as unset)")
             try:
                 values[name] = Path(path).read_text().strip()
             except OSError as error:
-                raise ValueError(f"{variable}_FILE={path}: cannot read the file ({error.strerror})") from None
+                raise SettingsError(f"{variable}_FILE={path}: cannot read the file ({error.strerror})") from None
         return values
 
 
 class Settings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, env_file=".env", extra="ignore")
+    # env_ignore_empty: `TTBI_NAME=` (e.g. in compose's ttbi.env, over a shipped default) means "not set", so that a
+    # default URL can give way to its TTBI_NAME_FILE secret.
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, env_file=".env", extra="ignore", env_ignore_empty=True)
 
     @classmethod
     def settings_customise_sources(cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
@@ -116,6 +125,8 @@ class Settings(BaseSettings):
     executor: Literal["local", "celery"] = Field("local", description="Where cases run")
     database_password: SecretStr | None = Field(
         None, description="Password put into TTBI_DATABASE_URL (use TTBI_DATABASE_PASSWORD_FILE for a secret file)")
+    broker_password: SecretStr | None = Field(
+        None, description="Password put into TTBI_BROKER_URL (use TTBI_BROKER_PASSWORD_FILE for a secret file)")
     database_wait_seconds: float = Field(
         60.0, ge=0, description="How long `ttbi db upgrade` and a starting worker wait for the database to answer, s")
     workers: int = Field(default_factory=available_cpus, ge=1,
@@ -127,6 +138,9 @@ class Settings(BaseSettings):
         30.0, ge=0, description="On SIGQUIT a worker lets running cases go on this long, then hands them back, s")
     worker_metrics_port: int = Field(
         9808, ge=0, le=65535, description="Port of a Celery worker's Prometheus /metrics (0: none)")
+    worker_metrics_host: str = Field(
+        "127.0.0.1", min_length=1, description="Address a Celery worker's /metrics listens on (loopback by default; "
+        "0.0.0.0 in docker-compose, where Prometheus scrapes it over the compose network)")
     log_format: Literal["text", "json"] = Field("text", description="Log lines as text or as JSON objects")
     max_cases_per_study: int = Field(5000, ge=1, description="Limit on cases in one study")
     max_steps_per_case: int = Field(
@@ -158,6 +172,8 @@ class Settings(BaseSettings):
 
             url = make_url(self.database_url).set(password=self.database_password.get_secret_value())
             self.database_url = url.render_as_string(hide_password=False)
+        if self.broker_password is not None:
+            self.broker_url = with_password(self.broker_url, self.broker_password.get_secret_value())
         return self
 
     @model_validator(mode="after")
@@ -173,13 +189,40 @@ class Settings(BaseSettings):
         return self
 
 
+def with_password(url: str, password: str) -> str:
+    """A broker URL (redis://host:6379/0) with this password in it (redis://:PASSWORD@host:6379/0)."""
+    parts = urlsplit(url)
+    user = parts.username or ""
+    host = parts.hostname or ""
+    if ":" in host:  # an IPv6 literal
+        host = f"[{host}]"
+    netloc = f"{quote(user, safe='')}:{quote(password, safe='')}@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))
+
+
 @lru_cache
 def get_settings() -> Settings:
     return Settings()
 
 
-def settings_problem(error: ValidationError) -> str:
+def settings_or_exit() -> Settings:
+    """The settings, or, when they cannot work, one line on stderr naming the variables and exit code 2: how every
+    process (API, worker, CLI) refuses bad settings."""
+    try:
+        return get_settings()
+    except (ValidationError, SettingsError) as error:
+        exit_on_settings_problem(error)
+
+
+def exit_on_settings_problem(error: ValidationError | SettingsError) -> NoReturn:
+    print(settings_problem(error), file=sys.stderr, flush=True)
+    raise SystemExit(2) from None
+
+
+def settings_problem(error: ValidationError | SettingsError) -> str:
     """A settings error as one line naming the variables, e.g. for a process that refuses to start."""
+    if isinstance(error, SettingsError):
+        return f"invalid settings: {error}"
     parts = []
     for e in error.errors():
         name = "TTBI_" + "_".join(str(p) for p in e["loc"]).upper() if e["loc"] else ""

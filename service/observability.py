@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import ast
 import atexit
 import contextlib
 import logging
@@ -23,11 +24,13 @@ import time
 import uuid
 from collections.abc import Iterator
 from contextvars import ContextVar
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Histogram, generate_latest
-from prometheus_client.core import GaugeMetricFamily
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Histogram, ProcessCollector, generate_latest
+from prometheus_client.core import GaugeMetricFamily, InfoMetricFamily
 from prometheus_client.multiprocess import MultiProcessCollector
+from pythonjsonlogger.json import JsonFormatter
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -91,6 +94,41 @@ def multiprocess_registry(registry: CollectorRegistry | None = None) -> Collecto
     """A registry that adds up the metrics every process wrote to PROMETHEUS_MULTIPROC_DIR."""
     registry = registry or CollectorRegistry()
     MultiProcessCollector(registry)
+    return registry
+
+
+def build_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ttbi")
+    except PackageNotFoundError:  # run from a source tree that was not installed
+        return "unknown"
+
+
+class BuildInfoCollector:
+    """`ttbi_build_info{version, python, component}` 1: which release each process runs (join on it in queries; a
+    mixed fleet during an upgrade shows as two versions)."""
+
+    def __init__(self, component: str):
+        import platform
+
+        self.labels = {"version": build_version(), "python": platform.python_version(), "component": component}
+
+    def describe(self) -> list:
+        return []
+
+    def collect(self) -> Iterator[InfoMetricFamily]:
+        family = InfoMetricFamily("ttbi_build", "The ttbi release and Python version of this process")
+        family.add_metric([], self.labels)
+        yield family
+
+
+def add_process_metrics(registry: CollectorRegistry, component: str) -> CollectorRegistry:
+    """The standard process_* series (CPU seconds, resident memory, open file descriptors, start time) of the
+    serving process, and ttbi_build_info."""
+    ProcessCollector(registry=registry)
+    registry.register(BuildInfoCollector(component))
     return registry
 
 
@@ -181,7 +219,7 @@ def install_observability(app: FastAPI) -> None:
     settings = app.state.settings
     if settings.log_format == "json":
         configure_logging("json")
-    registry = CollectorRegistry()
+    registry = add_process_metrics(CollectorRegistry(), "api")
     registry.register(HTTP_LATENCY)
     registry.register(StoreCollector(settings, app))
     if settings.executor == "local":  # the pool's processes run cases here and write their metrics to files
@@ -195,22 +233,49 @@ def install_observability(app: FastAPI) -> None:
     app.add_api_route("/metrics", metrics, methods=["GET"], include_in_schema=False)
 
 
+def _case_of_task_line(record: logging.LogRecord) -> str | None:
+    """The case of one of Celery's own task lines ("Task ttbi.run_case[...] received / succeeded"): Celery passes
+    the task's name and its arguments' repr as the record's `data`; the case id is the only argument."""
+    data = getattr(record, "data", None)
+    if not isinstance(data, dict) or data.get("name") != CASE_TASK_NAME:
+        return None
+    args = data.get("args")
+    if isinstance(args, str):
+        try:
+            args = ast.literal_eval(args)
+        except (ValueError, SyntaxError):  # a truncated repr
+            return None
+    if isinstance(args, (list, tuple)) and args and isinstance(args[0], str):
+        return args[0]
+    return None
+
+
+# The Celery task that runs a case (service.executor.TASK_NAME; not imported: that would import the executor here).
+CASE_TASK_NAME = "ttbi.run_case"
+
+
 class _ContextFilter(logging.Filter):
-    """Adds request_id and case_id (None when unknown) to every record."""
+    """Adds request_id and case_id (None when unknown) to every record; drops uvicorn's ANSI-coloured duplicate of
+    the message (`color_message`), which a JSON line would otherwise carry."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         record.request_id = getattr(record, "request_id", None) or request_id.get()
-        record.case_id = getattr(record, "case_id", None) or case_id.get()
+        record.case_id = getattr(record, "case_id", None) or case_id.get() or _case_of_task_line(record)
+        record.__dict__.pop("color_message", None)
         return True
 
 
-def json_formatter() -> logging.Formatter:
-    from pythonjsonlogger.json import JsonFormatter
+class _JsonFormatter(JsonFormatter):
+    """One JSON object per line; `time` in ISO 8601 UTC to the millisecond (several lines share a second)."""
 
-    return JsonFormatter("%(asctime)s %(levelname)s %(name)s %(process)d %(message)s %(request_id)s %(case_id)s",
-                         rename_fields={"asctime": "time", "levelname": "level", "name": "logger",
-                                        "process": "pid"},
-                         datefmt="%Y-%m-%dT%H:%M:%S%z")
+    def formatTime(self, record: logging.LogRecord, datefmt: str | None = None) -> str:  # noqa: N802 - logging's name
+        return datetime.fromtimestamp(record.created, UTC).isoformat(timespec="milliseconds")
+
+
+def json_formatter() -> logging.Formatter:
+    return _JsonFormatter("%(asctime)s %(levelname)s %(name)s %(process)d %(message)s %(request_id)s %(case_id)s",
+                          rename_fields={"asctime": "time", "levelname": "level", "name": "logger",
+                                         "process": "pid"})
 
 
 def configure_logging(log_format: str, loggers: tuple[str, ...] = ("", "uvicorn", "uvicorn.error", "uvicorn.access"),

@@ -15,26 +15,26 @@ _OWNER = os.getpid()
 atexit.register(lambda: os.getpid() == _OWNER and shutil.rmtree(_METRICS_DIR, ignore_errors=True))
 
 import logging  # noqa: E402
-import sys  # noqa: E402
 
 from celery import Celery, signals  # noqa: E402
 from celery.exceptions import SoftTimeLimitExceeded, WorkerLostError  # noqa: E402
 from celery.worker.request import Request  # noqa: E402
-from pydantic import ValidationError  # noqa: E402
 from sqlalchemy.exc import DBAPIError  # noqa: E402
 
-from service.config import get_settings, safe_url, settings_problem  # noqa: E402
+from service.config import safe_url, settings_or_exit  # noqa: E402
+from service.db.session import set_application_name  # noqa: E402
 from service.executor import QUEUE, TASK_NAME, URGENT_PRIORITY, case_process_init  # noqa: E402
-from service.observability import REQUEST_ID_TASK_HEADER, case_context, configure_logging  # noqa: E402
+from service.observability import REQUEST_ID_TASK_HEADER, build_version, case_context, configure_logging  # noqa: E402
 from service.runner import run_case  # noqa: E402
 from solver.warmup import warm_up  # noqa: E402
+from worker.health import clear_state, record_state  # noqa: E402
 
 log = logging.getLogger("ttbi.worker")
-try:
-    settings = get_settings()
-except ValidationError as error:  # settings that cannot work: one line, no traceback, no worker
-    print(settings_problem(error), file=sys.stderr)
-    raise SystemExit(2) from None
+settings = settings_or_exit()  # settings that cannot work: one line, no traceback, no worker
+if settings.log_format == "json":
+    # Now, not only once Celery sets up its logging: the lines before it (waiting for the database) are JSON too.
+    configure_logging("json", level=logging.INFO)
+set_application_name("ttbi-worker")
 app = Celery("ttbi", broker=settings.broker_url)
 app.conf.update(
     task_acks_late=True,  # a case whose worker dies is redelivered ...
@@ -53,6 +53,22 @@ app.conf.update(
     worker_soft_shutdown_timeout=settings.worker_soft_shutdown_seconds,
     task_default_queue=QUEUE,
 )
+
+
+@signals.celeryd_init.connect
+def _name_and_quiet(sender: str, instance=None, **_) -> None:
+    """Connections carry the node name; with JSON logs the worker prints no banner (a line is logged with its facts
+    once it is ready) and Celery's few direct prints (e.g. "worker: Warm shutdown (MainProcess)") become log lines."""
+    set_application_name(f"ttbi-worker {sender}")
+    if settings.log_format == "json" and instance is not None:
+        instance.quiet = True
+        import celery.apps.worker
+
+        celery.apps.worker.safe_say = _say_as_log
+
+
+def _say_as_log(message: str, *_: object) -> None:
+    logging.getLogger("celery.apps.worker").warning("%s", message.strip())
 
 
 @signals.worker_init.connect
@@ -76,20 +92,42 @@ def _logging(logger: logging.Logger, **_) -> None:
 
 @signals.worker_ready.connect
 def _serve_metrics(sender=None, **_) -> None:
+    import celery
+
     concurrency = getattr(getattr(sender, "controller", None), "concurrency", settings.workers)  # --concurrency wins
-    log.info("store at %s answers; concurrency %s", safe_url(settings.database_url), concurrency)
+    node = getattr(sender, "hostname", "?")
+    record_state(node, "ready")
+    log.info("worker %s ready: ttbi %s, celery %s, broker %s, queue %s; store at %s answers; concurrency %s", node,
+             build_version(), celery.__version__, safe_url(settings.broker_url), QUEUE,
+             safe_url(settings.database_url), concurrency)
     if not settings.worker_metrics_port:
         return
     from prometheus_client import start_http_server
 
-    from service.observability import multiprocess_registry
+    from service.observability import add_process_metrics, multiprocess_registry
 
+    address = settings.worker_metrics_host
     try:
-        start_http_server(settings.worker_metrics_port, registry=multiprocess_registry())
-        log.info("metrics on :%d/metrics", settings.worker_metrics_port)
+        start_http_server(settings.worker_metrics_port, addr=address,
+                          registry=add_process_metrics(multiprocess_registry(), "worker"))
+        log.info("metrics on %s:%d/metrics", address, settings.worker_metrics_port)
     except OSError as error:  # another worker on this machine holds the port: run without metrics
-        log.warning("metrics not served on port %d (%s); set TTBI_WORKER_METRICS_PORT to a free port",
+        log.warning("metrics not served on %s:%d (%s); set TTBI_WORKER_METRICS_PORT to a free port", address,
                     settings.worker_metrics_port, error.strerror)
+
+
+@signals.worker_shutting_down.connect
+def _draining(sender: str, sig: str, how: str, **_) -> None:
+    """From here the worker takes no new case; its health check reports it as draining until it exits."""
+    if how == "Warm":
+        record_state(sender, "draining")
+    log.warning("worker %s: %s shutdown on %s (%s)", sender, how.lower(), sig,
+                "finishing its running cases" if how == "Warm" else "handing its running cases back")
+
+
+@signals.worker_shutdown.connect
+def _stopped(sender=None, **_) -> None:
+    clear_state(getattr(sender, "hostname", ""))
 
 
 @signals.worker_init.connect

@@ -10,10 +10,9 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from fastapi.staticfiles import StaticFiles
-from pydantic import ValidationError
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from ..config import Settings, get_settings, settings_problem
+from ..config import Settings, get_settings, settings_or_exit
 from ..executor import Executor, make_executor
 from ..observability import install_observability
 from ..studies import Reaper
@@ -124,11 +123,7 @@ def _openapi(app: FastAPI) -> dict:
 def app_from_env() -> FastAPI:
     """Factory used by uvicorn (`uvicorn --factory service.api.app:app_from_env`)."""
     logging.basicConfig(level=logging.INFO)
-    try:
-        settings = get_settings()
-    except ValidationError as error:  # settings that cannot work: one line, no traceback, no server
-        print(settings_problem(error), file=sys.stderr)
-        raise SystemExit(2) from None
+    settings = settings_or_exit()  # settings that cannot work: one line, no traceback, no server
     # The event loop shares the GIL with the threads running sync routes: it waits for the GIL at each wake-up, up to
     # one switch interval per busy thread. 1 ms instead of 5 ms keeps /healthz and event streams prompt under load.
     sys.setswitchinterval(0.001)

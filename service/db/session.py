@@ -19,6 +19,21 @@ def normalise_url(url: str) -> str:
     return url
 
 
+_application_name = "ttbi"
+
+
+def set_application_name(name: str) -> None:
+    """Name this process's PostgreSQL connections (pg_stat_activity.application_name, the server's logs with %a),
+    e.g. "ttbi-api host" or "ttbi-worker w1@host"; engines made afterwards use it."""
+    global _application_name
+    _application_name = name[:63]  # PostgreSQL keeps at most NAMEDATALEN - 1 bytes
+
+
+def connect_args(url: str) -> dict:
+    """The DBAPI connect arguments every engine of ttbi passes (PostgreSQL: the application name)."""
+    return {"application_name": _application_name} if normalise_url(url).startswith("postgresql") else {}
+
+
 def make_engine(url: str) -> Engine:
     url = normalise_url(url)
     if url.startswith("sqlite"):
@@ -34,7 +49,7 @@ def make_engine(url: str) -> Engine:
             cursor.close()
 
         return engine
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
+    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20, connect_args=connect_args(url))
 
 
 @lru_cache(maxsize=8)

@@ -11,6 +11,7 @@ from sqlalchemy.pool import NullPool
 from tenacity import RetryError, Retrying, retry_if_exception_type, stop_after_delay, wait_exponential
 
 from ..config import safe_url
+from .session import connect_args as session_connect_args
 from .session import normalise_url
 
 log = logging.getLogger("ttbi.db")
@@ -27,7 +28,7 @@ def wait_for_database(url: str, timeout_seconds: float) -> int:
     Raises DatabaseUnavailable naming the database (password hidden), the time waited and the last error.
     """
     url = normalise_url(url)
-    connect_args = {"connect_timeout": 5} if url.startswith("postgresql") else {}
+    connect_args = {"connect_timeout": 5, **session_connect_args(url)} if url.startswith("postgresql") else {}
     engine = create_engine(url, poolclass=NullPool, connect_args=connect_args)
     attempts = 0
 
