@@ -288,6 +288,8 @@ def configure_logging(log_format: str, loggers: tuple[str, ...] = ("", "uvicorn"
     if level is not None:
         root.setLevel(level)
     formatter = json_formatter() if log_format == "json" else None
+    if formatter is not None:
+        logging.captureWarnings(True)  # warnings (e.g. Celery's SecurityWarning) as log lines, not bare stderr text
     for name in loggers:
         for handler in logging.getLogger(name).handlers:
             if not any(isinstance(f, _ContextFilter) for f in handler.filters):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import sys
 from contextlib import asynccontextmanager
 
@@ -13,8 +14,10 @@ from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from ..config import Settings, get_settings, settings_or_exit
+from ..db.session import set_application_name
+from ..db.wait import DatabaseUnavailable, wait_for_database
 from ..executor import Executor, make_executor
-from ..observability import install_observability
+from ..observability import configure_logging, install_observability
 from ..studies import Reaper
 from ..study import StudyDefinition
 from . import errors
@@ -124,6 +127,14 @@ def app_from_env() -> FastAPI:
     """Factory used by uvicorn (`uvicorn --factory service.api.app:app_from_env`)."""
     logging.basicConfig(level=logging.INFO)
     settings = settings_or_exit()  # settings that cannot work: one line, no traceback, no server
+    if settings.log_format == "json":
+        configure_logging("json")  # the lines while it waits for the database, too
+    set_application_name(f"ttbi-api {socket.gethostname()}")
+    try:  # as a worker does: no reaper ticks, no requests failing on connections, until the store answers
+        wait_for_database(settings.database_url, settings.database_wait_seconds)
+    except DatabaseUnavailable as error:
+        print(f"API not started: {error}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
     # The event loop shares the GIL with the threads running sync routes: it waits for the GIL at each wake-up, up to
     # one switch interval per busy thread. 1 ms instead of 5 ms keeps /healthz and event streams prompt under load.
     sys.setswitchinterval(0.001)

@@ -36,12 +36,12 @@ class HealthProbe:
         self.app = app
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and scope["path"] == "/healthz" and scope["method"] == "GET":
+        if scope["type"] == "http" and scope["path"] == "/healthz" and scope["method"] in ("GET", "HEAD"):
             scope["route"] = self.ROUTE
             await send({"type": "http.response.start", "status": 200,
                         "headers": [(b"content-type", b"application/json"),
                                     (b"content-length", str(len(self.BODY)).encode())]})
-            await send({"type": "http.response.body", "body": self.BODY})
+            await send({"type": "http.response.body", "body": self.BODY if scope["method"] == "GET" else b""})
             return
         await self.app(scope, receive, send)
 
@@ -72,3 +72,10 @@ async def readyz(settings: SettingsDep):
     if not all(v == "ok" for v in checks.values()):
         return problem(503, "Not ready", ", ".join(f"{k}: {v}" for k, v in checks.items()), checks=checks)
     return Ready(status="ready", checks=checks)
+
+
+# HEAD as well (load balancers and uptime checks use it): the same answer without a body, outside the OpenAPI (one
+# operation per probe). HEAD /healthz is answered by HealthProbe before routing; this route documents nothing.
+router.add_api_route("/healthz", healthz, methods=["HEAD"], include_in_schema=False)
+router.add_api_route("/readyz", readyz, methods=["HEAD"], include_in_schema=False,
+                     responses={503: {"model": Problem}})
