@@ -1312,6 +1312,20 @@ def worker_health(name: Annotated[str, typer.Option("--name", "-n", help="The wo
     raise typer.Exit(0 if healthy else 1)
 
 
+@app.command("warm-up")
+def warm_up_cmd() -> None:
+    """Compile the solver kernel into numba's cache (NUMBA_CACHE_DIR), once per release and host, so that workers
+    start ready instead of compiling (docker-compose's migrate job runs it; run no two at once on one cache).
+
+    Example: NUMBA_CACHE_DIR=/var/cache/ttbi/numba ttbi warm-up
+    """
+    from solver.warmup import warm_up
+
+    seconds = warm_up()
+    cache = os.environ.get("NUMBA_CACHE_DIR") or "numba's default cache (next to the package)"
+    console.print(f"solver kernel ready in {seconds:.1f} s (cache: {cache})", highlight=False, soft_wrap=True)
+
+
 WaitOpt = Annotated[float | None, typer.Option(help="Wait this long for the database to answer, s (default "
                                                    "TTBI_DATABASE_WAIT_SECONDS)")]
 

@@ -134,7 +134,7 @@ def _stopped(sender=None, **_) -> None:
 def _warm_up_before_forking(**_) -> None:
     """Compile (or load) the solver kernel once in the main process: the prefork pool inherits it, and numba's
     on-disk cache has a single writer (concurrent writers can corrupt it)."""
-    warm_up()
+    log.info("solver kernel ready in %.2f s (cache: %s)", warm_up(), os.environ.get("NUMBA_CACHE_DIR") or "default")
 
 
 @signals.worker_process_init.connect
