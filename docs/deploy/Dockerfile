@@ -1,14 +1,17 @@
 # syntax=docker/dockerfile:1
 # Image for docker-compose.yml (api, worker and migrate share it). Build from the repository root:
 #   docker build -f docs/deploy/Dockerfile -t ttbi .
-FROM python:3.11-slim
+# The base image: pin it by digest (docs/operations.md, "Pinning images"), e.g.
+#   docker build --build-arg PYTHON_IMAGE=python:3.11-slim@sha256:<digest> ...
+ARG PYTHON_IMAGE=python:3.11-slim
+FROM ${PYTHON_IMAGE}
 
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     OMP_NUM_THREADS=1 \
-    NUMBA_CACHE_DIR=/home/ttbi/.cache/numba \
+    NUMBA_CACHE_DIR=/var/cache/ttbi/numba \
     MPLCONFIGDIR=/home/ttbi/.cache/matplotlib
 
 # Dependency layer first: rebuilt only when pyproject.toml or the pinned versions change, not on a code change.
@@ -20,17 +23,24 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
         > /tmp/requirements.txt \
  && pip install -r /tmp/requirements.txt -c /tmp/constraints.txt
 
+# The build backend at a hashed pin (an isolated build would fetch whatever setuptools is newest).
+COPY docs/deploy/build-requirements.txt /tmp/build-requirements.txt
+RUN pip install --require-hashes --no-deps -r /tmp/build-requirements.txt
+
 # The source, then the package itself without touching the dependencies.
 COPY README.md ./
 COPY solver solver
 COPY service service
 COPY worker worker
 COPY migrations migrations
-RUN pip install --no-deps . && rm -rf /app/build /app/*.egg-info
+RUN pip install --no-deps --no-build-isolation . && rm -rf /app/build /app/*.egg-info
 
 # Not root: Celery refuses to be trusted as root and a compromised case runner should own nothing.
+# /var/cache/ttbi/numba: the solver kernel's compiled code, a volume in compose that the migrate job fills once per
+# release (`ttbi warm-up`; a new named volume starts as a copy of this empty, ttbi-owned directory).
 RUN useradd --create-home --home-dir /home/ttbi --uid 10001 --user-group --shell /usr/sbin/nologin ttbi \
- && mkdir -p /home/ttbi/.cache/numba /home/ttbi/.cache/matplotlib && chown -R ttbi:ttbi /home/ttbi
+ && mkdir -p /home/ttbi/.cache/matplotlib /var/cache/ttbi/numba \
+ && chown -R ttbi:ttbi /home/ttbi /var/cache/ttbi
 USER ttbi
 WORKDIR /home/ttbi
 
