@@ -64,7 +64,9 @@ def test_commands_exist_in_the_code() -> None:
     assert callable(api_app.app_from_env)
     assert SERVICES["api"]["command"][:3] == ["uvicorn", "--factory", "service.api.app:app_from_env"]
     assert "--proxy-headers" in SERVICES["api"]["command"]
-    assert SERVICES["migrate"]["command"] == ["ttbi", "db", "upgrade"]
+    # The migrate job: migrations, then the solver kernel compiled once into the shared cache volume.
+    assert SERVICES["migrate"]["command"] == ["sh", "-c", "ttbi db upgrade && ttbi warm-up"]
+    assert {c.name for c in cli.registered_commands} >= {"warm-up", "worker-health"}
     db = next(g.typer_instance for g in cli.registered_groups if g.name == "db")
     assert {c.name for c in db.registered_commands} >= {"upgrade", "downgrade"}
     worker = SERVICES["worker"]["command"]
@@ -95,10 +97,16 @@ def test_restart_policies_and_health_checks() -> None:
     postgres = SERVICES["postgres"]["healthcheck"]["test"]
     assert "pg_isready" in postgres and postgres[postgres.index("-h") + 1] == "127.0.0.1"  # TCP, not the socket
     assert "redis-cli" in " ".join(SERVICES["redis"]["healthcheck"]["test"])
-    assert "/healthz" in " ".join(SERVICES["api"]["healthcheck"]["test"])
-    worker_check = " ".join(SERVICES["worker"]["healthcheck"]["test"])
-    assert "inspect ping" in worker_check and "worker@$$HOSTNAME" in worker_check
-    assert "worker@%h" in SERVICES["worker"]["command"]  # the name the health check pings
+    # Readiness (database and broker answer) where it matters: the API's check gates the proxy, and the proxy
+    # sends requests only to a ready API.
+    assert "/readyz" in " ".join(SERVICES["api"]["healthcheck"]["test"])
+    assert SERVICES["proxy"]["depends_on"]["api"] == {"condition": "service_healthy"}
+    assert "health_uri /readyz" in (ROOT / "docs/deploy/Caddyfile").read_text()
+    worker_check = SERVICES["worker"]["healthcheck"]["test"]
+    assert worker_check[:3] == ["CMD", "ttbi", "worker-health"]
+    name = worker_check[worker_check.index("--name") + 1]
+    command = SERVICES["worker"]["command"]
+    assert command[command.index("-n") + 1] == name == "worker@%h"  # the node the health check asks about
     for name in ("api", "worker", "migrate"):
         assert SERVICES[name]["init"] is True
     for name in ("api", "worker"):
@@ -109,8 +117,16 @@ def test_no_password_in_plain_text_and_api_not_public() -> None:
     text = (ROOT / "docker-compose.yml").read_text()
     assert "POSTGRES_PASSWORD:" not in text and not re.search(r"://[^:/@\s]+:[^@\s]+@", text)
     assert SERVICES["postgres"]["environment"]["POSTGRES_PASSWORD_FILE"] == "/run/secrets/postgres_password"
-    assert SERVICES["api"]["environment"]["TTBI_DATABASE_PASSWORD_FILE"] == "/run/secrets/postgres_password"
-    assert COMPOSE["secrets"]["postgres_password"]["file"] == "./secrets/postgres_password"
+    for name, secret in COMPOSE["secrets"].items():
+        assert secret["file"] == f"./secrets/{name}"
+    # Each service mounts only the secrets it uses: the superuser's only in postgres, the owner's only where roles
+    # are made and migrations run, the application's and Redis's where they connect.
+    assert set(SERVICES["postgres"]["secrets"]) == {"postgres_password", "ttbi_owner_password", "ttbi_app_password"}
+    assert SERVICES["migrate"]["secrets"] == ["ttbi_owner_password"]
+    for name in ("api", "worker"):
+        assert set(SERVICES[name]["secrets"]) == {"ttbi_app_password", "redis_password"}
+    assert SERVICES["redis"]["secrets"] == ["redis_password"]
+    assert SERVICES["postgres"]["environment"]["POSTGRES_USER"] != "ttbi"  # ttbi is not the superuser
     assert all(str(p).startswith("127.0.0.1:") for p in SERVICES["api"]["ports"])
     assert {"80:80", "443:443"} <= set(SERVICES["proxy"]["ports"])
     caddyfile = (ROOT / "docs/deploy/Caddyfile").read_text()
@@ -127,7 +143,13 @@ def test_image_is_non_root_with_a_pinned_dependency_layer_before_the_source() ->
     install_deps = next(i for i, line in enumerate(lines) if "-c /tmp/constraints.txt" in line)
     assert copy_constraints < install_deps < first_source
     assert lines.index("COPY pyproject.toml ./") < install_deps
-    assert any("pip install --no-deps ." in line for line in lines[first_source:])
+    assert any("pip install --no-deps --no-build-isolation ." in line for line in lines[first_source:])
+    # The build backend comes from a hashed pin before the package is built.
+    backend = next(i for i, line in enumerate(lines) if "--require-hashes" in line)
+    assert "-r /tmp/build-requirements.txt" in lines[backend] and backend < first_source
+    pins = [line for line in (ROOT / "docs/deploy/build-requirements.txt").read_text().splitlines()
+            if line and not line.startswith("#")]
+    assert pins and all(re.fullmatch(r"[A-Za-z0-9_.-]+==[0-9][^ ]* --hash=sha256:[0-9a-f]{64}", p) for p in pins)
 
 
 def test_constraints_pin_every_dependency_exactly() -> None:
@@ -149,7 +171,36 @@ def test_constraints_pin_every_dependency_exactly() -> None:
     assert ci.index("PIP_CONSTRAINT") < ci.index(".venv/bin/pip install -q -e '.[dev]'")
 
 
-@pytest.mark.parametrize("path", ["pyproject.toml", "README.md", "docs/deploy/constraints.txt", "solver", "service",
+def test_every_service_has_log_rotation_and_a_memory_limit() -> None:
+    for name, service in SERVICES.items():
+        logging = service["logging"]
+        assert logging["driver"] == "json-file", name
+        assert re.fullmatch(r"\d+[kmg]", _default(logging["options"]["max-size"])), name
+        assert int(_default(logging["options"]["max-file"])) >= 2, name
+        assert re.fullmatch(r"\d+[kmg]", _default(service["mem_limit"])), name
+
+
+def test_images_can_be_pinned_by_digest_without_editing_the_files() -> None:
+    """No digest is written here (it must be looked up where the images are pulled: docs/operations.md, "Pinning
+    images"); every image reference is a variable whose default is the tag, and the Dockerfile's base a build arg."""
+    for name, service in SERVICES.items():
+        if "build" in service:
+            continue
+        assert re.fullmatch(r"\$\{TTBI_[A-Z]+_IMAGE:-[a-z]+:[0-9]+\}", service["image"]), (name, service["image"])
+    assert "ARG PYTHON_IMAGE=python:3.11-slim" in DOCKERFILE and "FROM ${PYTHON_IMAGE}" in DOCKERFILE
+    operations = (ROOT / "docs/operations.md").read_text()
+    assert "## Pinning images" in operations and "TTBI_POSTGRES_IMAGE" in operations
+
+
+def test_worker_metrics_listen_on_the_compose_network_only_where_set() -> None:
+    from dotenv import dotenv_values
+
+    assert dotenv_values(ROOT / "docs/deploy/ttbi-defaults.env")["TTBI_WORKER_METRICS_HOST"] == "0.0.0.0"
+    assert Settings.model_fields["worker_metrics_host"].default == "127.0.0.1"
+
+
+@pytest.mark.parametrize("path", ["pyproject.toml", "README.md", "docs/deploy/constraints.txt",
+                                  "docs/deploy/build-requirements.txt", "solver", "service",
                                   "worker", "migrations"])
 def test_what_the_image_copies_is_not_docker_ignored(path: str) -> None:
     assert (ROOT / path).exists()

@@ -15,7 +15,7 @@ import pytest
 from service.config import Settings, available_cpus, cgroup_cpu_limit
 from service.db.wait import DatabaseUnavailable, wait_for_database
 
-from .conftest import ROOT, free_port
+from .conftest import ROOT, free_port, one_line_error
 
 # The newest migration: the revision `ttbi db upgrade` reports.
 HEAD = max(p.name.split("_")[0] for p in (Path(__file__).resolve().parents[1] / "migrations" / "versions").glob("[0-9]*.py"))
@@ -248,3 +248,94 @@ def test_db_downgrade_and_upgrade_again(sqlite_url, tmp_path) -> None:
     assert down.returncode == 0 and "revision 0002" in down.stdout, down.stderr
     assert "revision base (empty)" in run("downgrade", "base").stdout
     assert f"revision {HEAD}" in run("upgrade").stdout
+
+
+def _ttbi_cmd(env: dict[str, str], *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([str(Path(sys.executable).parent / "ttbi"), *args], env={
+        "PATH": str(Path(sys.executable).parent), "HOME": str(cwd), **env}, cwd=cwd, capture_output=True, text=True,
+        timeout=120)
+
+
+def _revision(url: str) -> str | None:
+    import migrations
+
+    return migrations.current_revision(url)
+
+
+@pytest.mark.parametrize("store", ["sqlite", "postgres"])
+def test_only_db_upgrade_migrates_every_other_command_refuses_an_old_schema(store, tmp_path, request) -> None:
+    """The documented order drain -> migrate -> restart holds: no command but `ttbi db upgrade` moves the schema
+    while old workers may still run on it."""
+    url = f"sqlite:///{tmp_path / 'ttbi.db'}" if store == "sqlite" else request.getfixturevalue("postgres_url")
+    env = {"TTBI_DATABASE_URL": url}
+    assert _ttbi_cmd(env, "db", "upgrade", "0003").returncode == 0
+    (tmp_path / "study.yaml").write_text("name: s\nbase: {train: {cars: 1}}\naxes: {train.speed: [40]}\n")
+    commands = [["token", "list"], ["token", "create", "--name", "alice"], ["token", "revoke", "alice"],
+                ["studies"], ["status"], ["run", str(tmp_path / "study.yaml"), "--plots", ""]]
+    for command in commands:
+        refused = _ttbi_cmd(env, *command, cwd=tmp_path)
+        line = one_line_error(refused)
+        assert "is at revision 0003" in line and f"needs revision {HEAD}" in line and "run ttbi db upgrade" in line, \
+            (command, line)
+        assert _revision(url) == "0003", f"{command} changed the schema"
+    assert f"revision {HEAD}" in _ttbi_cmd(env, "db", "upgrade").stdout
+    assert _ttbi_cmd(env, "token", "create", "--name", "alice").returncode == 0
+    assert "alice" in _ttbi_cmd(env, "token", "list").stdout
+
+
+def test_a_missing_or_empty_store_is_refused_except_by_the_embedded_commands(tmp_path) -> None:
+    missing = tmp_path / "none.db"
+    line = one_line_error(_ttbi_cmd({"TTBI_DATABASE_URL": f"sqlite:///{missing}"}, "token", "list", cwd=tmp_path))
+    assert "no store at" in line and "ttbi db upgrade" in line and not missing.exists()
+    # `ttbi run` makes its own new SQLite store (nothing else can be using it) at the current revision.
+    (tmp_path / "study.yaml").write_text("name: s\nbase: {train: {cars: 1}, track: {lead_in: 20.0, lead_out: 10.0, "
+                                         "elements_per_sleeper_bay: 1}, solver: {time_step: 0.001}}\n"
+                                         "axes: {train.speed: [60]}\nbaseline: none\n")
+    fresh = tmp_path / "fresh.db"
+    ran = _ttbi_cmd({"TTBI_WORKERS": "1"}, "run", str(tmp_path / "study.yaml"), "--database", str(fresh),
+                    "--plots", "", cwd=tmp_path)
+    assert ran.returncode == 0, ran.stderr
+    assert _revision(f"sqlite:///{fresh}") == HEAD
+
+
+def test_db_downgrade_takes_a_step_count_as_its_help_says(sqlite_url, tmp_path) -> None:
+    env = {"TTBI_DATABASE_URL": sqlite_url}
+    import migrations
+
+    assert _ttbi_cmd(env, "db", "upgrade").returncode == 0
+    from alembic.script import ScriptDirectory
+
+    revisions = [s.revision for s in ScriptDirectory.from_config(
+        migrations.alembic_config(sqlite_url)).walk_revisions()]  # newest first
+    helped = _ttbi_cmd(env, "db", "downgrade", "--help")
+    assert "ttbi db downgrade -1" in helped.stdout and "-N" in helped.stdout
+    one = _ttbi_cmd(env, "db", "downgrade", "-1")
+    assert one.returncode == 0 and f"revision {revisions[1]}" in one.stdout, one.stderr
+    two = _ttbi_cmd(env, "db", "downgrade", "-2", "--wait", "5")
+    assert two.returncode == 0 and f"revision {revisions[3]}" in two.stdout, two.stderr
+    assert "no such option: --bogus" in one_line_error(_ttbi_cmd(env, "db", "downgrade", "--bogus"))
+    line = one_line_error(_ttbi_cmd(env, "db", "downgrade", "-99"))
+    assert "downgrade to -99" in line
+    assert _revision(sqlite_url) == revisions[3]
+
+
+@pytest.mark.parametrize("bad", [{"TTBI_TASK_TIME_LIMIT": "soon"}, {"TTBI_BROKER_URL": "redis://a:6379/0",
+                                                                     "TTBI_BROKER_URL_FILE": "/etc/hostname"}])
+def test_db_upgrade_with_invalid_settings_is_one_line(bad, sqlite_url, tmp_path) -> None:
+    line = one_line_error(_ttbi_cmd({"TTBI_DATABASE_URL": sqlite_url, **bad}, "db", "upgrade", cwd=tmp_path))
+    assert "invalid settings" in line and all(name in line for name in bad), line
+
+
+def test_connections_carry_the_process_name(postgres_url) -> None:
+    from sqlalchemy import text
+
+    from service.db.session import make_engine, set_application_name
+
+    set_application_name("ttbi-test " + "x" * 80)
+    try:
+        engine = make_engine(postgres_url)
+        with engine.connect() as connection:
+            assert connection.execute(text("SHOW application_name")).scalar() == ("ttbi-test " + "x" * 80)[:63]
+        engine.dispose()
+    finally:
+        set_application_name("ttbi")
