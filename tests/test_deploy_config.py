@@ -272,6 +272,8 @@ def test_only_db_upgrade_migrates_every_other_command_refuses_an_old_schema(stor
     (tmp_path / "study.yaml").write_text("name: s\nbase: {train: {cars: 1}}\naxes: {train.speed: [40]}\n")
     commands = [["token", "list"], ["token", "create", "--name", "alice"], ["token", "revoke", "alice"],
                 ["studies"], ["status"], ["run", str(tmp_path / "study.yaml"), "--plots", ""]]
+    if store == "postgres":  # the token commands, as a deployment runs them; the rest share the code path
+        commands = commands[:3]
     for command in commands:
         refused = _ttbi_cmd(env, *command, cwd=tmp_path)
         line = one_line_error(refused)

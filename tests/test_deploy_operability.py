@@ -1,0 +1,180 @@
+"""What an operator sees of the processes docker-compose.yml starts, run without Docker (PostgreSQL, a private
+Redis, a Celery worker and uvicorn with compose's settings):
+
+- every line either writes is a JSON object when JSON logs are asked (Celery's own lines too, and those logged
+  before Celery sets up its logging), with millisecond times, no ANSI duplicates, and case ids on Celery's task
+  lines;
+- /metrics of the API and of a worker follow Prometheus's naming conventions and carry process_* and
+  ttbi_build_info series;
+- the health routes answer HEAD; a worker in its warm shutdown is reported as draining, not as unhealthy;
+- the worker's metrics listen on loopback unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from .conftest import free_port
+from .test_deploy_config import LateListener, _via
+from .test_deploy_topology import BASE, _admin_token, _cases, _env, _submit, _ttbi, _wait_cases
+
+BIN = Path(sys.executable).parent
+TIME = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}\+00:00$")  # ISO 8601, UTC, milliseconds
+
+
+def _lines(path: Path) -> list[dict]:
+    """Every line of a log as JSON (fails on the first one that is not)."""
+    lines = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            lines.append(json.loads(line))
+        except ValueError:
+            raise AssertionError(f"{path.name}:{number} is not JSON: {line[:200]}") from None
+    return lines
+
+
+def _check_names(text: str, where: str) -> set[str]:
+    """Prometheus conventions (prometheus.io/docs/practices/naming): snake_case, a unit suffix in base units on
+    histograms, `_total` on counters and on nothing else. Returns the family names."""
+    names = set()
+    for family in text_string_to_metric_families(text):
+        name = family.name
+        names.add(name)
+        assert re.fullmatch(r"[a-z_][a-z0-9_]*", name), (where, name)
+        assert not re.search(r"_(milliseconds|ms|minutes|hours|kilobytes|megabytes)(_|$)", name), (where, name)
+        samples = {s.name for s in family.samples}
+        if family.type == "counter":
+            assert f"{name}_total" in samples, (where, name, samples)
+        else:
+            assert not name.endswith("_total") and not any(s.endswith("_total") for s in samples), (where, name)
+        if family.type == "histogram":
+            assert name.endswith(("_seconds", "_bytes")), (where, name)
+        if name.startswith("ttbi_"):
+            assert family.documentation, (where, name)
+    assert {"process_cpu_seconds", "process_resident_memory_bytes", "process_start_time_seconds",
+            "ttbi_build_info"} <= names, (where, names)
+    build = next(f for f in text_string_to_metric_families(text) if f.name == "ttbi_build_info")  # an Info metric
+    assert build.samples[0].value == 1 and build.samples[0].labels["version"], build.samples
+    return names
+
+
+def _listening(port: int) -> set[str]:
+    addresses = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        address, hex_port = local.split(":")
+        if state == "0A" and int(hex_port, 16) == port:  # LISTEN
+            addresses.add(socket.inet_ntoa(bytes.fromhex(address)[::-1]))
+    return addresses
+
+
+def _health(name: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / "ttbi"), "worker-health", "--name", name, "--timeout", "3"],
+                          env={**os.environ, **env}, capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_json_lines_metrics_head_probes_and_a_draining_worker(postgres_url, processes) -> None:
+    broker, _ = processes.redis()
+    metrics_port = free_port()
+    env = _env(postgres_url, broker, TTBI_WORKER_METRICS_PORT=str(metrics_port))
+    assert _ttbi(env, "db", "upgrade").returncode == 0
+    headers = _admin_token(env)
+    worker = processes.worker(env, concurrency=1, name="w1")
+    node = f"w1@{socket.gethostname()}"
+    base = processes.api(env)
+    assert httpx.head(f"{base}/healthz", timeout=10).status_code == 200
+    ready = httpx.head(f"{base}/readyz", timeout=10)
+    assert ready.status_code == 200 and ready.content == b""
+    api_names = _check_names(httpx.get(f"{base}/metrics", timeout=10).text, "api")
+    assert {"ttbi_cases", "ttbi_http_request_duration_seconds"} <= api_names
+
+    # Cases of several seconds (a finer step than BASE's): one is mid-case when the worker gets SIGTERM.
+    study = {"name": "drain", "base": {**BASE, "solver": {"time_step": 1e-4}}, "axes": {"train.speed": [10, 12]},
+             "baseline": "none"}
+    study_id = _submit(base, headers, study, "deploy-drain")
+    _wait_cases(postgres_url, study_id, lambda cs: any(c.state == "running" and c.progress > 0 for c in cs))
+    assert _listening(metrics_port) == {"127.0.0.1"}  # the default: loopback, not every interface
+    _check_names(httpx.get(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).text, "worker")
+    assert _health(node, env).returncode == 0
+    worker.send_signal(signal.SIGTERM)  # warm shutdown: finishes the running case, takes no other
+    draining = None
+    deadline = time.monotonic() + 60
+    while worker.poll() is None and time.monotonic() < deadline:
+        check = _health(node, env)
+        if "draining" in check.stdout:
+            draining = check
+            break
+        time.sleep(0.2)
+    assert draining is not None and draining.returncode == 0, processes.log("w1")
+    if worker.poll() is None:  # still finishing its case: a ping through the broker goes unanswered meanwhile
+        ping = subprocess.run([str(BIN / "celery"), "--broker", broker, "inspect", "ping", "--destination", node,
+                               "--timeout", "2"], capture_output=True, text=True, timeout=60)
+        assert ping.returncode != 0 or worker.poll() is not None
+    assert worker.wait(timeout=120) == 0
+    gone = _health(node, env)
+    assert gone.returncode == 1 and "no answer" in gone.stdout, gone.stdout + gone.stderr
+    assert any(c.state == "succeeded" for c in _cases(postgres_url, study_id))
+    processes.stop()
+
+    worker_lines = _lines(processes.tmp_path / "w1.log")
+    api_lines = _lines(processes.tmp_path / "api.log")
+    for line in worker_lines + api_lines:
+        assert TIME.match(line["time"]), line
+        assert "color_message" not in line and "\x1b[" not in json.dumps(line), line
+    messages = [line["message"] for line in worker_lines]
+    assert any(m == "worker: Warm shutdown (MainProcess)" for m in messages), messages
+    assert any(m.startswith(f"worker {node} ready: ttbi ") for m in messages)  # the banner's facts, as JSON
+    task_lines = [line for line in worker_lines if line["logger"] in ("celery.worker.strategy", "celery.app.trace")]
+    assert task_lines and all(line["case_id"] for line in task_lines), task_lines
+    assert any("Uvicorn running on" in line["message"] for line in api_lines)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_worker_lines_are_json_before_celery_sets_up_logging(postgres_url, processes) -> None:
+    """A worker started while its database is down logs its waiting as JSON too (the first lines of its log)."""
+    broker, _ = processes.redis()
+    database = LateListener(("127.0.0.1", 5432))  # nothing listens yet
+    env = _env(_via(postgres_url, database.port), broker, TTBI_DATABASE_WAIT_SECONDS="120")
+    processes.worker(env, concurrency=1, name="w1")
+    log = processes.tmp_path / "w1.log"
+    deadline = time.monotonic() + 60
+    while "not reachable yet" not in (log.read_text() if log.exists() else "") and time.monotonic() < deadline:
+        time.sleep(0.2)
+    lines = _lines(log)
+    waiting = [line for line in lines if "not reachable yet" in line["message"]]
+    assert waiting and waiting[0]["logger"] == "ttbi.db" and TIME.match(waiting[0]["time"]), lines
+
+
+def test_worker_health_reports_draining_only_for_a_live_process(tmp_path, monkeypatch) -> None:
+    from worker.health import check_worker, record_state, state_file
+
+    name = f"health-test-{os.getpid()}@{socket.gethostname()}"
+    monkeypatch.setenv("TTBI_BROKER_URL", f"redis://127.0.0.1:{free_port()}/0")  # nothing there
+    try:
+        record_state(name, "draining")  # this process: alive
+        healthy, text = check_worker(name, timeout=1)
+        assert healthy and "draining for" in text
+        sleeper = subprocess.Popen(["sleep", "0"])
+        sleeper.wait()
+        state_file(name).write_text(json.dumps({"pid": sleeper.pid, "state": "draining", "since": time.time()}))
+        healthy, text = check_worker(name, timeout=1)  # its process is gone: the ping decides, and nobody answers
+        assert not healthy and ("broker unreachable" in text or "no answer" in text), text
+    finally:
+        state_file(name).unlink(missing_ok=True)
