@@ -1343,10 +1343,16 @@ def _migrate(action: str, revision: str, wait: float | None) -> None:
         wait_for_database(settings.database_url, settings.database_wait_seconds if wait is None else wait)
     except DatabaseUnavailable as error:
         fail(str(error))
+    from sqlalchemy.exc import ProgrammingError
+
     try:
         getattr(migrations, action)(settings.database_url, revision)
     except CommandError as error:  # an unknown revision, or more steps back than there are
         fail(f"{action} to {revision}: {' '.join(str(error).split())}")
+    except ProgrammingError as error:  # e.g. the application role, which may not change the schema
+        reason = str(error.orig).strip().splitlines()[0]
+        fail(f"{action} to {revision} on {safe_url(settings.database_url)}: {reason} (migrations run as the owner "
+             "of the database, e.g. the migrate job's role)")
     current = migrations.current_revision(settings.database_url)
     console.print(f"database at {safe_url(settings.database_url)} is at revision {current or 'base (empty)'}",
                   highlight=False, soft_wrap=True)

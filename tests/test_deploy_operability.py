@@ -26,7 +26,7 @@ import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from .conftest import free_port
+from .conftest import free_port, one_line_error
 from .test_deploy_config import LateListener, _via
 from .test_deploy_topology import BASE, _admin_token, _cases, _env, _submit, _ttbi, _wait_cases
 
@@ -178,3 +178,107 @@ def test_worker_health_reports_draining_only_for_a_live_process(tmp_path, monkey
         assert not healthy and ("broker unreachable" in text or "no answer" in text), text
     finally:
         state_file(name).unlink(missing_ok=True)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_api_waits_for_its_database_then_serves_and_names_its_connections(postgres_url, processes) -> None:
+    from sqlalchemy import create_engine, text
+
+    broker, _ = processes.redis()
+    database = LateListener(("127.0.0.1", 5432))  # down at the API's start
+    url = _via(postgres_url, database.port)
+    env = _env(url, broker, TTBI_DATABASE_WAIT_SECONDS="120")
+    assert _ttbi({**env, "TTBI_DATABASE_URL": postgres_url}, "db", "upgrade").returncode == 0
+    port = free_port()
+    api = processes.start([sys.executable, "-m", "uvicorn", "--factory", "service.api.app:app_from_env",
+                           "--host", "127.0.0.1", "--port", str(port)], env, "api")
+    log = processes.tmp_path / "api.log"
+    deadline = time.monotonic() + 60
+    while "not reachable yet" not in (log.read_text() if log.exists() else "") and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert "not reachable yet" in log.read_text() and api.poll() is None
+    with pytest.raises(httpx.TransportError):  # not serving while it waits: no probe passes, no request fails
+        httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2)
+    database.start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.2)
+        else:
+            raise AssertionError(processes.log("api"))
+        engine = create_engine(postgres_url)
+        with engine.connect() as connection:
+            names = set(connection.execute(text("SELECT application_name FROM pg_stat_activity WHERE datname = "
+                                                "current_database()")).scalars())
+        engine.dispose()
+        assert f"ttbi-api {socket.gethostname()}"[:63] in names, names
+        assert "reaper lock lost" not in log.read_text()
+    finally:
+        processes.stop()
+        database.stop()
+    assert all(TIME.match(line["time"]) for line in _lines(log))
+
+
+def test_database_roles_owner_migrates_application_only_uses_rows(tmp_path) -> None:
+    """docs/deploy/postgres/ttbi-roles.sql, as compose's first start runs it: neither role is a superuser, the
+    owner runs the migrations, the application role reads and writes rows but cannot change the schema."""
+    import uuid
+
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.exc import ProgrammingError
+
+    from .conftest import PG_ADMIN_URL, _port_open, _require
+
+    _require("PostgreSQL at 127.0.0.1:5432", _port_open("127.0.0.1", 5432))
+    suffix = uuid.uuid4().hex[:8]
+    db, owner, app = f"ttbi_roles_{suffix}", f"ttbi_owner_{suffix}", f"ttbi_app_{suffix}"
+    for name in ("owner", "app"):
+        (tmp_path / name).write_text(f"pw-{name}\n")
+    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE DATABASE "{db}"'))
+    base = PG_ADMIN_URL.rsplit("/", 1)[0].rsplit("@", 1)[1]  # host:port
+    try:
+        sql = Path(__file__).resolve().parents[1] / "docs/deploy/postgres/ttbi-roles.sql"
+        made = subprocess.run(["psql", "--no-psqlrc", "-h", base.split(":")[0], "-p", base.split(":")[1], "-U",
+                               "postgres", "-d", db, "--set", f"db={db}", "--set", f"owner={owner}", "--set",
+                               f"app={app}", "--set", f"owner_password_file={tmp_path / 'owner'}", "--set",
+                               f"app_password_file={tmp_path / 'app'}", "--file", str(sql)],
+                              capture_output=True, text=True, timeout=60)
+        assert made.returncode == 0, made.stderr
+        owner_url = f"postgresql+psycopg://{owner}:pw-owner@{base}/{db}"
+        app_url = f"postgresql+psycopg://{app}:pw-app@{base}/{db}"
+        assert _ttbi({"TTBI_DATABASE_URL": owner_url}, "db", "upgrade").returncode == 0
+        token = _ttbi({"TTBI_DATABASE_URL": app_url}, "token", "create", "--name", "alice")
+        assert token.returncode == 0, token.stderr
+        refused = _ttbi({"TTBI_DATABASE_URL": app_url}, "db", "downgrade", "base")
+        assert "must be owner of table" in one_line_error(refused)  # the application role cannot drop the tables
+        with admin.connect() as connection:
+            supers = dict(connection.execute(text("SELECT rolname, rolsuper OR rolcreaterole OR rolcreatedb FROM "
+                                                  "pg_roles WHERE rolname IN (:o, :a)"), {"o": owner, "a": app}).all())
+        assert supers == {owner: False, app: False}
+        engine = create_engine(app_url)
+        with engine.connect() as connection:
+            assert connection.execute(text("SELECT count(*) FROM api_tokens")).scalar() == 1
+            assert connection.execute(text("SELECT tableowner FROM pg_tables WHERE schemaname = 'public' AND "
+                                           "tablename = 'cases'")).scalar() == owner
+            with pytest.raises(ProgrammingError, match="permission denied"):
+                connection.execute(text("CREATE TABLE intruder (x int)"))
+            connection.rollback()
+            with pytest.raises(ProgrammingError, match="must be owner"):
+                connection.execute(text("ALTER TABLE cases ADD COLUMN intruder int"))
+        engine.dispose()
+    finally:
+        from service.db.session import session_factory
+
+        session_factory.cache_clear()
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
+            connection.execute(text(f'DROP ROLE IF EXISTS "{app}"'))
+            connection.execute(text(f'DROP ROLE IF EXISTS "{owner}"'))
+        admin.dispose()
