@@ -282,3 +282,45 @@ def test_database_roles_owner_migrates_application_only_uses_rows(tmp_path) -> N
             connection.execute(text(f'DROP ROLE IF EXISTS "{app}"'))
             connection.execute(text(f'DROP ROLE IF EXISTS "{owner}"'))
         admin.dispose()
+
+
+def _snapshot(directory: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(directory)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in directory.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_kernel_compiled_once_by_warm_up_then_loaded_by_two_workers_that_write_nothing(tmp_path, processes) -> None:
+    """The compose flow: the migrate job's `ttbi warm-up` is the cache's only writer; the workers started after it
+    (two at once, on one host) load the kernel from that cache and write nothing to it."""
+    cache = tmp_path / "numba-cache"
+    broker, _ = processes.redis()
+    env = {"TTBI_DATABASE_URL": f"sqlite:///{tmp_path / 'ttbi.db'}", "TTBI_BROKER_URL": broker,
+           "TTBI_EXECUTOR": "celery", "TTBI_LOG_FORMAT": "json", "TTBI_WORKER_METRICS_PORT": "0",
+           "NUMBA_CACHE_DIR": str(cache)}
+    assert _ttbi(env, "db", "upgrade").returncode == 0
+    compiled = _ttbi(env, "warm-up", timeout=240)
+    assert compiled.returncode == 0 and "solver kernel ready in" in compiled.stdout, compiled.stderr
+    compile_seconds = float(re.search(r"ready in ([0-9.]+) s", compiled.stdout).group(1))
+    before = _snapshot(cache)
+    assert any(name.endswith(".nbi") for name in before) and any(name.endswith(".nbc") for name in before)
+    started = time.monotonic()
+    for name in ("w1", "w2"):
+        processes.worker(env, concurrency=1, name=name)
+    ready: dict[str, float] = {}
+    kernel: dict[str, float] = {}
+    deadline = time.monotonic() + 120
+    while len(ready) < 2 and time.monotonic() < deadline:
+        for name in ("w1", "w2"):
+            log = processes.tmp_path / f"{name}.log"
+            for line in _lines(log) if log.exists() else []:
+                if match := re.match(r"solver kernel ready in ([0-9.]+) s", line["message"]):
+                    kernel[name] = float(match.group(1))
+                if line["message"].endswith(" ready.") and name not in ready:
+                    ready[name] = time.monotonic() - started
+        time.sleep(0.1)
+    assert len(ready) == 2, processes.log("w1") + processes.log("w2")
+    assert _snapshot(cache) == before  # loaded, not compiled again: nothing written
+    print(f"kernel: compiled in {compile_seconds:.1f} s; loaded in {kernel} s; workers ready after {ready} s")
+    assert all(seconds < compile_seconds for seconds in kernel.values()), (kernel, compile_seconds)
