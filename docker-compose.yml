@@ -115,6 +115,7 @@ services:
               "--proxy-headers", "--forwarded-allow-ips", "*", "--timeout-graceful-shutdown", "20"]
     ports: ["127.0.0.1:${TTBI_API_PORT:-8000}:8000"]  # loopback only: the public entry is the proxy
     mem_limit: ${TTBI_API_MEMORY:-1g}
+    volumes: []  # runs no solver: no use for the compiled kernel
     stop_grace_period: 30s  # open SSE streams are closed after 20 s (--timeout-graceful-shutdown)
     depends_on:
       migrate: {condition: service_completed_successfully}

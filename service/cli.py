@@ -34,6 +34,12 @@ class _Cli(typer.Typer):
         import httpx
         from sqlalchemy.exc import OperationalError
 
+        from .db.session import set_application_name
+
+        # PostgreSQL connections of this command carry its name (pg_stat_activity): "ttbi token create", ...
+        given = args[0] if args else kwargs.get("args")
+        words = [a for a in (sys.argv[1:] if given is None else given) if not a.startswith("-")][:2]
+        set_application_name(" ".join(["ttbi", *words]))
         try:
             return super().__call__(*args, **kwargs)
         except httpx.TransportError as error:

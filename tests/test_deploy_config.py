@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import subprocess
 import sys
@@ -341,3 +342,9 @@ def test_connections_carry_the_process_name(postgres_url) -> None:
         engine.dispose()
     finally:
         set_application_name("ttbi")
+    # A command names its connections after itself.
+    code = ("import service.db.session as s; from service.cli import app; "
+            "app(['token', 'list'], standalone_mode=False); print(s._application_name)")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "TTBI_DATABASE_URL": postgres_url})
+    assert done.stdout.strip().splitlines()[-1] == "ttbi token list", done.stdout + done.stderr

@@ -304,3 +304,26 @@ def test_redis_as_compose_starts_it_requires_the_secret_password(project, tmp_pa
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_every_variable_of_the_shipped_env_files_is_a_setting() -> None:
+    fields = set(Settings.model_fields)
+    for path in (ROOT / "docs/deploy").glob("*.env"):
+        for name in dotenv_values(path):
+            if name.startswith("TTBI_"):
+                assert name[5:].lower().removesuffix("_file") in fields, f"{path.name}: {name} is not a setting"
+            else:
+                assert name in ("OMP_NUM_THREADS", "NUMBA_CACHE_DIR"), f"{path.name}: {name}"
+
+
+def test_ttbi_worker_takes_a_node_name() -> None:
+    """`ttbi worker -n NAME` passes the name to Celery (two workers on one host need two names)."""
+    code = ("import worker.celery_app as w; w.app.worker_main = lambda argv: print(argv); "
+            "from service.cli import app; app(['worker', '-n', 'w9@%h', '--concurrency', '1'], standalone_mode=False)")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "TTBI_DATABASE_URL": "sqlite://"})
+    assert done.returncode == 0, done.stderr
+    import ast
+
+    argv = ast.literal_eval(done.stdout.strip().splitlines()[-1])
+    assert argv[argv.index("-n") + 1] == "w9@%h" and "-Q" in argv and "--concurrency=1" in argv
