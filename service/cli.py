@@ -358,8 +358,8 @@ def require_schema(url: str, create_new_sqlite: bool = False) -> None:
 
     sqlite_file = Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
     if sqlite_file is not None and not sqlite_file.exists() and not create_new_sqlite:
-        fail(f"no store at {sqlite_file}: create it with 'ttbi db upgrade' (TTBI_DATABASE_URL={url}), or give "
-             "--database FILE")
+        fail(f"no store at {sqlite_file}: run a study first ('ttbi run STUDY.yaml' makes one), give --database FILE, "
+             "or create an empty one with 'ttbi db upgrade'")
     if create_new_sqlite and sqlite_file is not None and (
             not sqlite_file.exists() or migrations.current_revision(url) is None):
         migrations.upgrade(url)
@@ -1412,6 +1412,7 @@ def en1991_cmd(
     if plots is not None:
         _output_dir(plots)
     url = _embedded_settings(database, None).database_url
+    require_schema(url)
     written = []
     with session_scope(url) as session:
         try:
