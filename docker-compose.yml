@@ -75,6 +75,8 @@ services:
     mem_limit: ${TTBI_REDIS_MEMORY:-256m}
     # The password from the secret file, given as configuration on standard input (`redis-server -`): it is in no
     # command line or environment. exec: redis-server is the process that gets SIGTERM (a clean AOF shutdown).
+    # user: the image's entrypoint drops root only for a command that starts with redis-server, not for sh.
+    user: redis
     command:
       - sh
       - -c

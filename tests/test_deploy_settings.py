@@ -283,6 +283,7 @@ def test_redis_as_compose_starts_it_requires_the_secret_password(project, tmp_pa
     # Here, not in a container: a free port, loopback, the data in tmp.
     script = script.replace("redis-server -", f"redis-server - --port {port} --bind 127.0.0.1 --dir {tmp_path}")
     assert interpolate(service["command"], {})[:2] == ["sh", "-c"]
+    assert service["user"] == "redis"  # not root: the image's entrypoint steps down only for "redis-server ..."
     proc = subprocess.Popen(["sh", "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         _wait_port(port)
