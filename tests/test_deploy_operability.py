@@ -110,6 +110,14 @@ def test_json_lines_metrics_head_probes_and_a_draining_worker(postgres_url, proc
     study_id = _submit(base, headers, study, "deploy-drain")
     _wait_cases(postgres_url, study_id, lambda cs: any(c.state == "running" and c.progress > 0 for c in cs))
     assert _listening(metrics_port) == {"127.0.0.1"}  # the default: loopback, not every interface
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(postgres_url)
+    with engine.connect() as connection:  # the worker's connections are named after its node
+        names = set(connection.execute(text("SELECT application_name FROM pg_stat_activity WHERE datname = "
+                                            "current_database()")).scalars())
+    engine.dispose()
+    assert f"ttbi-worker {node}" in names, names
     _check_names(httpx.get(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).text, "worker")
     assert _health(node, env).returncode == 0
     worker.send_signal(signal.SIGTERM)  # warm shutdown: finishes the running case, takes no other
