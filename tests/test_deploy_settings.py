@@ -11,6 +11,7 @@ engine needed), and what the processes it starts make of it:
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import socket
@@ -72,7 +73,7 @@ def effective_environment(service: str, project: Path, dotenv: dict[str, str] | 
     with `dotenv` as the shell and ./.env variables."""
     compose = interpolate(yaml.safe_load(COMPOSE_FILE.read_text()), dotenv or {})
     spec = compose["services"][service]
-    env = image_env()
+    env = image_env() if "build" in spec else {}  # the other images' ENV is theirs, not read here
     for entry in spec.get("env_file") or []:
         entry = {"path": entry} if isinstance(entry, str) else entry
         path = project / entry["path"]
@@ -328,3 +329,30 @@ def test_ttbi_worker_takes_a_node_name() -> None:
 
     argv = ast.literal_eval(done.stdout.strip().splitlines()[-1])
     assert argv[argv.index("-n") + 1] == "w9@%h" and "-Q" in argv and "--concurrency=1" in argv
+
+
+@pytest.mark.parametrize("service", sorted(yaml.safe_load(COMPOSE_FILE.read_text())["services"]))
+def test_every_service_mounts_every_secret_its_environment_and_commands_read(service, project) -> None:
+    """For every service: the effective environment, and each /run/secrets/NAME it or its command and health check
+    read is a secret the service mounts."""
+    compose = interpolate(yaml.safe_load(COMPOSE_FILE.read_text()), {})
+    spec = compose["services"][service]
+    env = effective_environment(service, project)
+    read = set(re.findall(r"/run/secrets/([a-z_]+)", json.dumps([env, spec.get("command"), spec.get("healthcheck")])))
+    assert read <= set(spec.get("secrets") or []), (service, read, spec.get("secrets"))
+    expected = {
+        "postgres": {"POSTGRES_USER": "postgres", "POSTGRES_DB": "ttbi",
+                     "POSTGRES_PASSWORD_FILE": "/run/secrets/postgres_password"},
+        "proxy": {"TTBI_DOMAIN": "localhost"},
+        "migrate": {"TTBI_DATABASE_URL": "postgresql+psycopg://ttbi@postgres:5432/ttbi"},
+        "api": {"TTBI_DATABASE_URL": "postgresql+psycopg://ttbi_app@postgres:5432/ttbi"},
+        "worker": {"TTBI_DATABASE_URL": "postgresql+psycopg://ttbi_app@postgres:5432/ttbi"},
+        "redis": {},
+    }[service]
+    assert {k: env.get(k) for k in expected} == expected, env
+    if service == "proxy":  # a compose variable: from ./.env or the shell
+        assert effective_environment(service, project, {"TTBI_DOMAIN": "ttbi.example.org"})["TTBI_DOMAIN"] == \
+            "ttbi.example.org"
+    if service in ("postgres", "redis", "proxy"):  # not ttbi's: ./ttbi.env does not reach them
+        (project / "ttbi.env").write_text("TTBI_DOMAIN=elsewhere\nPOSTGRES_USER=ttbi\n")
+        assert effective_environment(service, project) == env
