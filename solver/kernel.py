@@ -4,7 +4,7 @@ The kernel holds no model logic: it takes the arrays the fast integrator built (
 history matrix, vehicle blocks, contact tables) and the per-step inputs of the moving load (DOFs and
 coefficients under every wheel, irregularity, moving forces), and does what `FastIntegrator` describes:
 triangular passes, flexibility renewal and contraction, the contact solve with the no-tension state
-iteration (the same rules as `contact_law.ContactLaw`, compared on constructed states in the tests), the
+iteration (the rules of `contact_law`, called from here as from the reference path and the static start), the
 Newmark update and the recording of the probes. `NUMBA_DISABLE_JIT=1` runs the same code as Python.
 
 Error codes returned in `counters[STATUS]`: 0 ok, 1 contact system not positive definite, 2 non-finite state.
@@ -18,6 +18,7 @@ from numba import config, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from . import contact_law
 from .band_layout import _NEAR
 
 # Slots of the int64 counters array shared with the integrator.
@@ -371,28 +372,6 @@ def _copy(source, target):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _all_compressed(values, may_lift):
-    for i in range(values.size):
-        if may_lift[i] and not values[i] < 0.0:
-            return False
-    return True
-
-
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def contact_state(gap, bonded, is_vertical, vertical_of, out):
-    """The state implied by the gaps (contact_law.contact_state): vertical closed while compressed or bonded,
-    lateral closed while its wheel's vertical contact is."""
-    m = gap.size
-    for i in range(m):
-        if is_vertical[i]:
-            out[i] = bonded[i] or gap[i] < 0.0
-    for i in range(m):
-        if not is_vertical[i]:
-            j = vertical_of[i]
-            out[i] = bonded[j] or gap[j] < 0.0
-
-
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def solve_state(S, g0, compliance, active, lam, gap):
     """λ and the gaps for a given contact state: S_aa λ_a = g0_a, λ = 0 elsewhere, gap = g0 − (S − D⁻¹) λ.
     Returns False when the system is not positive definite."""
@@ -436,15 +415,12 @@ def solve_state(S, g0, compliance, active, lam, gap):
 
 @njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
 def settle(S, g0, compliance, active, may_lift, bonded, is_vertical, vertical_of, max_iterations, lam, counters):
-    """Iterate the contact state to a fixed point (Eq. 4), `active` updated in place; λ in `lam`.
-
-    The rules of contact_law.ContactLaw.settle: the state implied by the gaps replaces the current one until
-    it repeats the current one (done) or an earlier one (a cycle: the wheels that flip in it graze: vertical
-    closed, lateral open, opened if even then in tension). Returns False if a solve failed.
-    """
+    """Iterate the contact state to a fixed point (Eq. 4), `active` updated in place; λ in `lam`: the loop of
+    contact_law (its `step` decides, solve_state solves). Returns False if a solve failed."""
     m = g0.size
     gap = np.empty(m)
     new = np.empty(m, np.bool_)
+    wheel = np.empty(m, np.bool_)
     seen = np.empty((max_iterations, m), np.bool_)
     n_seen = 0
     iteration = 0
@@ -453,70 +429,24 @@ def settle(S, g0, compliance, active, may_lift, bonded, is_vertical, vertical_of
         iteration += 1
         if not solve_state(S, g0, compliance, active, lam, gap):
             return False
-        if _all_compressed(gap, may_lift):
-            new[:] = True
-        else:
-            contact_state(gap, bonded, is_vertical, vertical_of, new)
-        same = True
-        for i in range(m):
-            if new[i] != active[i]:
-                same = False
-                break
-        if same:
+        code, n_seen = contact_law.step(gap, active, may_lift, bonded, is_vertical, vertical_of, seen, n_seen, new,
+                                        wheel)
+        if code == contact_law.SETTLED:
             settled = True
             break
-        _copy(active, seen[n_seen])
-        n_seen += 1
-        repeat = -1
-        for k in range(n_seen):
-            equal = True
-            for i in range(m):
-                if seen[k, i] != new[i]:
-                    equal = False
-                    break
-            if equal:
-                repeat = k
-                break
-        if repeat >= 0:
-            if not _graze(S, g0, compliance, seen[repeat:n_seen], is_vertical, vertical_of, active, lam, gap):
+        if code == contact_law.CYCLE:
+            if not solve_state(S, g0, compliance, active, lam, gap):
+                return False
+            if contact_law.release_tension(wheel, gap, active) and not solve_state(S, g0, compliance, active, lam,
+                                                                                     gap):
                 return False
             counters[GRAZING] += 1
             settled = True
             break
-        _copy(new, active)
     if not settled:
         counters[LIMIT_HITS] += 1
     if iteration > counters[ITERATIONS_MAX]:
         counters[ITERATIONS_MAX] = iteration
-    return True
-
-
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
-def _graze(S, g0, compliance, cycle, is_vertical, vertical_of, active, lam, gap):
-    m = g0.size
-    wheel = np.zeros(m, np.bool_)  # vertical contacts of the wheels that flip in the cycle
-    for i in range(m):
-        closed_always = True
-        for k in range(cycle.shape[0]):
-            if cycle[k, i] != cycle[0, i]:
-                wheel[vertical_of[i]] = True
-            closed_always = closed_always and cycle[k, i]
-        active[i] = closed_always
-    for i in range(m):
-        if wheel[i]:
-            active[i] = True
-    for i in range(m):
-        if wheel[vertical_of[i]] and not is_vertical[i]:
-            active[i] = False
-    if not solve_state(S, g0, compliance, active, lam, gap):
-        return False
-    tension = False
-    for i in range(m):
-        if wheel[i] and gap[i] >= 0.0:
-            active[i] = False
-            tension = True
-    if tension:
-        return solve_state(S, g0, compliance, active, lam, gap)
     return True
 
 
@@ -712,7 +642,7 @@ def run_chunk(
                     return step
                 if counters[ITERATIONS_MAX] < 1:
                     counters[ITERATIONS_MAX] = 1
-                done = _all_compressed(lam, may_lift)
+                done = contact_law.all_compressed(lam, may_lift)
             if not done:
                 _mirror(S)  # the state iteration's solves read all of S
                 before = active.copy()

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .contact_law import contact_state
+from .contact_law import ContactLaw
 from .errors import SolverError
 from .loads import StepInput
 from .structure import Structure
@@ -23,16 +23,17 @@ def static_state(structure: Structure, train: TrainModel, inp: StepInput, max_it
         return spla.spsolve(K, r), np.zeros(0), np.zeros(0), active
     B = contact_vectors(inp, train, structure.n)
     k = train.contacts.stiffness
-    for _ in range(max_iterations):
-        D = sp.diags(np.where(active, k, 0.0))
+
+    def solve(state: np.ndarray) -> tuple:
+        D = sp.diags(np.where(state, k, 0.0))
         x = spla.spsolve((K + B @ D @ B.T).tocsc(), r + B @ (D @ inp.irregularity))
         gap = B.T @ x - inp.irregularity
-        new_active = contact_state(train.contacts, gap)
-        if np.array_equal(new_active, active):
-            break
-        active = new_active
-    else:
+        return np.where(state, k * gap, 0.0), gap, x
+
+    # The same law as every time step (contact_law), from every contact closed.
+    law = ContactLaw(train.contacts, max_iterations)
+    lam, active, x = law.settle(solve, active)
+    if law.iteration_limit_hits:
         raise SolverError(f"the static start found no consistent contact state in {max_iterations} iterations "
                           "(wheels at the start position alternate between lifted and loaded)")
-    lam = np.where(active, k * gap, 0.0)
     return x[: structure.n], x[structure.n :], lam, active

@@ -1,15 +1,23 @@
-"""The compiled kernel against the readable implementations: contact law on constructed states, band passes."""
+"""The compiled kernel against the readable implementations: its contact iteration on constructed states, one
+contact law for every path, band passes."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver import Model, band_layout, kernel
-from solver.contact_law import ContactLaw, contact_state
+from solver import Model, band_layout, contact_law, kernel
+from solver.contact_law import ContactLaw
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _contacts(wheels: int, bonded: np.ndarray | None = None):
@@ -80,7 +88,7 @@ def test_kernel_contact_law_equals_the_readable_one_on_constructed_states() -> N
     assert all(count > 0 for count in outcomes.values()), outcomes
 
 
-def test_kernel_contact_state_equals_the_readable_one() -> None:
+def test_contact_state_is_the_no_tension_rule() -> None:
     rng = np.random.default_rng(3)
     for _ in range(200):
         wheels = int(rng.integers(1, 8))
@@ -88,8 +96,54 @@ def test_kernel_contact_state_equals_the_readable_one() -> None:
         contacts = _contacts(wheels, bonded)
         gap = rng.normal(size=2 * wheels)
         out = np.zeros(gap.size, bool)
-        kernel.contact_state(gap, contacts.bonded, contacts.direction == 0, contacts.vertical_of, out)
-        np.testing.assert_array_equal(out, contact_state(contacts, gap))
+        contact_law.contact_state(gap, contacts.bonded, contacts.direction == 0, contacts.vertical_of, out)
+        # Eq. (4): a vertical contact closed while compressed or bonded; a lateral one while its wheel's vertical is.
+        vertical = contacts.bonded | (gap < 0.0)
+        np.testing.assert_array_equal(out, np.where(contacts.direction == 0, vertical, vertical[contacts.vertical_of]))
+        np.testing.assert_array_equal(contact_law.implied_state(contacts, gap), out)
+
+
+# A test-only contact law, put in place of the real one in a process that runs the solver's code as Python (numba's
+# compiled functions would keep the law they were compiled with): every contact stays closed, in tension too.
+_CHANGED_LAW_RUN = """
+import json, sys
+from solver import Model, contact_law, simulate
+if sys.argv[1] == "never_open":
+    def never_open(gap, bonded, is_vertical, vertical_of, out):
+        out[:] = True
+    contact_law.contact_state = never_open
+    contact_law.all_compressed = lambda values, may_lift: True
+# One car over a 5 mm step down in both rails (its wheels fly over it), at a coarse step: a few hundred steps.
+step = {"kind": "profile", "x": [-20.0, 5.0, 5.0001, 40.0], "vertical_left": [0.0, 0.0, -5e-3, -5e-3],
+        "vertical_right": [0.0, 0.0, -5e-3, -5e-3]}
+model = Model.model_validate({"bridge": None, "track": {"length": 10.0, "lead_in": 10.0, "lead_out": 10.0,
+                              "elements_per_sleeper_bay": 1}, "train": {"cars": 1, "speed": 60.0},
+                              "contact": {"kind": "hertz"}, "irregularity": step, "solver": {"time_step": 1e-3},
+                              "output": {"keep_series": False, "points": {"A": 5.0}}})
+out = {}
+for method in ("fast", "reference"):
+    result = simulate(model, method=method)
+    out[method] = {"peaks": result.peaks, "openings": result.meta["contact_openings"]}
+print(json.dumps(out))
+"""
+
+
+def test_a_changed_contact_law_changes_the_fast_and_the_reference_path_alike() -> None:
+    runs = {}
+    for law in ("as_is", "never_open"):
+        done = subprocess.run([sys.executable, "-c", _CHANGED_LAW_RUN, law], capture_output=True, text=True, cwd=ROOT,
+                              env={**os.environ, "NUMBA_DISABLE_JIT": "1"}, timeout=600)
+        assert done.returncode == 0, done.stderr
+        runs[law] = json.loads(done.stdout.strip().splitlines()[-1])
+    for law, run in runs.items():  # the kernel, the reference path and the static start follow the law in place
+        fast, reference = run["fast"], run["reference"]
+        assert fast["openings"] == reference["openings"], law
+        for name, value in reference["peaks"].items():
+            assert fast["peaks"][name] == pytest.approx(value, rel=1e-7, abs=1e-9), (law, name)
+    assert runs["as_is"]["fast"]["openings"] > 0
+    assert runs["never_open"]["fast"]["openings"] == 0
+    force = "wheel_rail_force_vertical_left"
+    assert runs["never_open"]["fast"]["peaks"][force] != pytest.approx(runs["as_is"]["fast"]["peaks"][force], rel=1e-3)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7, 8, 9, 30, 80, 81])
