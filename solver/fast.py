@@ -134,18 +134,19 @@ class FastIntegrator:
         started = time.perf_counter()
         irregularity = chunk.irregularity if self.rho_scale is None else chunk.irregularity * self.rho_scale
         done = kernel.run_chunk(
-            chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved, chunk.force_dofs,
-            chunk.force_weights,
-            self.storage, self.upper_right, self.lower_table, self.lower_data, self.upper_table,
-            self.upper_data, self.inv_diag,
-            *self.history, self.r_const, self.state.dashpot_weights,
-            self.state.update_weights, self.c, self.carry,
-            self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share, *self.gv_csr,
-            self.vehicle_dofs,
-            self.vehicle_coefs, self.may_lift, self.bonded, self.is_vertical, self.vertical_of, self.max_iterations,
-            self.state.array, self.active, self.R, self._x0, self._load, self._r, self._packed_state,
-            first_step, rec.probe_index, rec.u_probe, rec.a_probe, rec.lam,
-            rec.car_body_index_array, rec.car_acc, rec.sprung_acc_array, self.counters,
+            kernel.ChunkInputs(chunk.dofs, chunk.coefs, irregularity, chunk.lo, chunk.hi, chunk.moved,
+                               chunk.force_dofs, chunk.force_weights),
+            kernel.Band(self.storage, self.upper_right, self.lower_table, self.lower_data, self.upper_table,
+                        self.upper_data, self.inv_diag),
+            kernel.History(*self.history, self.r_const, self.state.dashpot_weights, self.state.update_weights,
+                           float(self.c), self.carry),
+            kernel.ContactSystem(self.flex, self.row_offset, self.local, self.S0, self.compliance, self.damping_share,
+                                 *self.gv_csr, self.vehicle_dofs, self.vehicle_coefs, self.may_lift, self.bonded,
+                                 self.is_vertical, self.vertical_of, int(self.max_iterations)),
+            kernel.Work(self.state.array, self.active, self.R, self._x0, self._load, self._r, self._packed_state),
+            kernel.Recording(int(first_step), rec.probe_index, rec.u_probe, rec.a_probe, rec.lam,
+                             rec.car_body_index_array, rec.car_acc, rec.sprung_acc_array),
+            self.counters,
         )
         if compiling:
             self.compile_seconds = time.perf_counter() - started
