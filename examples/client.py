@@ -40,9 +40,12 @@ def problem(response: httpx.Response) -> ClientError:
     return ClientError(f"{response.status_code} {body.get('title', '')}: {detail}")
 
 
-def read_study(path: Path) -> dict:
+def read_study(path: Path) -> str:
+    """The study file's text, checked to be a YAML (or JSON) mapping. It is sent as it is, as YAML: the server reads
+    numbers such as 1e10 as numbers (PyYAML here would give a string, which the server refuses)."""
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        data = yaml.safe_load(text)
     except (OSError, UnicodeDecodeError) as error:
         raise ClientError(f"{path}: cannot be read as a text file ({getattr(error, 'strerror', None) or error})") \
             from None
@@ -50,7 +53,7 @@ def read_study(path: Path) -> dict:
         raise ClientError(f"{path}: not valid YAML ({' '.join(str(error).split())})") from None
     if not isinstance(data, dict):
         raise ClientError(f"{path}: expected a study (a mapping with name, base, axes: docs/study.md)")
-    return data
+    return text
 
 
 def follow(client: httpx.Client, study_id: str) -> dict:
@@ -93,7 +96,8 @@ def run(args: argparse.Namespace) -> None:
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     with httpx.Client(base_url=args.server, headers=headers, timeout=30) as client:
         try:
-            response = client.post("/api/v1/studies", json=study)
+            response = client.post("/api/v1/studies", content=study.encode(),
+                                   headers={"content-type": "application/yaml"})
         except httpx.TransportError as error:
             raise ClientError(f"cannot reach {args.server} ({error.__class__.__name__}); is 'ttbi serve' running "
                               "there, or is --server / TTBI_SERVER right?") from None

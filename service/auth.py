@@ -20,6 +20,7 @@ class Principal:
 
     owner: str
     admin: bool
+    token_id: str | None = None  # the token it was authenticated with (open streams end when it is revoked)
 
 
 class TokenError(ValueError):
@@ -61,4 +62,11 @@ def authenticate(session: Session, secret: str) -> Principal | None:
     token = session.execute(select(ApiToken).where(ApiToken.token_hash == _digest(secret))).scalar_one_or_none()
     if token is None or token.revoked_at is not None:
         return None
-    return Principal(owner=token.name, admin=token.is_admin)
+    return Principal(owner=token.name, admin=token.is_admin, token_id=token.id)
+
+
+def revoked_tokens(session: Session, token_ids: list[str]) -> set[str]:
+    """Those of `token_ids` that are revoked or gone (one query for any number of them)."""
+    valid = set(session.execute(select(ApiToken.id).where(ApiToken.id.in_(token_ids),
+                                                          ApiToken.revoked_at.is_(None))).scalars())
+    return set(token_ids) - valid

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import csv
 import io
 import json
 import math
@@ -23,8 +22,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from . import csvsafe
 from .backends import Backend, LocalBackend, NotFound, ServerBackend, ServerError, as_time
 from .config import safe_url
+from .yamlload import load_yaml
 
 
 class _Cli(typer.Typer):
@@ -173,7 +174,7 @@ def _load_yaml(path: Path | None, what: str = "file") -> dict:
     if "\x00" in text:
         fail(f"{path}: not a text file (binary); give a YAML {what} (e.g. {EXAMPLE[what]})")
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as error:
         fail(f"{path}: not valid YAML ({' '.join(str(error).split())})")
     if data is None:
@@ -200,9 +201,11 @@ def _looks_like_case(data: dict) -> bool:
 
 
 def _first_error(error: ValidationError) -> str:
+    from solver.model import error_message
+
     e = error.errors()[0]
     where = ".".join(str(p) for p in e["loc"])
-    return f"{where}: {e['msg']}" if where else e["msg"]
+    return f"{where}: {error_message(e)}" if where else error_message(e)
 
 
 def _print_warnings(warnings: Counter, total: int | None = None) -> None:
@@ -234,7 +237,7 @@ def case(
         if "=" not in item:
             fail(f"--set {item!r}: expected dotted.key=value")
         key, value = item.split("=", 1)
-        set_path(data, key.strip(), yaml.safe_load(value))
+        set_path(data, key.strip(), load_yaml(value))
     try:
         model = Model.model_validate(data)
     except ValidationError as error:
@@ -384,7 +387,7 @@ def _emit(text: str, out: Path | None) -> None:
 
 def _csv(header: list[str], rows: list[list[Any]]) -> str:
     buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
+    writer = csvsafe.writer(buffer, lineterminator="\n")  # no cell a spreadsheet runs as a formula
     writer.writerow(header)
     writer.writerows(rows)
     return buffer.getvalue()
@@ -626,8 +629,10 @@ def run(
         fail("--new and --resume: give one (--new starts another study, --resume carries on this file's study)")
     settings, definition, specs = _expand_file(study_file, database, workers)
     figures = plots is not None and str(plots) not in ("", ".")
-    if figures:  # checked before the run, not after it
-        _output_dir(plots / definition.name)
+    from .paths import name_slug, study_dir_name
+
+    if figures:  # checked before the run, not after it (a name without a usable slug: a folder named by the id)
+        _output_dir(plots / (name_slug(definition.name) or "study"))
     valid, _ = names_of_models(s.model for s in specs)
     if metric:  # before any case runs: an unknown name is an error listing the valid ones, not an empty table
         from solver.registry import UnknownMetricError, check_names
@@ -683,13 +688,15 @@ def run(
         from .paths import write_error
         from .plots import write_standard_plots
 
+        # Never a path from the name: one safe component under plots/ (service/paths.py), or the id.
+        figure_dir = plots / study_dir_name(definition.name, study_id)
         with session_scope(settings.database_url) as session:
             try:
-                written = write_standard_plots(session, session.get(Study, study_id), plots / definition.name)
+                written = write_standard_plots(session, session.get(Study, study_id), figure_dir)
             except OSError as error:  # checked before the run; a disk filled since is still one line
-                fail(str(write_error(plots / definition.name, error)))
+                fail(str(write_error(figure_dir, error)))
         if written:
-            console.print(f"figures: {len(written)} PNG files in {plots / definition.name}/ "
+            console.print(f"figures: {len(written)} PNG files in {figure_dir}/ "
                           f"({', '.join(sorted({p.name.split('-')[0] for p in written}))}; any other: "
                           f"ttbi plot {study_id[:8]} speed|sleepers|heatmap|history --metric M)", highlight=False)
     console.print(f"study {definition.name} ({study_id}): {s['state']}; {s['total']} cases: {counts_text(s['counts'])}; "
@@ -1011,7 +1018,9 @@ def export(study_id: Annotated[str, typer.Argument(help="Study id or its start")
     with backend(server, database, token) as store:
         study = store.study(study_id)
         if out is None:  # NAME-ID.csv here, checked before the peaks are read
-            out = Path(f"{study['name']}-{study['id'][:8]}.csv")
+            from .paths import name_slug
+
+            out = Path(f"{name_slug(study['name']) or 'study'}-{study['id'][:8]}.csv")  # never a path from the name
             _output_file(out)
         metrics = _metrics_of(store, study_id, None, None)
         items = store.cases(study_id)

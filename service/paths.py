@@ -4,6 +4,7 @@ all the same is one line naming the path (never a traceback after a long run).""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 
@@ -54,3 +55,27 @@ def check_output_dir(path: Path) -> None:
 def write_error(path: Path, error: OSError) -> OutputPathError:
     """One line for a write that failed although the path was checked (a full disk, a directory removed since)."""
     return OutputPathError(f"{path}: cannot be written ({error.strerror or error})")
+
+
+# Windows device names: a file or directory called so (with any extension) is the device, not a file.
+RESERVED_NAMES = frozenset({"con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)),
+                            *(f"lpt{i}" for i in range(1, 10))})
+MAX_SLUG = 80  # characters of a name used in a file or directory name
+
+
+def name_slug(name: str) -> str | None:
+    """A study name as one file-name component that cannot leave the folder it is put in: letters, digits, '.', '_'
+    and '-' kept, every other run of characters (separators, NUL, spaces, '..' as a path) one '-', no leading or
+    trailing dots or dashes, at most MAX_SLUG characters. None when nothing usable is left (a name of only dots or
+    separators, an absolute path's root, a reserved device name such as 'NUL' or 'con.txt'): use the study's id."""
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", name)
+    slug = re.sub(r"\.{2,}", "-", slug)  # no '..' anywhere, so no part of it reads as the parent directory
+    slug = re.sub(r"-{2,}", "-", slug).strip(".-")[:MAX_SLUG].strip(".-")
+    if not slug or slug.split(".", 1)[0].lower() in RESERVED_NAMES:
+        return None
+    return slug
+
+
+def study_dir_name(name: str, study_id: str) -> str:
+    """The directory (or file stem) of a study's outputs: its name's slug, else its id's first 8 characters."""
+    return name_slug(name) or study_id[:8]

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from solver import Model
 from solver.fingerprint import solver_fingerprint
+from solver.model import error_message
 from solver.registry import UnknownMetricError, check_names, metric_names, series_names
 
 DEFECT_AXIS = "unsupported_sleepers"
@@ -28,7 +29,8 @@ MAX_RANGE_VALUES = 100_000  # a range longer than this is a typo (the case limit
 class StudyDefinition(BaseModel):
     """A base model plus parameter axes; every combination of axis values is one case."""
 
-    model_config = ConfigDict(extra="forbid")
+    # Strict as the model is: the documented types, nothing coerced ("force": "yes" or a seed "1" is refused).
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     name: str = Field(..., min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]*$",
                       description="Study name (no control characters)")
@@ -116,6 +118,11 @@ def is_range(values: Any) -> bool:
     return isinstance(values, dict) and set(values) >= RANGE_KEYS and set(values) <= RANGE_KEYS | {"unit"}
 
 
+def _kind(value: Any) -> str:
+    return {bool: "a boolean", str: "a string", type(None): "null", list: "a list", dict: "a mapping"}.get(
+        type(value), type(value).__name__)
+
+
 def _schema_bounds(path: str) -> tuple[float | None, float | None, bool, bool]:
     """(lower, upper, lower inclusive, upper inclusive) of a numeric model field from the solver schema, or Nones."""
     from pydantic import BaseModel as _Base
@@ -168,8 +175,10 @@ def parse_range(path: str, spec: dict) -> RangeAxis:
     values = {}
     for key in ("from", "to", "step"):
         value = spec[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(f"{where}: '{key}' must be a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where}: '{key}' must be a number, got {_kind(value)} {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: '{key}' = {value!r} is not a finite number")
         values[key] = float(value)
     start, stop, step = values["from"], values["to"], values["step"]
     if step <= 0:
@@ -269,7 +278,7 @@ def resolve(base: dict, assignments: dict[str, Any], field_prefix: str = "base")
         first = error.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         context = ", ".join(f"{k}={label_of(v)}" for k, v in assignments.items())
-        raise StudyError(where or field_prefix, f"{first['msg']}" + (f" (case {context})" if context else "")) from None
+        raise StudyError(where or field_prefix, error_message(first) + (f" (case {context})" if context else "")) from None
 
 
 def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[CaseSpec]:
@@ -376,7 +385,7 @@ def _record_defect_seats(specs: dict[str, CaseSpec]) -> None:
             first = error.errors()[0]
             raise StudyError(".".join(str(p) for p in first["loc"]) or "output.sleepers",
                              f"the intact baseline {baseline.params} cannot record its defect cases' seats: "
-                             f"{first['msg']}") from None
+                             f"{error_message(first)}") from None
         baseline.model_hash = model_hash(baseline.model)
 
 

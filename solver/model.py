@@ -17,7 +17,29 @@ DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track
 
 
 class _Schema(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=False)
+    # Strict: a number is a number (never a bool or a string such as "100" coerced to one), an integer an integer,
+    # and NaN or infinity is refused as not finite rather than failing a bound with a confusing message.
+    model_config = ConfigDict(extra="forbid", validate_assignment=False, strict=True, allow_inf_nan=False)
+
+
+_KINDS = {bool: "a boolean", str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a mapping",
+          type(None): "null"}
+
+
+def error_message(error: dict) -> str:
+    """One pydantic error as users read it: NaN and infinities are 'not a finite number' (not a bound they miss),
+    and a value of the wrong type is named with its type ('got a string "100"'), since nothing is coerced."""
+    kind, given = error.get("type", ""), error.get("input")
+    if kind == "finite_number":
+        return f"{given!r} is not a finite number"
+    message = error["msg"]
+    if kind.endswith("_type") or kind in ("literal_error", "enum"):
+        shown = repr(given) if not isinstance(given, dict | list) else type(given).__name__
+        if len(shown) > 40:
+            shown = shown[:37] + "..."
+        message += f", got {_KINDS.get(type(given), type(given).__name__)}" + (
+            f" {shown}" if not isinstance(given, dict | list | type(None)) else "")
+    return message
 
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -78,8 +100,14 @@ class Bridge(_Schema):
     @classmethod
     def _damping_value(cls, value: object) -> object:
         # One clear message instead of one per member of the union.
+        if isinstance(value, bool):
+            raise ValueError(f"{value!r} is not allowed (a boolean): give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 "
+                             "Table 6.6)")
         if isinstance(value, str) and value != "en1991":
             raise ValueError(f"{value!r} is not allowed: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 Table 6.6)")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{value!r} is not a finite number: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 "
+                             "Table 6.6)")
         if isinstance(value, int | float) and not isinstance(value, bool) and not 0 <= value < 1:
             raise ValueError(f"{value} is not allowed: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 Table 6.6)")
         return value
@@ -97,7 +125,9 @@ class Bridge(_Schema):
         if (numbers is None or len(numbers) != 2
                 or not all(isinstance(f, int | float) and not isinstance(f, bool) for f in numbers)):
             raise ValueError(f"{value!r} is not allowed: {allowed}")
-        if not all(math.isfinite(f) for f in numbers) or not 0 < numbers[0] < numbers[1]:
+        if not all(math.isfinite(f) for f in numbers):
+            raise ValueError(f"{numbers} Hz is not allowed: not a finite number; {allowed}")
+        if not 0 < numbers[0] < numbers[1]:
             raise ValueError(f"{numbers} Hz is not allowed: {allowed}")
         return [float(f) for f in numbers]
 

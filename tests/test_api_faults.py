@@ -91,7 +91,7 @@ def test_settings_that_cannot_work_refuse_to_start_with_one_line(tmp_path) -> No
                          "TTBI_HEARTBEAT_SECONDS (5 s)"], (command[0], lines)
 
 
-def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite_url) -> None:
+def test_reuse_is_per_owner_and_reveals_nothing_across_owners(sqlite_url) -> None:
     migrations.upgrade(sqlite_url)
     with session_scope(sqlite_url) as session:
         tokens = {name: create_token(session, name) for name in ("alice", "bob")}
@@ -102,28 +102,32 @@ def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite
         first = c.post("/api/v1/studies", json=SMALL_STUDY, headers=alice).json()["id"]
         _fake_results(sqlite_url, first)
         with session_scope(sqlite_url) as session:
+            session.execute(update(Case).where(Case.study_id == first).values(wall_time=123.0,
+                                                                               meta={"wall_time": 123.0}))
             alice_ids = set(session.execute(select(Case.id).where(Case.study_id == first)).scalars())
+        # The same owner again: every case reused at once, referencing her own results.
         again = c.post("/api/v1/studies", json=SMALL_STUDY, headers=alice).json()["id"]
-        theirs = c.post("/api/v1/studies", json=SMALL_STUDY, headers=bob).json()["id"]
-        assert c.get(f"/api/v1/studies/{theirs}", headers=bob).json()["counts"]["reused"] == 12
-        # Same owner: referenced. Another owner: copied, so every id bob sees is his own.
+        assert c.get(f"/api/v1/studies/{again}", headers=alice).json()["counts"]["reused"] == 12
         mine = c.get(f"/api/v1/studies/{again}/cases", headers=alice).json()["items"]
         assert {x["result_case_id"] for x in mine} <= alice_ids
+        # Another owner: nothing reused, nothing finished, no timing: exactly what a model nobody ran looks like.
+        theirs = c.post("/api/v1/studies", json=SMALL_STUDY, headers=bob).json()["id"]
+        study = c.get(f"/api/v1/studies/{theirs}", headers=bob).json()
+        assert study["counts"]["reused"] == 0 and study["counts"]["queued"] == 12 and study["state"] == "queued"
         cases = c.get(f"/api/v1/studies/{theirs}/cases", headers=bob).json()["items"]
-        seen = str(cases) + str(c.get(f"/api/v1/studies/{theirs}/amplification",
-                                      params={"metric": "rail_acceleration_vertical_left_A"}, headers=bob).json())
+        seen = str(study) + str(cases)
         for x in cases:
-            assert x["result_case_id"] == x["id"]
             detail = c.get(f"/api/v1/cases/{x['id']}", headers=bob).json()
-            assert detail["peaks"]["rail_acceleration_vertical_left_A"] == x["speed"]
-            series = c.get(f"/api/v1/cases/{x['id']}/series", headers=bob).json()["series"]
-            assert series["time"] == [0.0, 1.0, 2.0]
+            assert detail["state"] == "queued" and detail["peaks"] == {} and not detail["meta"], detail
+            assert detail.get("wall_time") is None
             seen += str(detail)
-        assert not any(i in seen for i in alice_ids)
-        # Deleting alice's study leaves bob's copies whole.
-        assert c.delete(f"/api/v1/studies/{first}", params={"confirm": "true"}, headers=alice).status_code == 200
+        assert not any(i in seen for i in alice_ids) and "123.0" not in seen
+        # Once bob's own cases have run, he sees his own timing.
+        _fake_results(sqlite_url, theirs)
+        with session_scope(sqlite_url) as session:
+            session.execute(update(Case).where(Case.study_id == theirs).values(wall_time=4.5, meta={"wall_time": 4.5}))
         detail = c.get(f"/api/v1/cases/{cases[0]['id']}", headers=bob).json()
-        assert detail["peaks"]["rail_acceleration_vertical_left_A"] == cases[0]["speed"]
+        assert detail["meta"]["wall_time"] == 4.5 and detail["result_case_id"] == cases[0]["id"]
 
 
 class DownBroker(NoExecutor):

@@ -9,13 +9,14 @@ import time
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 import migrations
 from service.api.app import create_app
 from service.auth import create_token
 from service.config import Settings
 from service.db.models import ApiToken, Case
+from service.db.queries import refresh_study_state
 from service.db.session import session_scope
 
 from .conftest import ROOT, SMALL_STUDY, free_port
@@ -123,3 +124,50 @@ def test_serve_on_a_public_address_requires_tokens(tmp_path) -> None:
         output = proc.communicate(timeout=15)[0]
     assert "authentication: on" in output
     assert "GET /api/v1/studies" in output and secret not in output  # requests are logged, secrets never
+
+
+def test_revoking_a_token_ends_its_open_streams_within_one_heartbeat(secured, monkeypatch) -> None:
+    import threading
+
+    from service.api.routes import events
+    from service.auth import revoke_token
+
+    heartbeat = 1.0
+    monkeypatch.setattr(events, "HEARTBEAT_SECONDS", heartbeat)
+    studies = {who: secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, who)).json()["id"]
+               for who in ("alice", "bob")}
+    ended: dict[str, float] = {}
+    seen: dict[str, list[str]] = {"alice": [], "bob": []}
+
+    def follow(who: str) -> None:
+        with secured.stream("GET", f"/api/v1/studies/{studies[who]}/events", headers=_as(secured, who)) as stream:
+            for line in stream.iter_lines():
+                seen[who].append(line)
+        ended[who] = time.monotonic()
+
+    threads = {who: threading.Thread(target=follow, args=(who,), daemon=True) for who in studies}
+    for thread in threads.values():
+        thread.start()
+    deadline = time.monotonic() + 30
+    while not all(any(line.startswith("data:") for line in lines) for lines in seen.values()):
+        assert time.monotonic() < deadline, seen
+        time.sleep(0.05)
+    with session_scope(secured.url) as session:
+        revoke_token(session, "alice")
+    revoked_at = time.monotonic()
+    threads["alice"].join(timeout=30)
+    assert "alice" in ended, "the revoked token's stream is still open"
+    # One heartbeat, plus the time the revocation query and the closing take on a busy machine.
+    assert ended["alice"] - revoked_at < heartbeat + 3, ended["alice"] - revoked_at
+    progress_lines = [line for line in seen["alice"] if line.startswith("event:")]
+    assert progress_lines == ["event: progress"], seen["alice"]  # no end event: the stream is cut, not finished
+    # Another token's stream goes on, and the revoked token cannot open a new one.
+    time.sleep(heartbeat * 1.5)
+    assert threads["bob"].is_alive() and "bob" not in ended
+    again = secured.get(f"/api/v1/studies/{studies['alice']}/events", headers=_as(secured, "alice"))
+    assert again.status_code == 401
+    with session_scope(secured.url) as session:  # bob's study ends: his stream sees the end and closes
+        session.execute(update(Case).where(Case.study_id == studies["bob"]).values(state="succeeded", progress=1.0))
+        refresh_study_state(session, studies["bob"])
+    threads["bob"].join(timeout=30)
+    assert "bob" in ended and "event: end" in seen["bob"], seen["bob"]

@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from service.study import StudyDefinition, expand
+from service.yamlload import load_yaml
 from solver import Model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +33,7 @@ def _ttbi(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("path", sorted(p.name for p in (ROOT / "examples").glob("*.yaml")))
 def test_every_example_validates(path: str) -> None:
-    data = yaml.safe_load((ROOT / "examples" / path).read_text()) or {}
+    data = load_yaml((ROOT / "examples" / path).read_text()) or {}
     if "axes" in data:
         specs = expand(StudyDefinition.model_validate(data), 5000, 10**6)
         # 5 speeds x 9 scenarios (the intact one included); the EN 1991-2 sweep: 10 trains x 29 speeds; the
@@ -46,7 +47,7 @@ def test_every_example_validates(path: str) -> None:
 
 @pytest.mark.slow
 def test_readme_main_command_on_reduced_paper_study(tmp_path: Path) -> None:
-    study = yaml.safe_load((ROOT / "examples" / "paper_section4.yaml").read_text())
+    study = load_yaml((ROOT / "examples" / "paper_section4.yaml").read_text())
     study["axes"]["train.speed"] = [100]
     study["axes"]["unsupported_sleepers"] = {k: study["axes"]["unsupported_sleepers"][k]
                                              for k in ("intact", "A2_both", "B2_left")}
@@ -108,7 +109,7 @@ def test_interrupted_run_resumes_the_same_study_without_recomputing(tmp_path: Pa
     import sqlite3
     import time
 
-    study = yaml.safe_load((ROOT / "examples" / "paper_section4.yaml").read_text())
+    study = load_yaml((ROOT / "examples" / "paper_section4.yaml").read_text())
     study["axes"]["train.speed"] = [60, 80, 100]
     study["axes"]["unsupported_sleepers"] = {k: study["axes"]["unsupported_sleepers"][k] for k in ("intact", "A2_both")}
     study["base"]["train"] = {"cars": 1}

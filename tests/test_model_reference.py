@@ -11,9 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
 from service.study import StudyDefinition, expand
+from service.yamlload import load_yaml
 from solver import Model
 from solver.layout import layout_lines
 from solver.model_doc import all_fields, field_reference, render_model_reference, sections, unit_of
@@ -99,7 +99,7 @@ def test_schema_and_metrics_commands_print_the_reference_text() -> None:
 
 def test_a_multi_span_ballasted_study_from_the_reference_validates() -> None:
     path = ROOT / "examples" / "three_span_ballasted.yaml"
-    data = yaml.safe_load(path.read_text())
+    data = load_yaml(path.read_text())
     documented = {f.path.replace("[]", "") for f in all_fields()}
 
     def paths(node: object, prefix: str) -> set[str]:

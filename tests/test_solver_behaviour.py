@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from pydantic import ValidationError
 
+from service.yamlload import load_yaml
 from solver import Model, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -88,7 +88,7 @@ def test_fast_path_equals_reference_path_at_the_converged_step() -> None:
 @pytest.mark.parametrize("example", ["example1_sprung_mass.yaml", "moving_force.yaml"])
 def test_fast_path_equals_reference_path_without_track(example: str) -> None:
     # Wheels on the bridge deck (contact width 6, torsion DOFs) and moving forces (no contacts at all).
-    model = Model.model_validate(yaml.safe_load((EXAMPLES / example).read_text()))
+    model = Model.model_validate(load_yaml((EXAMPLES / example).read_text()))
     fast, reference = simulate(model, method="fast"), simulate(model, method="reference")
     for name, value in reference.peaks.items():
         assert fast.peaks[name] == pytest.approx(value, rel=1e-7, abs=1e-12), name

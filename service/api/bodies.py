@@ -13,10 +13,10 @@ from typing import Any
 import yaml
 from starlette.requests import Request
 
+from ..yamlload import NumberSafeLoader
+
 MAX_DEPTH = 32  # levels of nested mappings and lists; a study needs about 6
 MAX_NODES = 200_000  # scalars, lists and mappings in one body; a 1 MB body of numbers has about 150 000
-
-_BaseLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml parses in C and caps its own nesting
 
 
 class BodyError(ValueError):
@@ -27,9 +27,10 @@ class BodyError(ValueError):
         self.status = status
 
 
-class BoundedYamlLoader(_BaseLoader):  # type: ignore[misc, valid-type]
-    """A safe loader that refuses aliases (each alias is one more copy of its anchor's subtree when the data is
-    used) and trees deeper than MAX_DEPTH or larger than MAX_NODES, before constructing any Python object."""
+class BoundedYamlLoader(NumberSafeLoader):
+    """A safe loader (libyaml's, which caps its own nesting; exponent forms such as 1e10 read as floats) that
+    refuses aliases (each alias is one more copy of its anchor's subtree when the data is used) and trees deeper
+    than MAX_DEPTH or larger than MAX_NODES, before constructing any Python object."""
 
     def construct_document(self, node: yaml.Node) -> Any:
         _check_nodes(node)

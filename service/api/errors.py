@@ -12,6 +12,8 @@ from sqlalchemy.exc import DataError, DBAPIError, IntegrityError, InterfaceError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
+from solver.model import error_message
+
 from ..filters import FilterError
 from ..ids import AmbiguousId
 from ..plots import PlotError
@@ -40,7 +42,7 @@ def field_errors(errors: list[dict], request: bool = False) -> list[dict[str, st
         loc = list(e["loc"])
         if request and loc and loc[0] in REQUEST_PARTS:
             loc = loc[1:]
-        out.append({"field": ".".join(str(p) for p in loc) or "body", "message": e["msg"]})
+        out.append({"field": ".".join(str(p) for p in loc) or "body", "message": error_message(e)})
     return out
 
 

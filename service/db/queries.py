@@ -9,7 +9,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Float, and_, cast, func, insert, literal, select, text, update
+from sqlalchemy import Float, and_, cast, func, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
 
@@ -33,10 +33,10 @@ def _check_storable(specs: list[CaseSpec]) -> None:
 
 
 def create_study(session: Session, definition: StudyDefinition, specs: list[CaseSpec], owner: str | None) -> Study:
-    """Insert a study and its cases; cases identical to an earlier success are marked reused.
+    """Insert a study and its cases; cases identical to an earlier success of the same owner are marked reused.
 
-    A result of the same owner is referenced; another owner's result is copied (peaks, series, solver facts) into
-    the new case, so that no id of another owner's study ever shows in this one.
+    Only the owner's own results are reused: a case another owner has computed runs again, so that neither the
+    other owner's timing nor the fact that someone ran that model ever shows (a case reused at once would tell).
     """
     _check_storable(specs)
     study = Study(name=definition.name, description=definition.description, owner=owner,
@@ -45,7 +45,7 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
     session.flush()
     from solver.fingerprint import solver_fingerprint
 
-    reusable: dict[str, tuple[str, bool]] = {}  # model hash -> (result case, of the same owner)
+    reusable: dict[str, str] = {}  # model hash -> the owner's result case
     # Only results computed by this very solver (source and numeric libraries) are reused; results stored before
     # fingerprints existed (NULL) or by another solver build never are.
     fingerprint = solver_fingerprint()
@@ -53,17 +53,14 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
         hashes = list({s.model_hash for s in specs})
         for chunk in range(0, len(hashes), 500):
             rows = session.execute(
-                select(Case.model_hash, Case.result_case_id, Study.owner).join(Study, Study.id == Case.study_id)
+                select(Case.model_hash, Case.result_case_id).join(Study, Study.id == Case.study_id)
                 .where(Case.model_hash.in_(hashes[chunk : chunk + 500]), Case.state == "succeeded",
-                       Case.solver_fingerprint == fingerprint)
+                       Case.solver_fingerprint == fingerprint,
+                       Study.owner.is_(None) if owner is None else Study.owner == owner)
             ).all()
-            for model_hash, result_id, source_owner in rows:
-                same = source_owner == owner
-                if model_hash not in reusable or (same and not reusable[model_hash][1]):
-                    reusable[model_hash] = (result_id, same)
+            reusable.update(rows)
     ids: dict[str, str] = {}
     cases = []
-    copies: list[tuple[str, str]] = []  # (new case, another owner's result case)
     now = utcnow()
     for position, spec in enumerate(specs):
         case = Case(study_id=study.id, position=position, params=spec.params, model=spec.model,
@@ -74,9 +71,7 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
         if source is not None:
             case.state, case.finished_at, case.progress = "reused", now, 1.0
             case.solver_fingerprint = fingerprint
-            case.result_case_id = source[0] if source[1] else case.id
-            if not source[1]:
-                copies.append((case.id, source[0]))
+            case.result_case_id = source
         ids[spec_key(spec)] = case.id
         cases.append(case)
     for case, spec in zip(cases, specs, strict=True):
@@ -84,22 +79,8 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
             case.baseline_case_id = ids.get(spec.baseline_key)
     session.add_all(cases)
     session.flush()
-    for target, source in copies:
-        _copy_result(session, source, target)
     refresh_study_state(session, study.id)
     return study
-
-
-def _copy_result(session: Session, source: str, target: str) -> None:
-    """Copy a result (peaks, series, solver facts) from one case to another, inside the database."""
-    session.execute(insert(Peak).from_select(["case_id", "metric", "value"],
-                                             select(literal(target), Peak.metric, Peak.value)
-                                             .where(Peak.case_id == source)))
-    session.execute(insert(Series).from_select(["case_id", "channel", "points", "data"],
-                                               select(literal(target), Series.channel, Series.points, Series.data)
-                                               .where(Series.case_id == source)))
-    original = session.get(Case, source)
-    session.execute(update(Case).where(Case.id == target).values(meta=original.meta, wall_time=original.wall_time))
 
 
 def counts(session: Session, study_id: str) -> dict[str, int]:
@@ -216,7 +197,7 @@ def study_page(session: Session, owner: str | None, states: list[str] | None, na
     if states:
         where.append(Study.state.in_(states))
     if name:
-        where.append(Study.name.contains(name))
+        where.append(Study.name.contains(name, autoescape=True))  # % and _ match themselves
     if after is not None:
         created, sid = after
         where.append((Study.created_at < created) | ((Study.created_at == created) & (Study.id < sid)))
@@ -698,7 +679,7 @@ def list_studies(session: Session, name: str | None = None, limit: int = 50) -> 
     """Studies newest first, optionally only those whose name contains `name`."""
     stmt = select(Study).order_by(Study.created_at.desc(), Study.id.desc()).limit(limit)
     if name:
-        stmt = stmt.where(Study.name.contains(name))
+        stmt = stmt.where(Study.name.contains(name, autoescape=True))  # % and _ match themselves
     return list(session.execute(stmt).scalars())
 
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import csv
 import io
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import PlainTextResponse
 
+from ... import csvsafe
 from ...db.queries import case_page, case_row, peaks_of, series_of
 from ...filters import check_channels, split
 from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, case_or_404, study_or_404
@@ -52,7 +52,7 @@ def get_series(case_id: str, session: SessionDep, principal: PrincipalDep,
     if format == "csv":
         names = list(data)
         out = io.StringIO()
-        writer = csv.writer(out)
+        writer = csvsafe.writer(out)
         writer.writerow(names)
         writer.writerows(zip(*(data[n].tolist() for n in names), strict=False))
         return PlainTextResponse(out.getvalue(), media_type="text/csv")

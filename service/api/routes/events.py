@@ -20,6 +20,7 @@ from fastapi import APIRouter, HTTPException, Request
 from sse_starlette.event import ServerSentEvent
 from sse_starlette.sse import EventSourceResponse
 
+from ...auth import revoked_tokens
 from ...config import Settings
 from ...db.queries import study_summary, visible_study
 from ...db.session import session_scope
@@ -30,6 +31,7 @@ from . import API_PREFIX
 log = logging.getLogger("ttbi.api.events")
 router = APIRouter(prefix=API_PREFIX, tags=["events"])
 POLL_SECONDS = 0.5
+HEARTBEAT_SECONDS = 15.0  # keep-alive comment of every stream; a revoked token's streams end within one of them
 FINAL = ("succeeded", "failed", "cancelled", "deleted")
 
 
@@ -58,6 +60,61 @@ class _Watch:
     task: asyncio.Task | None = None
 
 
+class Revocations:
+    """Ends the streams of revoked tokens: one task per process reads, once per heartbeat, which of the tokens of the
+    open streams are revoked (one query for all of them) and sets the revoked ones' events."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.events: dict[str, asyncio.Event] = {}  # token id -> set once it is revoked
+        self.streams: dict[str, int] = {}  # token id -> open streams
+        self.task: asyncio.Task | None = None
+
+    def watch(self, token_id: str) -> asyncio.Event:
+        self.streams[token_id] = self.streams.get(token_id, 0) + 1
+        event = self.events.setdefault(token_id, asyncio.Event())
+        if self.task is None or self.task.done():
+            self.task = asyncio.create_task(self._poll())
+        return event
+
+    def unwatch(self, token_id: str) -> None:
+        self.streams[token_id] -= 1
+        if not self.streams[token_id]:
+            del self.streams[token_id], self.events[token_id]
+
+    def _revoked(self, token_ids: list[str]) -> set[str]:
+        with session_scope(self.settings.database_url) as session:
+            return revoked_tokens(session, token_ids)
+
+    async def _poll(self) -> None:
+        while self.streams:
+            await asyncio.sleep(HEARTBEAT_SECONDS)
+            try:
+                revoked = await asyncio.to_thread(self._revoked, list(self.streams))
+            except Exception as error:  # the store is briefly unreachable: checked again at the next heartbeat
+                log.warning("token revocations not read (%s)", type(error).__name__)
+                continue
+            for token_id in revoked:
+                if token_id in self.events:
+                    self.events[token_id].set()
+
+    async def close(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self.task
+
+
+async def _first_of(*events: asyncio.Event) -> None:
+    """Wait until any of the events is set."""
+    waiters = [asyncio.ensure_future(event.wait()) for event in events]
+    try:
+        await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for waiter in waiters:
+            waiter.cancel()
+
+
 class StudyWatchers:
     """One polling task per followed study (in this process), shared by all its followers.
 
@@ -68,6 +125,7 @@ class StudyWatchers:
     def __init__(self, settings: Settings):
         self.settings = settings
         self.watches: dict[str, _Watch] = {}
+        self.revocations = Revocations(settings)
 
     def _watch(self, study_id: str) -> _Watch:
         watch = self.watches.get(study_id)
@@ -85,15 +143,15 @@ class StudyWatchers:
                                 headers={"Retry-After": "2"})
         return watch.latest
 
-    async def follow(self, study_id: str) -> AsyncIterator[dict[str, Any]]:
-        """Every new summary of the study (the first at once), until the study is finished."""
+    async def follow(self, study_id: str, stop: asyncio.Event | None = None) -> AsyncIterator[dict[str, Any]]:
+        """Every new summary of the study (the first at once), until the study is finished or `stop` is set."""
         watch = self._watch(study_id)
         watch.followers += 1
         try:
             seen = None
-            while True:
+            while stop is None or not stop.is_set():
                 if watch.latest is None or watch.latest is seen:
-                    await watch.changed.wait()
+                    await (watch.changed.wait() if stop is None else _first_of(watch.changed, stop))
                     continue
                 seen = watch.latest
                 yield seen
@@ -130,6 +188,7 @@ class StudyWatchers:
                 del self.watches[study_id]
 
     async def close(self) -> None:
+        await self.revocations.close()
         for watch in list(self.watches.values()):
             if watch.task is not None:
                 watch.task.cancel()
@@ -152,12 +211,22 @@ async def events(study_id: str, request: Request, principal: PrincipalDep):
     last = request.headers.get("last-event-id")
     last_seq = int(last) if last and last.lstrip("-").isdigit() else None
 
-    async def stream():
-        async for summary in watchers.follow(study_id):
-            if summary["seq"] != last_seq:
-                yield summary["progress"]  # bytes, sent as they are
-            if summary["state"] in FINAL:
-                yield summary["end"]
-                return
+    token_id = principal.token_id if principal is not None else None
 
-    return EventSourceResponse(stream(), ping=15)
+    async def stream():
+        # A stream opened with a token ends within a heartbeat of its revocation (the client's reconnect gets 401).
+        revoked = watchers.revocations.watch(token_id) if token_id is not None else None
+        try:
+            async for summary in watchers.follow(study_id, revoked):
+                if revoked is not None and revoked.is_set():
+                    return
+                if summary["seq"] != last_seq:
+                    yield summary["progress"]  # bytes, sent as they are
+                if summary["state"] in FINAL:
+                    yield summary["end"]
+                    return
+        finally:
+            if token_id is not None:
+                watchers.revocations.unwatch(token_id)
+
+    return EventSourceResponse(stream(), ping=HEARTBEAT_SECONDS)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import io
 from typing import Annotated, Literal
 
@@ -11,6 +10,7 @@ from fastapi.responses import PlainTextResponse
 
 from solver.registry import UnknownMetricError, check_names, describe
 
+from ... import csvsafe
 from ...db.queries import amplification, amplification_summary, amplification_unavailable, results_page, study_models
 from ...study import names_of_models
 from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, decode_cursor, encode_cursor, owner_filter, study_or_404
@@ -74,7 +74,7 @@ def list_results(session: SessionDep, principal: PrincipalDep, filters: CaseFilt
 def amplification_csv(rows: list[dict]) -> str:
     axes = sorted({k for r in rows for k in r["params"]})
     out = io.StringIO()
-    writer = csv.writer(out)
+    writer = csvsafe.writer(out)  # labels and warnings: no cell a spreadsheet runs as a formula
     unit = describe(rows[0]["metric"]).unit if rows else ""
     writer.writerow(["case_id", *axes, "metric", f"peak [{unit}]", f"baseline_peak [{unit}]", "amplification [-]",
                      "warnings"])
