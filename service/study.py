@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from solver import Model
 from solver.fingerprint import solver_fingerprint
-from solver.model import error_message
+from solver.model import error_message, whole_number
 from solver.registry import UnknownMetricError, check_names, metric_names, series_names
 
 DEFECT_AXIS = "unsupported_sleepers"
@@ -51,6 +51,12 @@ class StudyDefinition(BaseModel):
         "and the same values on every other axis (added when missing)")
     channels: list[str] = Field(default_factory=list, description="Time-history channels to keep (metric names)")
     force: bool = Field(False, description="Recompute cases even if an identical case already succeeded")
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _whole_seeds(cls, seeds: object) -> object:
+        # 1.0 is a whole number, as for every integer of the model (solver.model.Integer).
+        return [whole_number(seed) for seed in seeds] if isinstance(seeds, list) else seeds
 
     @field_validator("axes")
     @classmethod
@@ -214,8 +220,11 @@ def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
     Labels are the values in the range's unit ('140 km/h'; plain numbers for m/s or no unit, as for a list axis).
     """
     axis = parse_range(path, spec)
-    return [(f"{label_of(axis.shown(k))} km/h" if axis.unit == "km/h" else label_of(axis.shown(k)), axis.si(k))
-            for k in range(axis.count)]
+    # A range of integers (from and step written as integers, no unit) gives integers, as an integer field needs.
+    integers = axis.unit is None and all(isinstance(spec[k], int) and not isinstance(spec[k], bool)
+                                         for k in ("from", "step"))
+    return [(f"{label_of(axis.shown(k))} km/h" if axis.unit == "km/h" else label_of(axis.shown(k)),
+             round(axis.si(k)) if integers else axis.si(k)) for k in range(axis.count)]
 
 
 def axis_size(path: str, values: list | dict) -> int:

@@ -10,7 +10,7 @@ import math
 import warnings
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 GRAVITY = 9.81  # m/s², standard gravity used for all weights
 DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track on each side of its 32 m bridge)
@@ -42,7 +42,16 @@ def error_message(error: dict) -> str:
     return message
 
 
+def whole_number(value: object) -> object:
+    # JSON and JSON Schema count 2.0 as an integer, so an integer field takes it; 2.5, true and "2" stay refused.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+Integer = Annotated[int, BeforeValidator(whole_number)]  # a whole number (2 or 2.0), never a bool or a string
 PositiveFloat = Annotated[float, Field(gt=0)]
+FrequencyPair = Annotated[list[float], Field(min_length=2, max_length=2)]  # [f_a, f_b], Hz
 
 
 class Bridge(_Schema):
@@ -76,7 +85,7 @@ class Bridge(_Schema):
         "bridge.rayleigh_frequencies (smaller between them, larger outside), -; or 'en1991': the lower limit of "
         "EN 1991-2 Table 6.6 for bridge.construction and the span length (docs/model.md, 'EN 1991-2')",
     )
-    rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | list[float] | None = Field(
+    rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | FrequencyPair | None = Field(
         None,
         description="Where the Rayleigh damping C = αM + βK of the girder equals bridge.damping_ratio (between the "
         "two frequencies every mode is damped less than ζ, outside them more): 'f1_f2' the first two vertical bending "
@@ -88,7 +97,7 @@ class Bridge(_Schema):
     construction: Literal["steel", "composite", "prestressed_concrete", "filler_beam", "reinforced_concrete"] | None = (
         Field(None, description="Bridge type of EN 1991-2 Table 6.6, for damping_ratio 'en1991': steel, composite, "
               "prestressed_concrete, filler_beam or reinforced_concrete"))
-    element_length: float = Field(1.0, gt=0, le=10, description="Target beam element length, m")
+    element_length: float = Field(1.0, ge=0.01, le=10, description="Target beam element length, m")
     deck_type: Literal["ballasted", "direct_fastening"] = Field(
         "direct_fastening",
         description="Track form on the deck, for the EN 1990 A2.4.4.2.1 deck acceleration limit: 'ballasted' "
@@ -290,15 +299,15 @@ class Track(_Schema):
         "clamped", description="How the modelled rails join the rigid rail beyond them: 'clamped' (continuous rail, "
         "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
-    elements_per_sleeper_bay: int | None = Field(
+    elements_per_sleeper_bay: Integer | None = Field(
         None, ge=1, le=32, description="Rail beam elements between two sleepers near the rail probes (every output "
         "point and unsupported sleeper, ± output.force_window_half_width + track.probe_margin), -; unset: the mesh "
         "rule's (meta.mesh_rule: 5 for sleeper spacings of 0.5–1 m)")
-    section_elements_per_sleeper_bay: int | None = Field(
+    section_elements_per_sleeper_bay: Integer | None = Field(
         None, ge=1, le=32, description="Rail beam elements between two sleepers in the rest of the section of "
         "interest and track.refined_margin either side, -; unset: the mesh rule's (2 for sleeper spacings of "
         "0.5–1 m), at most elements_per_sleeper_bay")
-    lead_elements_per_sleeper_bay: int = Field(
+    lead_elements_per_sleeper_bay: Integer = Field(
         1, ge=1, le=32, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
         "refined zone, -")
     refined_margin: float = Field(
@@ -339,7 +348,7 @@ class UnsupportedSleeper(_Schema):
 
     x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
                             "of track.sleeper_spacing (sleepers lie every sleeper_spacing from x = 0)")
-    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
+    index: Integer | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
                               "(x = index · track.sleeper_spacing); give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail loses its support")
     residual_fraction: float = Field(
@@ -412,7 +421,7 @@ class HslmTrain(_Schema):
     load P."""
 
     kind: Literal["hslm_a"] = Field("hslm_a", description="Selects this vehicle type")
-    number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
+    number: Integer = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
 
     @property
     def coaches(self) -> int:
@@ -558,7 +567,7 @@ class Train(_Schema):
     """A train of identical cars running at constant speed."""
 
     speed: float = Field(100.0, gt=0, le=200, description="Train speed, m/s")
-    cars: int = Field(5, ge=1, le=20, description="Number of cars, -; 1 for kind hslm_a (one whole train), its "
+    cars: Integer = Field(5, ge=1, le=20, description="Number of cars, -; 1 for kind hslm_a (one whole train), its "
                       "default there")
     vehicle: Vehicle = Field(default_factory=RailCar, description="The car type (kind: car27, sprung_mass, "
                              "moving_force, hslm_a)")
@@ -568,7 +577,17 @@ class Train(_Schema):
     def _default_kind(cls, data: object) -> object:
         # Partial overrides ("train.vehicle.car_body_mass: ...") mean the default 27-DOF car.
         if isinstance(data, dict) and isinstance(data.get("vehicle"), dict) and "kind" not in data["vehicle"]:
-            return {**data, "vehicle": {**data["vehicle"], "kind": "car27"}}
+            data = {**data, "vehicle": {**data["vehicle"], "kind": "car27"}}
+        vehicle = data.get("vehicle") if isinstance(data, dict) else None
+        kinds = {"car27": RailCar, "sprung_mass": SprungMassVehicle, "moving_force": MovingForceVehicle,
+                 "hslm_a": HslmTrain}
+        if isinstance(vehicle, dict) and isinstance(vehicle.get("kind"), str) and vehicle["kind"] in kinds:
+            # A field of another vehicle kind (a base of one kind, an axis over a field of another): say so.
+            fields = kinds[vehicle["kind"]].model_fields
+            foreign = [key for key in vehicle if key not in fields]
+            if foreign:
+                raise ValueError(f"train.vehicle.{foreign[0]} is not a field of vehicle kind '{vehicle['kind']}' "
+                                 f"(its fields: {', '.join(fields)})")
         # An HSLM-A vehicle is a whole train: one of it unless told otherwise (and then it must be 1).
         if isinstance(data, dict) and isinstance(data.get("vehicle"), dict) and data["vehicle"].get("kind") == "hslm_a":
             return {"cars": 1, **data}
@@ -610,13 +629,13 @@ class Irregularity(_Schema):
     kind: Literal["none", "german_low", "german_high", "fra", "profile"] = Field(
         "none", description="Spectrum to sample, or a user-supplied 'profile'"
     )
-    fra_class: int = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
-    seed: int = Field(0, ge=0, description="Random seed of the sample, -")
+    fra_class: Integer = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
+    seed: Integer = Field(0, ge=0, description="Random seed of the sample, -")
     wavelength_min: float | None = Field(
         None, gt=0, description="Shortest wavelength sampled, m; default the spectrum's usual band: German 1 m, FRA 1.524 m")
     wavelength_max: float | None = Field(
         None, gt=0, description="Longest wavelength sampled, m; default German 120 m, FRA 304.8 m")
-    bands: int = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
+    bands: Integer = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
     x: list[float] = Field(default_factory=list, description="kind 'profile': positions, m (increasing)")
     vertical_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, vertical, m")
     vertical_right: list[float] = Field(default_factory=list, description="kind 'profile': right rail, vertical, m")
@@ -664,11 +683,11 @@ class SolverSettings(_Schema):
         "damping; smaller: more damping of the frequencies the step cannot resolve), -")
     beta: float = Field(0.25, gt=0, le=0.5, description="Newmark β, -")
     gamma: float = Field(0.5, ge=0.5, le=1.0, description="Newmark γ, -")
-    max_contact_iterations: int = Field(30, ge=1, le=200, description="Contact-state iterations per step, -")
+    max_contact_iterations: Integer = Field(30, ge=1, le=200, description="Contact-state iterations per step, -")
     method: Literal["fast", "reference"] = Field(
         "fast", description="'fast': factorize once + low-rank contact update; 'reference': refactorize every step"
     )
-    max_steps: int = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
+    max_steps: Integer = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
 
 
 class RecordedSleeper(_Schema):
@@ -676,7 +695,7 @@ class RecordedSleeper(_Schema):
 
     x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
                             "of track.sleeper_spacing")
-    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
+    index: Integer | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
                               "give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail seats are recorded")
 
@@ -751,6 +770,17 @@ class Model(_Schema):
 
     @model_validator(mode="after")
     def _consistent(self) -> Model:
+        try:
+            return self._check_consistent()
+        except (OverflowError, ZeroDivisionError, ValueError) as error:
+            if isinstance(error, ValueError) and str(error) != "math domain error":
+                raise
+            # Values each within their bounds whose combination no float can hold (an element of 1e-300 m over a
+            # span of 32 m): refused as input, not failed as a run.
+            raise ValueError(f"the model's values overflow floating point ({error}): give values of ordinary "
+                             "magnitude (e.g. bridge.element_length, train.speed)") from None
+
+    def _check_consistent(self) -> Model:
         if self.bridge is None and self.track is None:
             raise ValueError("a model needs a bridge, a track or both")
         if self.track is None:
@@ -806,6 +836,9 @@ class Model(_Schema):
                 f"{cell:.3g} m: allowed range 0 < time_step ≤ {cell / (4 * v):.3g} s (a wheel may move at most a "
                 f"quarter of it per step)"
             )
+        if not math.isfinite(self.duration() / self.time_step):
+            raise ValueError(f"the run would need endless time steps (train.speed = {self.train.speed:g} m/s over "
+                             f"{self.section_of_interest_end():g} m at {self.time_step:g} s)")
         steps = self.step_count()
         if steps > self.solver.max_steps:
             raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")

@@ -205,13 +205,22 @@ BALLASTED_VOID_QUANTITIES = ("sleeper_displacement", "sleeper_acceleration", "sl
 DIRECT_VOID_QUANTITIES = ("rail_seat_force",)
 ADJACENT = ("", "_prev", "_next")
 
+# ASCII digits ([0-9], not \d, which also takes other scripts' digits): the same names as the API's JSON Schema.
 _PLACEHOLDER = {"direction": "(?P<direction>vertical|lateral)", "side": "(?P<side>left|right)",
-                "point": "(?P<point>[A-Za-z0-9]+)", "i": r"(?P<i>\d+)", "k": r"(?P<k>\d+)",
-                "n": r"(?P<n>\d+)", "adjacent": "(?P<adjacent>(?:_prev|_next)?)"}
+                "point": "(?P<point>[A-Za-z0-9]+)", "i": "(?P<i>[0-9]+)", "k": "(?P<k>[0-9]+)",
+                "n": "(?P<n>[0-9]+)", "adjacent": "(?P<adjacent>(?:_prev|_next)?)"}
 # Most specific patterns first: a point may be named "wheel1".
 _MATCH_ORDER = sorted(_CATALOGUE, key=lambda s: (s.pattern.count("{"), "_wheel{k}" not in s.pattern))
-_REGEX = [(re.compile("^" + re.sub(r"\\\{(\w+)\\\}", lambda m: _PLACEHOLDER[m.group(1)], re.escape(s.pattern)) + "$"),
-           s) for s in _MATCH_ORDER]
+_REGEX = [(re.compile(re.sub(r"\\\{(\w+)\\\}", lambda m: _PLACEHOLDER[m.group(1)], re.escape(s.pattern))), s)
+          for s in _MATCH_ORDER]
+
+
+def name_pattern() -> str:
+    """A regular expression (JSON Schema's ECMA-262 dialect and Python's alike, unanchored) of every concrete
+    metric name of the catalogue: what `describe` accepts."""
+    plain = {key: re.sub(r"\?P<\w+>", "?:", value) for key, value in _PLACEHOLDER.items()}
+    return "(?:" + "|".join(re.sub(r"\\\{(\w+)\\\}", lambda m: plain[m.group(1)], re.escape(s.pattern))
+                            for s in _MATCH_ORDER) + ")"
 
 
 class UnknownMetricError(ValueError):
@@ -241,7 +250,7 @@ def _fill(text: str, values: dict[str, str]) -> str:
 def describe(name: str) -> MetricSpec:
     """The registry entry of a concrete name, with its placeholders filled in (pattern stays the pattern)."""
     for regex, spec in _REGEX:
-        match = regex.match(name)
+        match = regex.fullmatch(name)
         if match:
             values = {k: v for k, v in match.groupdict().items() if v is not None}
             return dataclasses.replace(spec, quantity=_fill(spec.quantity, values),
@@ -279,7 +288,7 @@ def metric_family(name: str) -> MetricFamily:
     """The family of a concrete metric name: rail_acceleration_vertical_left_P1 -> rail_acceleration_vertical,
     'Rail vertical acceleration', at 'left rail at P1'."""
     for regex, spec in _REGEX:
-        match = regex.match(name)
+        match = regex.fullmatch(name)
         if match:
             values = {k: v for k, v in match.groupdict().items() if v is not None}
             key = _fill(_LOCATION_PART.sub("", spec.pattern), values)

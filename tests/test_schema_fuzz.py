@@ -1,7 +1,10 @@
-"""Schemathesis against the app's own OpenAPI schema: no 5xx and no response that contradicts the schema.
+"""Schemathesis against the app's own OpenAPI schema with every check: no 5xx, no response that contradicts the
+schema, every request the schema allows accepted and every one it forbids refused.
 
 The app runs as deployed (bearer tokens required); requests carry a valid token, and schemathesis' own negative
-checks send some without one. POST /studies is fuzzed with generated StudyDefinition bodies (JSON and YAML).
+checks send some without one. POST /studies is fuzzed with generated StudyDefinition bodies (JSON and YAML); the
+one tuning (schemathesis.toml) lets it refuse with 422 what JSON Schema cannot say, and the test checks that such a
+refusal never names a type, a bound or a field the schema could have stated.
 Bounded: a fixed number of generated requests per operation, derandomized so CI is repeatable.
 """
 
@@ -12,7 +15,7 @@ from pathlib import Path
 
 import schemathesis
 from hypothesis import HealthCheck, settings
-from schemathesis.checks import positive_data_acceptance
+from schemathesis.config import SchemathesisConfig
 
 import migrations
 from service.api.app import create_app
@@ -20,6 +23,7 @@ from service.auth import create_token
 from service.config import Settings
 from service.db.session import session_scope
 
+from .conftest import ROOT
 from .test_service_api import NoExecutor
 
 _URL = f"sqlite:///{Path(tempfile.mkdtemp(prefix='ttbi-fuzz-')) / 'ttbi.db'}"
@@ -28,7 +32,12 @@ with session_scope(_URL) as _session:
     TOKEN = create_token(_session, "fuzzer")
 APP = create_app(Settings(database_url=_URL, executor="local", max_cases_per_study=20, max_steps_per_case=3000,
                           auth_required=True), NoExecutor())
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP,
+                                        config=SchemathesisConfig.from_path(str(ROOT / "schemathesis.toml")))
+# pydantic's messages for what a JSON Schema states: a schema-valid body refused with one of them means the schema
+# is looser than the validation behind it.
+SCHEMA_LEVEL = ("Input should", "Field required", "Extra inputs are not permitted", "String should", "List should",
+                "Dictionary should", "Object has no attribute", "Value should")
 
 
 @schema.auth()
@@ -46,6 +55,8 @@ class BearerToken:
 @settings(max_examples=25, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_api_conforms_to_its_schema(case) -> None:
-    # Every check but "schema-valid data must be accepted": ids and cursors of the schema are free strings,
-    # and an unknown one is rightly a 404 or 400 problem.
-    case.call_and_validate(excluded_checks=[positive_data_acceptance])
+    response = case.call_and_validate()  # every check
+    if (case.operation.label == "POST /api/v1/studies" and response.status_code == 422
+            and case.meta is not None and case.meta.generation.mode.is_positive):
+        for error in response.json().get("errors", []):
+            assert not error["message"].startswith(SCHEMA_LEVEL), (error, case.body)

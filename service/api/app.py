@@ -17,11 +17,12 @@ from ..config import Settings, get_settings, settings_problem
 from ..executor import Executor, make_executor
 from ..observability import install_observability
 from ..studies import Reaper
-from ..study import StudyDefinition
 from . import errors
+from .deps import ID_PATTERN, WHOLE_ID_PATTERN
 from .routes import cases, dashboard, events, health, metrics, plots, results, studies, tokens
 from .routes.dashboard import WEB
 from .schemas import Problem
+from .study_schema import study_definition_schema
 
 log = logging.getLogger("ttbi.api")
 
@@ -95,9 +96,7 @@ def _openapi(app: FastAPI) -> dict:
     if app.openapi_schema is None:
         schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
         components = schema.setdefault("components", {}).setdefault("schemas", {})
-        definition = StudyDefinition.model_json_schema(ref_template="#/components/schemas/{model}")
-        components.update(definition.pop("$defs", {}))
-        components["StudyDefinition"] = definition
+        components["StudyDefinition"] = study_definition_schema(components)
         problem_schema = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
         components.update(problem_schema.pop("$defs", {}))
         components.setdefault("Problem", problem_schema)
@@ -115,10 +114,27 @@ def _openapi(app: FastAPI) -> dict:
                 responses["422"] = {"description": "Invalid input (names the field and the allowed range)",
                                     **problem_response}
                 responses["default"] = {"description": "Error", **problem_response}
+        _declare_formats(schema)
         for name in ("HTTPValidationError", "ValidationError"):
             components.pop(name, None)
         app.openapi_schema = schema
     return app.openapi_schema
+
+
+def _declare_formats(schema: dict) -> None:
+    """The formats the routes check but FastAPI cannot see: ids in paths, `confirm` of DELETE, the event stream."""
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            for parameter in operation.get("parameters", []):
+                if parameter["in"] == "path" and parameter["name"] in ("study_id", "case_id"):
+                    whole = method == "delete"  # deleting takes the whole id only
+                    parameter["schema"] = {"type": "string", "pattern": WHOLE_ID_PATTERN if whole else ID_PATTERN}
+                    parameter["description"] = ("The whole id" if whole else
+                                                 "The id, or a start of it of 8 or more characters")
+                if method == "delete" and parameter["name"] == "confirm":  # anything else is refused with 400
+                    parameter.update(required=True, schema={"type": "boolean", "enum": [True]})
+            if path.endswith("/events"):
+                operation["responses"]["200"]["content"] = {"text/event-stream": {"schema": events.EVENT_SCHEMA}}
 
 
 def app_from_env() -> FastAPI:

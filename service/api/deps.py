@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import asyncio
-import base64
+import math
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Annotated
+from datetime import UTC, datetime, timedelta
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
+
+from solver.registry import name_pattern
 
 from ..auth import Principal, authenticate
 from ..config import Settings
@@ -18,7 +22,7 @@ from ..db.models import CASE_STATES, STUDY_STATES, Case, Study
 from ..db.queries import case_filters, visible_case, visible_study
 from ..db.session import session_factory, session_scope
 from ..executor import Executor
-from ..filters import check_case_filters, check_states, split
+from ..filters import check_case_filters, check_known, split
 from ..ids import case_id_of, study_id_of
 
 
@@ -100,12 +104,66 @@ def case_or_404(session: Session, case_id: str, principal: Principal | None) -> 
     return case
 
 
-def states_of(text: str | None, allowed: tuple[str, ...], field: str = "state") -> list[str] | None:
-    """A comma-separated list of states, each one of `allowed` (FilterError, a 422 listing them, otherwise)."""
-    return check_states(field, text, allowed)
+# The formats of query and path parameters, declared in the OpenAPI schema exactly as the routes check them, so
+# that a value the schema allows is one the route accepts, and the other way round.
+ID_PATTERN = r"^[0-9a-f]{8,32}$"  # a whole id (32 hex characters) or a start of 8 or more of it (service/ids.py)
+WHOLE_ID_PATTERN = r"^[0-9a-f]{32}$"
+NO_NUL_PATTERN = r"^[^\x00]*$"
+AXIS_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*$"  # a dotted model path such as train.speed
+STUDY_CURSOR_PATTERN = r"^[0-9]{1,16}-[0-9a-f]{32}$"  # created_at in µs since 1970 (UTC), '-', id
+CASE_CURSOR_PATTERN = r"^[0-9]{1,9}$"  # the position of the next case
+RESULT_CURSOR_PATTERN = r"^[0-9a-f]{32}\.[A-Za-z0-9_]{1,200}$"  # case id '.' metric of the last row
+EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+METRIC_PATTERN = f"^{name_pattern()}$"  # every concrete name of the metric catalogue (solver/registry.py)
+
+
+def list_pattern(item: str) -> str:
+    """A comma-separated list of `item`s (no spaces, no empty items), or the empty string (no filter)."""
+    return rf"^(?:{item}(?:,{item})*)?$"
+
+
+def or_empty(pattern: str) -> str:
+    """`pattern` (anchored) or the empty string: a parameter that is optional and has no null."""
+    return f"^(?:{pattern.removeprefix('^').removesuffix('$')})?$"
+
+
+def one_of(values: tuple[str, ...] | list[str]) -> str:
+    return "(?:" + "|".join(re.escape(v) for v in values) + ")"
 
 
 StudyStates = tuple(STUDY_STATES)
+STUDY_STATES_PATTERN = list_pattern(one_of(StudyStates))
+CASE_STATES_PATTERN = list_pattern(one_of(tuple(CASE_STATES)))
+METRICS_PATTERN = list_pattern(name_pattern())
+CHANNEL_PATTERN = f"^(?:time|{name_pattern()})$"
+CHANNELS_PATTERN = list_pattern(f"(?:time|{name_pattern()})")
+
+
+def declared(pattern: str, **schema: Any) -> dict[str, Any]:
+    """json_schema_extra of a parameter whose format the route checks itself (with a message naming the valid
+    values, which pydantic's 'should match pattern' would not)."""
+    return {"pattern": pattern, **schema}
+
+
+def matches(pattern: str, text: str) -> bool:
+    # fullmatch: '$' of a Python pattern also matches before a final newline, which JSON Schema's does not.
+    return re.fullmatch(pattern.removeprefix("^").removesuffix("$"), text) is not None
+
+
+def states_of(text: str | None, allowed: tuple[str, ...], field: str = "state") -> list[str] | None:
+    """A comma-separated list of states, each exactly one of `allowed` (FilterError, a 422 listing them,
+    otherwise); '' or None: no filter."""
+    if not text:
+        return None
+    states = text.split(",")
+    check_known(field, states, allowed, "state")
+    return states
+
+
+def check_text(field: str, text: str | None) -> None:
+    """Free text of a filter: anything but NUL (which no stored value has, and PostgreSQL refuses)."""
+    if text and "\x00" in text:
+        raise HTTPException(422, f"{field}: NUL is not allowed")
 
 
 @dataclass
@@ -130,10 +188,12 @@ class CaseFilters:
 
 def case_filter_clauses(
     request: Request,
-    state: Annotated[str | None, Query(description=f"Comma-separated case states ({', '.join(CASE_STATES)})")] = None,
-    speed_min: Annotated[float | None, Query(description="Lowest train speed, m/s")] = None,
-    speed_max: Annotated[float | None, Query(description="Highest train speed, m/s")] = None,
-    defect: Annotated[str | None, Query(description="Comma-separated defect labels ('intact' for baselines)")] = None,
+    state: Annotated[str, Query(description=f"Comma-separated case states ({', '.join(CASE_STATES)})",
+                                json_schema_extra=declared(CASE_STATES_PATTERN))] = "",
+    speed_min: Annotated[float | None, Query(description="Lowest train speed, m/s", allow_inf_nan=False)] = None,
+    speed_max: Annotated[float | None, Query(description="Highest train speed, m/s", allow_inf_nan=False)] = None,
+    defect: Annotated[str, Query(description="Comma-separated defect labels ('intact' for baselines)",
+                                 json_schema_extra=declared(NO_NUL_PATTERN))] = "",
 ) -> CaseFilters:
     """The case filters shared by cases, amplification and results: state, speed range, defect IN list, and any axis
     by label (param.PATH=a,b) or by numeric range of its values (min.PATH=x, max.PATH=y)."""
@@ -147,27 +207,45 @@ def case_filter_clauses(
                     number = float(value)
                 except ValueError:
                     raise HTTPException(422, f"{key}: '{value}' is not a number") from None
+                if not math.isfinite(number):
+                    raise HTTPException(422, f"{key}: '{value}' is not a finite number")
                 bounds = list(ranges.get(key[4:], (None, None)))
                 bounds[slot] = number
                 ranges[key[4:]] = (bounds[0], bounds[1])
                 range_keys.append((prefix, key[4:]))
-    return CaseFilters(labels, ranges, range_keys, check_states("state", state, CASE_STATES), speed_min, speed_max,
+    check_text("defect", defect)
+    for key, value in request.query_params.items():
+        if key.startswith("param."):
+            check_text(key, value)
+    return CaseFilters(labels, ranges, range_keys, states_of(state, tuple(CASE_STATES)), speed_min, speed_max,
                        split(defect) or None)
 
 
 CaseFiltersDep = Annotated[CaseFilters, Depends(case_filter_clauses)]
 
 
-def encode_cursor(*keys: str) -> str:
-    """An opaque keyset cursor: the sort key of the last item of a page."""
-    return base64.urlsafe_b64encode("|".join(keys).encode()).decode()
+INVALID_CURSOR = "invalid cursor: pass back a next_cursor of this list"
 
 
-def decode_cursor(cursor: str, parts: int) -> list[str]:
-    try:
-        keys = base64.urlsafe_b64decode(cursor.encode()).decode().split("|")
-    except Exception:
-        raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list") from None
-    if len(keys) != parts:
-        raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list")
-    return keys
+def study_cursor(created_at: datetime, study_id: str) -> str:
+    """The keyset of the next page of studies: created_at (µs since 1970, UTC) and id."""
+    aware = created_at if created_at.tzinfo is not None else created_at.replace(tzinfo=UTC)  # SQLite keeps UTC naive
+    return f"{(aware - EPOCH) // timedelta(microseconds=1)}-{study_id}"
+
+
+def parse_study_cursor(cursor: str) -> tuple[datetime, str]:
+    if not matches(STUDY_CURSOR_PATTERN, cursor):
+        raise HTTPException(400, INVALID_CURSOR)
+    micros, study_id = cursor.split("-")
+    return EPOCH + timedelta(microseconds=int(micros)), study_id
+
+
+def result_cursor(case_id: str, metric: str) -> str:
+    return f"{case_id}.{metric}"
+
+
+def parse_result_cursor(cursor: str) -> tuple[str, str]:
+    if not matches(RESULT_CURSOR_PATTERN, cursor):
+        raise HTTPException(400, INVALID_CURSOR)
+    case_id, metric = cursor.split(".", 1)
+    return case_id, metric

@@ -11,7 +11,19 @@ from fastapi.responses import PlainTextResponse
 from ... import csvsafe
 from ...db.queries import case_page, case_row, peaks_of, series_of
 from ...filters import check_channels, split
-from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, case_or_404, study_or_404
+from ..deps import (
+    CASE_CURSOR_PATTERN,
+    CHANNELS_PATTERN,
+    INVALID_CURSOR,
+    CaseFiltersDep,
+    PrincipalDep,
+    SessionDep,
+    case_or_404,
+    declared,
+    matches,
+    or_empty,
+    study_or_404,
+)
 from ..schemas import Case, CaseDetail, CaseSeries, Page
 from . import API_PREFIX
 
@@ -21,13 +33,14 @@ CSV = {200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "descripti
 
 @router.get("/studies/{study_id}/cases", operation_id="list_cases", response_model=Page[Case])
 def list_cases(study_id: str, session: SessionDep, principal: PrincipalDep, filters: CaseFiltersDep,
-               cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
+               cursor: Annotated[str, Query(description="next_cursor of the previous page",
+                                            json_schema_extra=declared(or_empty(CASE_CURSOR_PATTERN)))] = "",
                limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Page[Case]:
     """Cases in study order; filters `state`, `speed_min`, `speed_max`, `defect`, `param.<axis>=a,b`,
     `min.<axis>=x`, `max.<axis>=y`."""
     study = study_or_404(session, study_id, principal)
-    if cursor and not cursor.isdigit():
-        raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list")
+    if cursor and not matches(CASE_CURSOR_PATTERN, cursor):
+        raise HTTPException(400, INVALID_CURSOR)
     items, following = case_page(session, study.id, filters.where(session, study.id), int(cursor or 0), limit)
     return Page[Case](items=items, next_cursor=None if following is None else str(following))
 
@@ -41,7 +54,8 @@ def get_case(case_id: str, session: SessionDep, principal: PrincipalDep) -> Case
 
 @router.get("/cases/{case_id}/series", operation_id="get_case_series", response_model=CaseSeries, responses=CSV)
 def get_series(case_id: str, session: SessionDep, principal: PrincipalDep,
-               channels: Annotated[str | None, Query(description="Comma-separated channels (default: all)")] = None,
+               channels: Annotated[str, Query(description="Comma-separated channels (default: all): 'time' and "
+                                              "metric names", json_schema_extra=declared(CHANNELS_PATTERN))] = "",
                format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json"):
     """The stored time histories of a case ('time' in s, each channel in its metric's unit)."""
     case = case_or_404(session, case_id, principal)

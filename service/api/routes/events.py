@@ -33,6 +33,19 @@ router = APIRouter(prefix=API_PREFIX, tags=["events"])
 POLL_SECONDS = 0.5
 HEARTBEAT_SECONDS = 15.0  # keep-alive comment of every stream; a revoked token's streams end within one of them
 FINAL = ("succeeded", "failed", "cancelled", "deleted")
+# One event of the stream (OpenAPI before 3.2: the schema of a text/event-stream response is that of each event).
+EVENT_SCHEMA = {
+    "type": "object", "required": ["event", "data", "id"],
+    "properties": {
+        "event": {"type": "string", "enum": ["progress", "end"],
+                  "description": "'progress' at every change, 'end' once the study is finished (or deleted)"},
+        "data": {"type": "string", "contentMediaType": "application/json",
+                 "contentSchema": {"$ref": "#/components/schemas/Study"},
+                 "description": "The study as JSON (a Study; {id, state: 'deleted'} when it was deleted)"},
+        "id": {"type": "string", "pattern": "^-?[0-9]+$", "description": "Send back as Last-Event-ID to resume"},
+    },
+    "additionalProperties": False,
+}
 
 
 def _summary_for(settings: Settings, study_id: str) -> dict[str, Any]:
@@ -198,7 +211,7 @@ class StudyWatchers:
 
 
 @router.get("/studies/{study_id}/events", operation_id="study_events",
-            responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+            responses={200: {"content": {"text/event-stream": {"schema": EVENT_SCHEMA}},
                              "description": "Events 'progress' (a Study as JSON) and a last 'end'; ids resume with "
                              "Last-Event-ID"}})
 async def events(study_id: str, request: Request, principal: PrincipalDep):

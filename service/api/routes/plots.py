@@ -9,7 +9,16 @@ from fastapi.responses import Response
 
 from ...ids import case_id_of
 from ...plots import FORMATS, KINDS, render_plot
-from ..deps import PrincipalDep, SessionDep, study_or_404
+from ..deps import (
+    AXIS_PATTERN,
+    CHANNEL_PATTERN,
+    ID_PATTERN,
+    METRIC_PATTERN,
+    PrincipalDep,
+    SessionDep,
+    declared,
+    study_or_404,
+)
 from . import API_PREFIX
 
 router = APIRouter(prefix=API_PREFIX, tags=["plots"])
@@ -21,14 +30,20 @@ router = APIRouter(prefix=API_PREFIX, tags=["plots"])
 def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Kind of figure")],  # type: ignore[valid-type]
              session: SessionDep, principal: PrincipalDep,
              metric: Annotated[str | None, Query(description="Metric (docs/metrics.md; default: the study's "
-                                                 "governing one, GET /studies/{id}/amplification-summary)")] = None,
+                                                 "governing one, GET /studies/{id}/amplification-summary)",
+                                                 json_schema_extra=declared(METRIC_PATTERN))] = None,
              format: Annotated[Literal["png", "svg"], Query(description="png or svg")] = "png",
-             speed: Annotated[float | None, Query(gt=0, description="sleepers: speed of the cases, m/s")] = None,
-             x_axis: Annotated[str, Query(description="heatmap: axis along x")] = "train.speed",
-             y_axis: Annotated[str, Query(description="heatmap: axis along y")] = "unsupported_sleepers",
-             case: Annotated[str | None, Query(description="history: defect case id (default: the worst)")] = None,
+             speed: Annotated[float | None, Query(gt=0, allow_inf_nan=False,
+                                                  description="sleepers: speed of the cases, m/s")] = None,
+             x_axis: Annotated[str, Query(description="heatmap: axis along x",
+                                          json_schema_extra=declared(AXIS_PATTERN))] = "train.speed",
+             y_axis: Annotated[str, Query(description="heatmap: axis along y",
+                                          json_schema_extra=declared(AXIS_PATTERN))] = "unsupported_sleepers",
+             case: Annotated[str | None, Query(description="history: defect case id or its start (default: the "
+                                               "worst)", json_schema_extra=declared(ID_PATTERN))] = None,
              channel: Annotated[str | None, Query(description="history: stored channel (default: the metric if "
-                                                  "stored, else a stored channel of its quantity, else the first)")]
+                                                  "stored, else a stored channel of its quantity, else the first)",
+                                                  json_schema_extra=declared(CHANNEL_PATTERN))]
              = None):
     """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history."""
     study = study_or_404(session, study_id, principal)

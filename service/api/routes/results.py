@@ -13,7 +13,21 @@ from solver.registry import UnknownMetricError, check_names, describe
 from ... import csvsafe
 from ...db.queries import amplification, amplification_summary, amplification_unavailable, results_page, study_models
 from ...study import names_of_models
-from ..deps import CaseFiltersDep, PrincipalDep, SessionDep, decode_cursor, encode_cursor, owner_filter, study_or_404
+from ..deps import (
+    ID_PATTERN,
+    METRIC_PATTERN,
+    METRICS_PATTERN,
+    RESULT_CURSOR_PATTERN,
+    CaseFiltersDep,
+    PrincipalDep,
+    SessionDep,
+    declared,
+    or_empty,
+    owner_filter,
+    parse_result_cursor,
+    result_cursor,
+    study_or_404,
+)
 from ..schemas import Amplification, AmplificationSummary, Page, ResultRow
 from . import API_PREFIX
 
@@ -24,7 +38,8 @@ CSV = {200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "descripti
 @router.get("/studies/{study_id}/amplification", operation_id="get_amplification", response_model=Amplification,
             responses=CSV)
 def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDep, filters: CaseFiltersDep,
-                      metric: Annotated[str, Query(min_length=1, description="Metric name (docs/metrics.md)")],
+                      metric: Annotated[str, Query(min_length=1, description="Metric name (docs/metrics.md)",
+                                                   json_schema_extra=declared(METRIC_PATTERN))],
                       format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json"):
     """Defect peak / baseline peak per defect case; the case filters of /studies/{id}/cases apply."""
     study_id = study_or_404(session, study_id, principal).id
@@ -53,22 +68,27 @@ def get_amplification_summary(study_id: str, session: SessionDep, principal: Pri
 
 @router.get("/results", operation_id="list_results", response_model=Page[ResultRow])
 def list_results(session: SessionDep, principal: PrincipalDep, filters: CaseFiltersDep,
-                 metric: Annotated[str | None, Query(description="Comma-separated metric names")] = None,
-                 study_id: str | None = None, cursor: str | None = None,
+                 metric: Annotated[str, Query(description="Comma-separated metric names (docs/metrics.md)",
+                                              json_schema_extra=declared(METRICS_PATTERN))] = "",
+                 study_id: Annotated[str, Query(description="A study's id or its start (8 or more characters)",
+                                                json_schema_extra=declared(or_empty(ID_PATTERN)))] = "",
+                 cursor: Annotated[str, Query(description="next_cursor of the previous page",
+                                              json_schema_extra=declared(or_empty(RESULT_CURSOR_PATTERN)))] = "",
                  limit: Annotated[int, Query(ge=1, le=10000)] = 1000) -> Page[ResultRow]:
     """Peaks across studies, with the case filters of /studies/{id}/cases (param.PATH=label,...)."""
-    after = tuple(decode_cursor(cursor, 2)) if cursor else None
-    if study_id:  # its id or the start of it, as in the paths
-        study_id = study_or_404(session, study_id, principal).id
+    after = parse_result_cursor(cursor) if cursor else None
+    study: str | None = None  # across the caller's studies, or one given by its id or the start of it
+    if study_id:
+        study = study_or_404(session, study_id, principal).id
     for name in metric.split(",") if metric else ():
         try:
             describe(name)  # a name of the registry (a metric no study has computed yet is no error)
         except UnknownMetricError as error:
             raise HTTPException(422, f"metric: {error}") from None
-    clauses = filters.where(session, study_id, owner_filter(principal))
+    clauses = filters.where(session, study, owner_filter(principal))
     items, last = results_page(session, clauses, owner_filter(principal), metric.split(",") if metric else None,
-                               study_id, after, limit)  # type: ignore[arg-type]
-    return Page[ResultRow](items=items, next_cursor=encode_cursor(*last) if last else None)
+                               study, after, limit)
+    return Page[ResultRow](items=items, next_cursor=result_cursor(*last) if last else None)
 
 
 def amplification_csv(rows: list[dict]) -> str:

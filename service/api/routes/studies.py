@@ -4,7 +4,6 @@ delete."""
 from __future__ import annotations
 
 import asyncio
-from datetime import datetime
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
@@ -16,15 +15,21 @@ from ...studies import StudyBusy, cancel_study, delete_study, retry_study, submi
 from ...study import StudyDefinition
 from ..bodies import BodyError, parse_body, read_body
 from ..deps import (
+    NO_NUL_PATTERN,
+    STUDY_CURSOR_PATTERN,
+    STUDY_STATES_PATTERN,
     ExecutorDep,
     PrincipalDep,
     SessionDep,
     SettingsDep,
     StudyStates,
-    decode_cursor,
-    encode_cursor,
+    check_text,
+    declared,
+    or_empty,
     owner_filter,
+    parse_study_cursor,
     states_of,
+    study_cursor,
     study_or_404,
 )
 from ..errors import field_errors, problem
@@ -92,20 +97,20 @@ async def create_study(request: Request, response: Response, settings: SettingsD
 
 @router.get("/studies", operation_id="list_studies", response_model=Page[Study])
 def list_studies(session: SessionDep, principal: PrincipalDep,
-                 state: Annotated[str | None, Query(description="Comma-separated study states "
-                                                    f"({', '.join(StudyStates)})")] = None,
-                 name: Annotated[str | None, Query(description="Part of the name")] = None,
-                 cursor: str | None = None, limit: Annotated[int, Query(ge=1, le=500)] = 50) -> Page[Study]:
+                 state: Annotated[str, Query(description="Comma-separated study states "
+                                             f"({', '.join(StudyStates)})",
+                                             json_schema_extra=declared(STUDY_STATES_PATTERN))] = "",
+                 name: Annotated[str, Query(description="Part of the name (% and _ are plain characters)",
+                                            json_schema_extra=declared(NO_NUL_PATTERN))] = "",
+                 cursor: Annotated[str, Query(description="next_cursor of the previous page",
+                                              json_schema_extra=declared(or_empty(STUDY_CURSOR_PATTERN)))] = "",
+                 limit: Annotated[int, Query(ge=1, le=500)] = 50) -> Page[Study]:
     """Studies, newest first, with their counts and progress."""
-    after = None
-    if cursor:
-        created_text, sid = decode_cursor(cursor, 2)
-        try:
-            after = (datetime.fromisoformat(created_text), sid)
-        except ValueError:
-            raise HTTPException(400, "invalid cursor: pass back a next_cursor of this list") from None
-    items, last = study_page(session, owner_filter(principal), states_of(state, StudyStates), name, after, limit)
-    return Page[Study](items=items, next_cursor=encode_cursor(last[0].isoformat(), last[1]) if last else None)
+    check_text("name", name)
+    after = parse_study_cursor(cursor) if cursor else None
+    items, last = study_page(session, owner_filter(principal), states_of(state, StudyStates), name or None, after,
+                             limit)
+    return Page[Study](items=items, next_cursor=study_cursor(*last) if last else None)
 
 
 @router.get("/studies/{study_id}", operation_id="get_study", response_model=StudyDetail)
