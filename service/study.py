@@ -55,7 +55,7 @@ class StudyDefinition(BaseModel):
     @field_validator("seeds", mode="before")
     @classmethod
     def _whole_seeds(cls, seeds: object) -> object:
-        # 1.0 is a whole number, as for every integer of the model (solver.model.Integer).
+        # 1.0 is a whole number, as for every integer of the model (solver.model.whole_number).
         return [whole_number(seed) for seed in seeds] if isinstance(seeds, list) else seeds
 
     @field_validator("axes")

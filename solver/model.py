@@ -10,16 +10,34 @@ import math
 import warnings
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 GRAVITY = 9.81  # m/s², standard gravity used for all weights
 DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track on each side of its 32 m bridge)
+
+
+def whole_number(value: object) -> object:
+    # JSON and JSON Schema count 2.0 as an integer, so an integer field takes it; 2.5, true and "2" stay refused.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
 
 
 class _Schema(BaseModel):
     # Strict: a number is a number (never a bool or a string such as "100" coerced to one), an integer an integer,
     # and NaN or infinity is refused as not finite rather than failing a bound with a confusing message.
     model_config = ConfigDict(extra="forbid", validate_assignment=False, strict=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _whole_numbers(cls, data: object) -> object:
+        # An integer field takes a whole number written as 2.0 (see whole_number); done here rather than in an
+        # annotated type, which would lose the fields' bounds in the JSON Schema.
+        if isinstance(data, dict):
+            integers = {name for name, field in cls.model_fields.items() if field.annotation in (int, int | None)}
+            if any(isinstance(data.get(name), float) for name in integers):
+                return {key: whole_number(value) if key in integers else value for key, value in data.items()}
+        return data
 
 
 _KINDS = {bool: "a boolean", str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a mapping",
@@ -42,14 +60,6 @@ def error_message(error: dict) -> str:
     return message
 
 
-def whole_number(value: object) -> object:
-    # JSON and JSON Schema count 2.0 as an integer, so an integer field takes it; 2.5, true and "2" stay refused.
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
-
-
-Integer = Annotated[int, BeforeValidator(whole_number)]  # a whole number (2 or 2.0), never a bool or a string
 PositiveFloat = Annotated[float, Field(gt=0)]
 FrequencyPair = Annotated[list[float], Field(min_length=2, max_length=2)]  # [f_a, f_b], Hz
 
@@ -299,15 +309,15 @@ class Track(_Schema):
         "clamped", description="How the modelled rails join the rigid rail beyond them: 'clamped' (continuous rail, "
         "no jump for a wheel entering the track) or 'free' ends (an entry kick that rings along the rail)")
     sleeper_spacing: float = Field(1.0, gt=0.05, le=5, description="Distance between sleepers (rail supports), m")
-    elements_per_sleeper_bay: Integer | None = Field(
+    elements_per_sleeper_bay: int | None = Field(
         None, ge=1, le=32, description="Rail beam elements between two sleepers near the rail probes (every output "
         "point and unsupported sleeper, ± output.force_window_half_width + track.probe_margin), -; unset: the mesh "
         "rule's (meta.mesh_rule: 5 for sleeper spacings of 0.5–1 m)")
-    section_elements_per_sleeper_bay: Integer | None = Field(
+    section_elements_per_sleeper_bay: int | None = Field(
         None, ge=1, le=32, description="Rail beam elements between two sleepers in the rest of the section of "
         "interest and track.refined_margin either side, -; unset: the mesh rule's (2 for sleeper spacings of "
         "0.5–1 m), at most elements_per_sleeper_bay")
-    lead_elements_per_sleeper_bay: Integer = Field(
+    lead_elements_per_sleeper_bay: int = Field(
         1, ge=1, le=32, description="Rail beam elements between two sleepers in the lead-in and lead-out outside the "
         "refined zone, -")
     refined_margin: float = Field(
@@ -348,7 +358,7 @@ class UnsupportedSleeper(_Schema):
 
     x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
                             "of track.sleeper_spacing (sleepers lie every sleeper_spacing from x = 0)")
-    index: Integer | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel "
                               "(x = index · track.sleeper_spacing); give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail loses its support")
     residual_fraction: float = Field(
@@ -421,7 +431,7 @@ class HslmTrain(_Schema):
     load P."""
 
     kind: Literal["hslm_a"] = Field("hslm_a", description="Selects this vehicle type")
-    number: Integer = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
+    number: int = Field(1, ge=1, le=10, description="HSLM-A train number of EN 1991-2 Table 6.3 (A1 ... A10), -")
 
     @property
     def coaches(self) -> int:
@@ -567,7 +577,7 @@ class Train(_Schema):
     """A train of identical cars running at constant speed."""
 
     speed: float = Field(100.0, gt=0, le=200, description="Train speed, m/s")
-    cars: Integer = Field(5, ge=1, le=20, description="Number of cars, -; 1 for kind hslm_a (one whole train), its "
+    cars: int = Field(5, ge=1, le=20, description="Number of cars, -; 1 for kind hslm_a (one whole train), its "
                       "default there")
     vehicle: Vehicle = Field(default_factory=RailCar, description="The car type (kind: car27, sprung_mass, "
                              "moving_force, hslm_a)")
@@ -629,13 +639,13 @@ class Irregularity(_Schema):
     kind: Literal["none", "german_low", "german_high", "fra", "profile"] = Field(
         "none", description="Spectrum to sample, or a user-supplied 'profile'"
     )
-    fra_class: Integer = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
-    seed: Integer = Field(0, ge=0, description="Random seed of the sample, -")
+    fra_class: int = Field(6, ge=1, le=6, description="FRA track class for kind 'fra' (vertical profile only), -")
+    seed: int = Field(0, ge=0, description="Random seed of the sample, -")
     wavelength_min: float | None = Field(
         None, gt=0, description="Shortest wavelength sampled, m; default the spectrum's usual band: German 1 m, FRA 1.524 m")
     wavelength_max: float | None = Field(
         None, gt=0, description="Longest wavelength sampled, m; default German 120 m, FRA 304.8 m")
-    bands: Integer = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
+    bands: int = Field(1500, ge=10, le=20000, description="Number of frequency bands of the spectral sum, -")
     x: list[float] = Field(default_factory=list, description="kind 'profile': positions, m (increasing)")
     vertical_left: list[float] = Field(default_factory=list, description="kind 'profile': left rail, vertical, m")
     vertical_right: list[float] = Field(default_factory=list, description="kind 'profile': right rail, vertical, m")
@@ -683,11 +693,11 @@ class SolverSettings(_Schema):
         "damping; smaller: more damping of the frequencies the step cannot resolve), -")
     beta: float = Field(0.25, gt=0, le=0.5, description="Newmark β, -")
     gamma: float = Field(0.5, ge=0.5, le=1.0, description="Newmark γ, -")
-    max_contact_iterations: Integer = Field(30, ge=1, le=200, description="Contact-state iterations per step, -")
+    max_contact_iterations: int = Field(30, ge=1, le=200, description="Contact-state iterations per step, -")
     method: Literal["fast", "reference"] = Field(
         "fast", description="'fast': factorize once + low-rank contact update; 'reference': refactorize every step"
     )
-    max_steps: Integer = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
+    max_steps: int = Field(5_000_000, ge=1, description="Refuse runs with more time steps than this, -")
 
 
 class RecordedSleeper(_Schema):
@@ -695,7 +705,7 @@ class RecordedSleeper(_Schema):
 
     x: float | None = Field(None, description="Position of the sleeper, m (x = 0 at the section start); a multiple "
                             "of track.sleeper_spacing")
-    index: Integer | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
+    index: int | None = Field(None, description="Sleeper index, 0 at x = 0, counting in the direction of travel; "
                               "give x or index")
     side: Literal["left", "right", "both"] = Field("both", description="Which rail seats are recorded")
 

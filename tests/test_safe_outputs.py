@@ -112,3 +112,24 @@ def test_a_name_filter_matches_percent_and_underscore_literally(client) -> None:
         assert found == (names or ["100% done", "a_b", "axb", "plain"]), (pattern, found)
         done = CliRunner().invoke(cli_app, ["studies", "--name", pattern, "--json", "--database", client.url])
         assert sorted(s["name"] for s in json.loads(done.stdout)) == found
+
+
+@pytest.mark.slow
+def test_run_writes_figures_inside_plots_whatever_the_name(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    import yaml
+
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    study = {**SMALL_STUDY, "name": "../../escaped-by-name",
+             "axes": {"train.speed": [60], "unsupported_sleepers": {"A2_both": [{"x": 6.0}, {"x": 7.0}]}}}
+    (work / "study.yaml").write_text(yaml.safe_dump(study))
+    done = subprocess.run([sys.executable, "-m", "service.cli", "run", "study.yaml"], cwd=work, capture_output=True,
+                          text=True, timeout=600, env={k: v for k, v in os.environ.items() if not k.startswith("TTBI_")})
+    assert done.returncode == 0, done.stderr
+    figures = list((work / "plots" / "escaped-by-name").glob("*.png"))
+    assert figures, done.stdout
+    assert not (tmp_path / "escaped-by-name").exists() and not (tmp_path / "a" / "escaped-by-name").exists()
+    assert sorted(p.name for p in (work / "plots").iterdir()) == ["escaped-by-name"]

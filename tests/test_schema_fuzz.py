@@ -60,3 +60,26 @@ def test_api_conforms_to_its_schema(case) -> None:
             and case.meta is not None and case.meta.generation.mode.is_positive):
         for error in response.json().get("errors", []):
             assert not error["message"].startswith(SCHEMA_LEVEL), (error, case.body)
+
+
+def test_the_event_stream_conforms_to_its_event_schema() -> None:
+    """A whole stream (progress, then end) checked event by event against the schema the OpenAPI gives each event."""
+    from sqlalchemy import update
+
+    from service.db.models import Case
+    from service.db.queries import refresh_study_state
+    from service.studies import submit_study
+    from service.study import StudyDefinition
+
+    from .conftest import SMALL_STUDY
+
+    settings = Settings(database_url=_URL, executor="local", auth_required=True)
+    study_id = submit_study(settings, StudyDefinition.model_validate(SMALL_STUDY), None, owner="fuzzer")
+    with session_scope(_URL) as session:
+        session.execute(update(Case).where(Case.study_id == study_id).values(state="succeeded", progress=1.0))
+        refresh_study_state(session, study_id)
+    operation = schema["/api/v1/studies/{study_id}/events"]["GET"]
+    case = operation.Case(path_parameters={"study_id": study_id}, headers={"Authorization": f"Bearer {TOKEN}"})
+    response = case.call_and_validate()
+    events = [line for line in response.text.splitlines() if line.startswith("event:")]
+    assert events == ["event: progress", "event: end"], response.text
