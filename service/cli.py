@@ -945,10 +945,14 @@ def _metrics_of(store: Backend, study_id: str, wanted: list[str] | None, default
     """The study's peak names (from its definition, solver/registry.py); `wanted` checked against them."""
     from solver.registry import UnknownMetricError, check_names
 
-    from .study import StudyDefinition, expand, names_of_models
+    from .study import StudyDefinition, StudyError, expand, names_of_models
 
-    definition = StudyDefinition.model_validate(store.study(study_id)["definition"])
-    valid, _ = names_of_models(s.model for s in expand(definition, 10**9, 10**12))
+    try:
+        definition = StudyDefinition.model_validate(store.study(study_id)["definition"])
+        valid, _ = names_of_models(s.model for s in expand(definition, 10**9, 10**12))
+    except (ValidationError, StudyError):
+        # A study stored before types were strict (e.g. "100" for a speed): the names of its stored peaks.
+        valid = sorted({name for peaks in store.peaks(study_id, None).values() for name in peaks})
     if wanted:
         try:
             check_names(wanted, valid, "metric")

@@ -154,3 +154,22 @@ def test_every_exponent_form_reads_as_a_float() -> None:
     # Not numbers: a word, a bare exponent, a quoted number, an exponent without digits.
     assert load_yaml("[e5, 1e, '1e5', 1e5x, 0x1e5]") == ["e5", "1e", "1e5", "1e5x", 0x1E5]
     assert yaml.safe_load("1e10") == "1e10"  # PyYAML alone (YAML 1.1), unchanged
+
+
+def test_a_study_stored_before_strict_types_can_still_be_read(client) -> None:  # noqa: F811
+    from sqlalchemy import update
+
+    from service.db.models import Study
+    from service.db.session import session_scope
+
+    from .test_service_api import _fake_results
+
+    study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    _fake_results(client.url, study_id)
+    with session_scope(client.url) as session:  # as the old coercion stored it
+        old = {**SMALL_STUDY, "base": {**SMALL_STUDY["base"], "train": {"cars": "1"}}}
+        session.execute(update(Study).where(Study.id == study_id).values(definition=old))
+    for args in (["results", study_id, "--csv"], ["export", study_id, "-o", "-"]):
+        done = CliRunner().invoke(cli_app, [*args, "--database", client.url])
+        assert done.exit_code == 0, done.output
+        assert "rail_acceleration_vertical_left_A" in done.stdout
