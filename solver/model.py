@@ -107,7 +107,7 @@ class Bridge(_Schema):
     construction: Literal["steel", "composite", "prestressed_concrete", "filler_beam", "reinforced_concrete"] | None = (
         Field(None, description="Bridge type of EN 1991-2 Table 6.6, for damping_ratio 'en1991': steel, composite, "
               "prestressed_concrete, filler_beam or reinforced_concrete"))
-    element_length: float = Field(1.0, ge=0.01, le=10, description="Target beam element length, m")
+    element_length: float = Field(1.0, gt=0, le=10, description="Target beam element length, m")
     deck_type: Literal["ballasted", "direct_fastening"] = Field(
         "direct_fastening",
         description="Track form on the deck, for the EN 1990 A2.4.4.2.1 deck acceleration limit: 'ballasted' "
@@ -851,7 +851,8 @@ class Model(_Schema):
                              f"{self.section_of_interest_end():g} m at {self.time_step:g} s)")
         steps = self.step_count()
         if steps > self.solver.max_steps:
-            raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")
+            raise ValueError(f"the run needs {steps if steps < 10**15 else format(steps, '.3g')} time steps, more than "
+                             f"solver.max_steps = {self.solver.max_steps}")
         return self
 
     @staticmethod

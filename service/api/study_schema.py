@@ -9,6 +9,7 @@ rules (the bridge within the track, the time step against the speed, ...) and th
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from solver import Model
@@ -32,9 +33,11 @@ def _value_schema(schema: dict) -> dict:
     return {k: v for k, v in schema.items() if k not in ("default", "title", "description")}
 
 
-def model_paths(model_schema: dict, components: dict) -> dict[str, dict]:
-    """Every dotted path of the model (objects and their fields, every vehicle kind's) -> the schema of its value."""
+def model_paths(model_schema: dict, components: dict) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Every dotted path of the model (objects and their fields, every vehicle kind's) -> the schema of its value;
+    and for mappings such as output.points, a pattern of their entries' paths (output.points.A) -> the entry's."""
     paths: dict[str, list[dict]] = {}
+    entries: dict[str, dict] = {}
 
     def walk(node: dict, prefix: str) -> None:
         for name, field in node.get("properties", {}).items():
@@ -43,11 +46,14 @@ def model_paths(model_schema: dict, components: dict) -> dict[str, dict]:
             value = _value_schema(field)
             if value not in paths[path]:
                 paths[path].append(value)
+            if isinstance(field.get("additionalProperties"), dict):
+                entries[f"^{re.escape(path)}\\.[^.]+$"] = field["additionalProperties"]
             for target in _targets(field, components):
                 walk(target, path + ".")
 
     walk(model_schema, "")
-    return {path: schemas[0] if len(schemas) == 1 else {"anyOf": schemas} for path, schemas in paths.items()}
+    merged = {path: schemas[0] if len(schemas) == 1 else {"anyOf": schemas} for path, schemas in paths.items()}
+    return merged, entries
 
 
 def _is_number(schema: dict) -> bool:
@@ -91,10 +97,11 @@ def study_definition_schema(components: dict) -> dict:
     properties = definition["properties"]
     properties["base"] = {"allOf": [{"$ref": REF.format(model="Model")}],
                           "description": properties["base"].get("description", "")}
-    paths = model_paths(model, components)
+    paths, entries = model_paths(model, components)
     properties["axes"] = {
         "type": "object", "description": properties["axes"].get("description", ""),
         "properties": {path: axis_schema(path, value) for path, value in paths.items()},
+        "patternProperties": {pattern: axis_schema(pattern, value) for pattern, value in entries.items()},
         "additionalProperties": False,
     }
     properties["channels"]["items"] = {"type": "string", "pattern": CHANNEL_PATTERN}
