@@ -133,3 +133,40 @@ def test_run_writes_figures_inside_plots_whatever_the_name(tmp_path: Path) -> No
     assert figures, done.stdout
     assert not (tmp_path / "escaped-by-name").exists() and not (tmp_path / "a" / "escaped-by-name").exists()
     assert sorted(p.name for p in (work / "plots").iterdir()) == ["escaped-by-name"]
+
+
+@pytest.mark.parametrize("store", ["sqlite", "postgresql"])
+def test_every_page_of_studies_and_results_follows_its_cursor(store: str, request) -> None:
+    """The keyset cursors of GET /studies and GET /results page through everything exactly once, on both stores."""
+    from fastapi.testclient import TestClient
+
+    import migrations
+    from service.api.app import create_app
+    from service.config import Settings
+
+    from .test_service_api import NoExecutor
+
+    url = request.getfixturevalue("sqlite_url" if store == "sqlite" else "postgres_url")
+    migrations.upgrade(url)
+    settings = Settings(database_url=url, executor="local", max_cases_per_study=50, max_steps_per_case=5000)
+    with TestClient(create_app(settings, NoExecutor())) as c:
+        ids = [c.post("/api/v1/studies", json={**SMALL_STUDY, "name": f"s{i}",
+                                               "axes": {"train.speed": [40 + i]}}).json()["id"] for i in range(5)]
+        for study_id in ids:
+            _fake_results(url, study_id)
+
+        def every(path: str, key, **params) -> list:
+            seen, cursor = [], ""
+            while True:
+                page = c.get(path, params={**params, "cursor": cursor}).json()
+                seen += [key(item) for item in page["items"]]
+                cursor = page["next_cursor"]
+                if cursor is None:
+                    return seen
+                assert c.get(path, params={**params, "cursor": cursor + "!"}).status_code == 400
+
+        studies = every("/api/v1/studies", lambda s: s["id"], limit=2)
+        assert studies == list(reversed(ids))  # newest first, each once
+        rows = every("/api/v1/results", lambda r: (r["case_id"], r["metric"]), limit=2)
+        everything = c.get("/api/v1/results", params={"limit": 1000}).json()["items"]
+        assert rows == [(r["case_id"], r["metric"]) for r in everything] and len(set(rows)) == len(rows) == 5
