@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from solver import Model
 from solver.fingerprint import solver_fingerprint
+from solver.model import error_message, whole_number
 from solver.registry import UnknownMetricError, check_names, metric_names, series_names
 
 DEFECT_AXIS = "unsupported_sleepers"
@@ -28,7 +29,8 @@ MAX_RANGE_VALUES = 100_000  # a range longer than this is a typo (the case limit
 class StudyDefinition(BaseModel):
     """A base model plus parameter axes; every combination of axis values is one case."""
 
-    model_config = ConfigDict(extra="forbid")
+    # Strict as the model is: the documented types, nothing coerced ("force": "yes" or a seed "1" is refused).
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     name: str = Field(..., min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]*$",
                       description="Study name (no control characters)")
@@ -49,6 +51,12 @@ class StudyDefinition(BaseModel):
         "and the same values on every other axis (added when missing)")
     channels: list[str] = Field(default_factory=list, description="Time-history channels to keep (metric names)")
     force: bool = Field(False, description="Recompute cases even if an identical case already succeeded")
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _whole_seeds(cls, seeds: object) -> object:
+        # 1.0 is a whole number, as for every integer of the model (solver.model.whole_number).
+        return [whole_number(seed) for seed in seeds] if isinstance(seeds, list) else seeds
 
     @field_validator("axes")
     @classmethod
@@ -116,6 +124,11 @@ def is_range(values: Any) -> bool:
     return isinstance(values, dict) and set(values) >= RANGE_KEYS and set(values) <= RANGE_KEYS | {"unit"}
 
 
+def _kind(value: Any) -> str:
+    return {bool: "a boolean", str: "a string", type(None): "null", list: "a list", dict: "a mapping"}.get(
+        type(value), type(value).__name__)
+
+
 def _schema_bounds(path: str) -> tuple[float | None, float | None, bool, bool]:
     """(lower, upper, lower inclusive, upper inclusive) of a numeric model field from the solver schema, or Nones."""
     from pydantic import BaseModel as _Base
@@ -168,8 +181,10 @@ def parse_range(path: str, spec: dict) -> RangeAxis:
     values = {}
     for key in ("from", "to", "step"):
         value = spec[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(f"{where}: '{key}' must be a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where}: '{key}' must be a number, got {_kind(value)} {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: '{key}' = {value!r} is not a finite number")
         values[key] = float(value)
     start, stop, step = values["from"], values["to"], values["step"]
     if step <= 0:
@@ -205,8 +220,11 @@ def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
     Labels are the values in the range's unit ('140 km/h'; plain numbers for m/s or no unit, as for a list axis).
     """
     axis = parse_range(path, spec)
-    return [(f"{label_of(axis.shown(k))} km/h" if axis.unit == "km/h" else label_of(axis.shown(k)), axis.si(k))
-            for k in range(axis.count)]
+    # A range of integers (from and step written as integers, no unit) gives integers, as an integer field needs.
+    integers = axis.unit is None and all(isinstance(spec[k], int) and not isinstance(spec[k], bool)
+                                         for k in ("from", "step"))
+    return [(f"{label_of(axis.shown(k))} km/h" if axis.unit == "km/h" else label_of(axis.shown(k)),
+             round(axis.si(k)) if integers else axis.si(k)) for k in range(axis.count)]
 
 
 def axis_size(path: str, values: list | dict) -> int:
@@ -269,7 +287,7 @@ def resolve(base: dict, assignments: dict[str, Any], field_prefix: str = "base")
         first = error.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         context = ", ".join(f"{k}={label_of(v)}" for k, v in assignments.items())
-        raise StudyError(where or field_prefix, f"{first['msg']}" + (f" (case {context})" if context else "")) from None
+        raise StudyError(where or field_prefix, error_message(first) + (f" (case {context})" if context else "")) from None
 
 
 def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[CaseSpec]:
@@ -376,7 +394,7 @@ def _record_defect_seats(specs: dict[str, CaseSpec]) -> None:
             first = error.errors()[0]
             raise StudyError(".".join(str(p) for p in first["loc"]) or "output.sleepers",
                              f"the intact baseline {baseline.params} cannot record its defect cases' seats: "
-                             f"{first['msg']}") from None
+                             f"{error_message(first)}") from None
         baseline.model_hash = model_hash(baseline.model)
 
 

@@ -16,11 +16,52 @@ GRAVITY = 9.81  # m/s², standard gravity used for all weights
 DEFAULT_TRACK_LENGTH = 56.0  # m, the paper's section of interest (12 m of track on each side of its 32 m bridge)
 
 
+def whole_number(value: object) -> object:
+    # JSON and JSON Schema count 2.0 as an integer, so an integer field takes it; 2.5, true and "2" stay refused.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
 class _Schema(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=False)
+    # Strict: a number is a number (never a bool or a string such as "100" coerced to one), an integer an integer,
+    # and NaN or infinity is refused as not finite rather than failing a bound with a confusing message.
+    model_config = ConfigDict(extra="forbid", validate_assignment=False, strict=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _whole_numbers(cls, data: object) -> object:
+        # An integer field takes a whole number written as 2.0 (see whole_number); done here rather than in an
+        # annotated type, which would lose the fields' bounds in the JSON Schema.
+        if isinstance(data, dict):
+            integers = {name for name, field in cls.model_fields.items() if field.annotation in (int, int | None)}
+            if any(isinstance(data.get(name), float) for name in integers):
+                return {key: whole_number(value) if key in integers else value for key, value in data.items()}
+        return data
+
+
+_KINDS = {bool: "a boolean", str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a mapping",
+          type(None): "null"}
+
+
+def error_message(error: dict) -> str:
+    """One pydantic error as users read it: NaN and infinities are 'not a finite number' (not a bound they miss),
+    and a value of the wrong type is named with its type ('got a string "100"'), since nothing is coerced."""
+    kind, given = error.get("type", ""), error.get("input")
+    if kind == "finite_number":
+        return f"{given!r} is not a finite number"
+    message = error["msg"]
+    if kind.endswith("_type") or kind in ("literal_error", "enum"):
+        shown = repr(given) if not isinstance(given, dict | list) else type(given).__name__
+        if len(shown) > 40:
+            shown = shown[:37] + "..."
+        message += f", got {_KINDS.get(type(given), type(given).__name__)}" + (
+            f" {shown}" if not isinstance(given, dict | list | type(None)) else "")
+    return message
 
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+FrequencyPair = Annotated[list[float], Field(min_length=2, max_length=2)]  # [f_a, f_b], Hz
 
 
 class Bridge(_Schema):
@@ -54,7 +95,7 @@ class Bridge(_Schema):
         "bridge.rayleigh_frequencies (smaller between them, larger outside), -; or 'en1991': the lower limit of "
         "EN 1991-2 Table 6.6 for bridge.construction and the span length (docs/model.md, 'EN 1991-2')",
     )
-    rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | list[float] | None = Field(
+    rayleigh_frequencies: Literal["f1_f2", "f1_f_max"] | FrequencyPair | None = Field(
         None,
         description="Where the Rayleigh damping C = αM + βK of the girder equals bridge.damping_ratio (between the "
         "two frequencies every mode is damped less than ζ, outside them more): 'f1_f2' the first two vertical bending "
@@ -78,8 +119,14 @@ class Bridge(_Schema):
     @classmethod
     def _damping_value(cls, value: object) -> object:
         # One clear message instead of one per member of the union.
+        if isinstance(value, bool):
+            raise ValueError(f"{value!r} is not allowed (a boolean): give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 "
+                             "Table 6.6)")
         if isinstance(value, str) and value != "en1991":
             raise ValueError(f"{value!r} is not allowed: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 Table 6.6)")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{value!r} is not a finite number: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 "
+                             "Table 6.6)")
         if isinstance(value, int | float) and not isinstance(value, bool) and not 0 <= value < 1:
             raise ValueError(f"{value} is not allowed: give a ratio 0 ≤ ζ < 1 or 'en1991' (EN 1991-2 Table 6.6)")
         return value
@@ -97,7 +144,9 @@ class Bridge(_Schema):
         if (numbers is None or len(numbers) != 2
                 or not all(isinstance(f, int | float) and not isinstance(f, bool) for f in numbers)):
             raise ValueError(f"{value!r} is not allowed: {allowed}")
-        if not all(math.isfinite(f) for f in numbers) or not 0 < numbers[0] < numbers[1]:
+        if not all(math.isfinite(f) for f in numbers):
+            raise ValueError(f"{numbers} Hz is not allowed: not a finite number; {allowed}")
+        if not 0 < numbers[0] < numbers[1]:
             raise ValueError(f"{numbers} Hz is not allowed: {allowed}")
         return [float(f) for f in numbers]
 
@@ -538,7 +587,17 @@ class Train(_Schema):
     def _default_kind(cls, data: object) -> object:
         # Partial overrides ("train.vehicle.car_body_mass: ...") mean the default 27-DOF car.
         if isinstance(data, dict) and isinstance(data.get("vehicle"), dict) and "kind" not in data["vehicle"]:
-            return {**data, "vehicle": {**data["vehicle"], "kind": "car27"}}
+            data = {**data, "vehicle": {**data["vehicle"], "kind": "car27"}}
+        vehicle = data.get("vehicle") if isinstance(data, dict) else None
+        kinds = {"car27": RailCar, "sprung_mass": SprungMassVehicle, "moving_force": MovingForceVehicle,
+                 "hslm_a": HslmTrain}
+        if isinstance(vehicle, dict) and isinstance(vehicle.get("kind"), str) and vehicle["kind"] in kinds:
+            # A field of another vehicle kind (a base of one kind, an axis over a field of another): say so.
+            fields = kinds[vehicle["kind"]].model_fields
+            foreign = [key for key in vehicle if key not in fields]
+            if foreign:
+                raise ValueError(f"train.vehicle.{foreign[0]} is not a field of vehicle kind '{vehicle['kind']}' "
+                                 f"(its fields: {', '.join(fields)})")
         # An HSLM-A vehicle is a whole train: one of it unless told otherwise (and then it must be 1).
         if isinstance(data, dict) and isinstance(data.get("vehicle"), dict) and data["vehicle"].get("kind") == "hslm_a":
             return {"cars": 1, **data}
@@ -721,6 +780,17 @@ class Model(_Schema):
 
     @model_validator(mode="after")
     def _consistent(self) -> Model:
+        try:
+            return self._check_consistent()
+        except (OverflowError, ZeroDivisionError, ValueError) as error:
+            if isinstance(error, ValueError) and str(error) != "math domain error":
+                raise
+            # Values each within their bounds whose combination no float can hold (an element of 1e-300 m over a
+            # span of 32 m): refused as input, not failed as a run.
+            raise ValueError(f"the model's values overflow floating point ({error}): give values of ordinary "
+                             "magnitude (e.g. bridge.element_length, train.speed)") from None
+
+    def _check_consistent(self) -> Model:
         if self.bridge is None and self.track is None:
             raise ValueError("a model needs a bridge, a track or both")
         if self.track is None:
@@ -776,9 +846,13 @@ class Model(_Schema):
                 f"{cell:.3g} m: allowed range 0 < time_step ≤ {cell / (4 * v):.3g} s (a wheel may move at most a "
                 f"quarter of it per step)"
             )
+        if not math.isfinite(self.duration() / self.time_step):
+            raise ValueError(f"the run would need endless time steps (train.speed = {self.train.speed:g} m/s over "
+                             f"{self.section_of_interest_end():g} m at {self.time_step:g} s)")
         steps = self.step_count()
         if steps > self.solver.max_steps:
-            raise ValueError(f"the run needs {steps} time steps, more than solver.max_steps = {self.solver.max_steps}")
+            raise ValueError(f"the run needs {steps if steps < 10**15 else format(steps, '.3g')} time steps, more than "
+                             f"solver.max_steps = {self.solver.max_steps}")
         return self
 
     @staticmethod
