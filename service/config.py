@@ -143,8 +143,14 @@ class Settings(BaseSettings):
     lost_message_after_seconds: float = Field(
         30.0, gt=0, description="A queued case is handed over again after this long if the broker holds no message, s")
     reaper_interval_seconds: float = Field(1.0, gt=0, description="How often the API's reaper looks for lost cases, s")
-    task_soft_time_limit: int = Field(1800, ge=0, description="Celery soft time limit per case (0: none), s")
+    reaper_lease_seconds: float | None = Field(
+        None, gt=0, description="The reaper's lease: renewed every TTBI_REAPER_INTERVAL_SECONDS, taken over by another "
+        "API process once this long without renewal, s (at least twice the interval; default 5 s, or 3 intervals if "
+        "longer)")
     task_time_limit: int = Field(1900, ge=1, description="Celery hard time limit per case, s")
+    task_soft_time_limit: int | None = Field(
+        None, ge=0, description="Celery soft time limit per case, s (0: none; default: TTBI_TASK_TIME_LIMIT minus "
+        "10 %, at most 100 s less, so that a case stores its time-out before the hard limit)")
     series_max_points: int = Field(20_000, ge=100, description="Cap on stored points per time-history channel")
     auth_required: bool = Field(
         False, description="Require a bearer token on every /api/v1 route (on in docker-compose; `ttbi serve` turns it "
@@ -162,7 +168,9 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _limits(self) -> Settings:
-        if self.task_soft_time_limit and self.task_soft_time_limit >= self.task_time_limit:
+        if self.task_soft_time_limit is None:
+            self.task_soft_time_limit = derived_soft_time_limit(self.task_time_limit)
+        elif self.task_soft_time_limit and self.task_soft_time_limit >= self.task_time_limit:
             # Celery ignores the hard limit when the soft one is not below it (celery/celery#9125).
             raise ValueError(f"TTBI_TASK_SOFT_TIME_LIMIT ({self.task_soft_time_limit} s) must be below "
                              f"TTBI_TASK_TIME_LIMIT ({self.task_time_limit} s), or 0 for none")
@@ -170,7 +178,30 @@ class Settings(BaseSettings):
             # A healthy case beats once per heartbeat at best: a shorter staleness re-queues cases that are running.
             raise ValueError(f"TTBI_STALE_AFTER_SECONDS ({self.stale_after_seconds:g} s) must be at least twice "
                              f"TTBI_HEARTBEAT_SECONDS ({self.heartbeat_seconds:g} s)")
+        if self.reaper_lease_seconds is None:
+            self.reaper_lease_seconds = max(5.0, 3 * self.reaper_interval_seconds)
+        elif self.reaper_lease_seconds < 2 * self.reaper_interval_seconds:
+            # The holder renews once per interval: a shorter lease would expire between two renewals.
+            raise ValueError(f"TTBI_REAPER_LEASE_SECONDS ({self.reaper_lease_seconds:g} s) must be at least twice "
+                             f"TTBI_REAPER_INTERVAL_SECONDS ({self.reaper_interval_seconds:g} s)")
         return self
+
+
+def derived_soft_time_limit(hard: int) -> int:
+    """The soft time limit that goes with a hard one: 10 % below it, at most 100 s and at least 1 s below (1 900 s ->
+    1 800 s). The margin lets a case that reaches its soft limit store its failure before the hard limit kills it."""
+    return hard - max(1, min(100, round(0.1 * hard)))
+
+
+# Margin of the worker's stop grace period over the longest case, s: storing its result after the hard limit.
+STOP_GRACE_MARGIN_SECONDS = 30
+
+
+def worker_stop_grace_seconds(task_time_limit: float, worker_soft_shutdown_seconds: float) -> float:
+    """How long Docker must wait for a stopping worker before SIGKILL (compose's stop_grace_period): a case started
+    just before SIGTERM runs up to the hard limit, plus the soft shutdown if the stop is escalated with SIGQUIT,
+    plus the margin."""
+    return task_time_limit + worker_soft_shutdown_seconds + STOP_GRACE_MARGIN_SECONDS
 
 
 @lru_cache

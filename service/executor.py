@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import json
+import logging
 import multiprocessing
 import os
 from concurrent.futures import Future, ProcessPoolExecutor, wait
@@ -17,15 +20,31 @@ from .runner import run_case
 TASK_NAME = "ttbi.run_case"
 QUEUE = "ttbi"
 # kombu's Redis transport keeps one list per priority step (0, 3, 6, 9) and serves 0 first. New cases go to 6; cases
-# whose process died go to 0, so that they run again on the next free worker instead of behind every queued case.
-NORMAL_PRIORITY, URGENT_PRIORITY = 6, 0
+# whose process died go to 0, so that they run again on the next free worker instead of behind every queued case;
+# queued cases whose message was lost go to 3: ahead of studies submitted since, in their own order.
+NORMAL_PRIORITY, RESENT_PRIORITY, URGENT_PRIORITY = 6, 3, 0
+# kombu's Redis transport keeps delivered, unacknowledged messages (a running case's, with acks_late) in this hash.
+UNACKED_KEY = "unacked"
+
+log = logging.getLogger("ttbi.executor")
 
 
 class Executor(Protocol):
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None: ...
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
+        """Send the cases; `urgent`: their process died mid-case (ahead of every queued case); `resent`: their message
+        was lost (ahead of cases sent since)."""
+        ...
 
     def backlog(self) -> int | None:
         """Messages waiting to be run (None if unknown)."""
+        ...
+
+    def held_count(self) -> int | None:
+        """Messages the executor holds for cases, waiting or delivered and not finished (None if unknown)."""
+        ...
+
+    def held_case_ids(self) -> set[str] | None:
+        """The case ids of those messages (None if unknown): a queued case not among them has lost its message."""
         ...
 
     def close(self) -> None: ...
@@ -55,7 +74,7 @@ class LocalExecutor:
         self.settings = settings
         self.local_run = local_run
         self.pool = self._new_pool()
-        self.futures: list[Future] = []
+        self.futures: dict[Future, str] = {}  # submitted, not yet returned -> its case
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # The solver kernel is compiled into numba's on-disk cache by this process alone (concurrent writers can
@@ -65,24 +84,31 @@ class LocalExecutor:
         return ProcessPoolExecutor(self.settings.workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=case_process_init, initargs=(self.settings.case_niceness,))
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
-        # `urgent` is ignored: the pool is first in, first out (and lost cases here are a stopped API's, re-queued
-        # when it starts again).
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
+        # `urgent` and `resent` are ignored: the pool is first in, first out (and lost cases here are a stopped API's,
+        # re-queued when it starts again).
         s = self.settings
         for case_id in case_ids:
             args = (s.database_url, case_id, s.max_deliveries, s.heartbeat_seconds, s.series_max_points,
                     s.stale_after_seconds, self.local_run)
             try:
-                self.futures.append(self.pool.submit(_run, *args))
+                self.futures[self.pool.submit(_run, *args)] = case_id
             except BrokenProcessPool:
                 # A worker process died (a case that crashes its process): the pool is unusable, so start a new
                 # one. The lost case is re-queued by the reaper and stops at the delivery cap if it always crashes.
                 self.pool = self._new_pool()
-                self.futures.append(self.pool.submit(_run, *args))
+                self.futures[self.pool.submit(_run, *args)] = case_id
 
     def backlog(self) -> int:
-        self.futures = [f for f in self.futures if not f.done()]
+        self.futures = {f: case_id for f, case_id in self.futures.items() if not f.done()}
         return len(self.futures)
+
+    def held_count(self) -> int:
+        return self.backlog()
+
+    def held_case_ids(self) -> set[str]:
+        self.backlog()
+        return set(self.futures.values())
 
     def close(self, grace_seconds: float = 0.0) -> None:
         """Stop: after up to `grace_seconds` for the submitted cases to return, queued work is dropped and running
@@ -115,29 +141,111 @@ class CeleryExecutor:
 
         self.app = Celery("ttbi-client", broker=settings.broker_url)
         self.app.conf.broker_connection_retry_on_startup = True
+        self.settings = settings
         self.broker_url = settings.broker_url
         self._redis = None
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         from .observability import REQUEST_ID_TASK_HEADER, request_id
 
-        headers = {REQUEST_ID_TASK_HEADER: request_id.get()}  # the worker's log lines for the case carry it
-        priority = URGENT_PRIORITY if urgent else NORMAL_PRIORITY
+        current = request_id.get()
+        # In a request: its id. Outside one (the reaper's re-sends): the id stored on each case by the request that
+        # submitted it, so the worker's log lines for the case still carry it.
+        stored = self._stored_request_ids(case_ids) if current is None else {}
+        priority = URGENT_PRIORITY if urgent else RESENT_PRIORITY if resent else NORMAL_PRIORITY
         for case_id in case_ids:
+            headers = {REQUEST_ID_TASK_HEADER: current or stored.get(case_id)}
             self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE, headers=headers, priority=priority)
+
+    def _stored_request_ids(self, case_ids: list[str]) -> dict[str, str | None]:
+        from sqlalchemy import select
+
+        from .db.models import Case
+        from .db.session import session_scope
+
+        found: dict[str, str | None] = {}
+        with session_scope(self.settings.database_url) as session:
+            for chunk in range(0, len(case_ids), 500):
+                found.update(session.execute(select(Case.id, Case.request_id)
+                                             .where(Case.id.in_(case_ids[chunk : chunk + 500]))).tuples().all())
+        return found
+
+    def _client(self):
+        import redis
+
+        if self._redis is None:  # one client (and connection pool) for every reaper tick
+            self._redis = redis.Redis.from_url(self.broker_url, socket_timeout=2)
+        return self._redis
+
+    @staticmethod
+    def _queue_keys() -> list[str]:
+        return [QUEUE] + [f"{QUEUE}\x06\x16{p}" for p in range(1, 10)]  # kombu: one list per priority step
 
     def backlog(self) -> int | None:
         """Messages in the Redis lists of the queue (kombu keeps one list per priority step)."""
         import redis
 
         try:
-            if self._redis is None:  # one client (and connection pool) for every reaper tick
-                self._redis = redis.Redis.from_url(self.broker_url, socket_timeout=2)
-            client = self._redis
-            keys = [QUEUE] + [f"{QUEUE}\x06\x16{p}" for p in range(1, 10)]
-            return int(sum(client.llen(k) for k in keys))
+            return int(sum(self._client().llen(k) for k in self._queue_keys()))
         except redis.RedisError:
             return None  # broker unreachable: do not guess
+
+    def held_count(self) -> int | None:
+        import redis
+
+        try:
+            pipe = self._client().pipeline(transaction=True)
+            for key in self._queue_keys():
+                pipe.llen(key)
+            pipe.hlen(UNACKED_KEY)
+            return int(sum(pipe.execute()))
+        except redis.RedisError:
+            return None
+
+    def held_case_ids(self) -> set[str] | None:
+        """Case ids of the messages waiting in the queue's lists and of those delivered and not acknowledged, read
+        in one MULTI (a consistent snapshot)."""
+        import redis
+
+        try:
+            pipe = self._client().pipeline(transaction=True)
+            for key in self._queue_keys():
+                pipe.lrange(key, 0, -1)
+            pipe.hvals(UNACKED_KEY)
+            *lists, unacked = pipe.execute()
+        except redis.RedisError:
+            return None
+        ids: set[str] = set()
+        for raw in [m for messages in lists for m in messages]:
+            ids.update(_case_ids_of(raw, delivered=False))
+        for raw in unacked:
+            ids.update(_case_ids_of(raw, delivered=True))
+        return ids
+
+    def close(self) -> None:
+        self.app.close()
+
+
+def _case_ids_of(raw: bytes, delivered: bool) -> list[str]:
+    """The case id of a kombu Redis message of ttbi's task (the unacknowledged hash stores [message, exchange,
+    routing key]); none for anything else."""
+    try:
+        message = json.loads(raw)
+        if delivered:
+            message = message[0]
+        if message.get("headers", {}).get("task") != TASK_NAME:
+            return []
+        body = message["body"]
+        if message.get("properties", {}).get("body_encoding") == "base64":
+            body = base64.b64decode(body)
+        args = json.loads(body)[0]  # Celery message protocol 2: [args, kwargs, embed]
+        return [args[0]] if args and isinstance(args[0], str) else []
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError):
+        log.warning("a message in the broker could not be read; ignored")
+        return []
+
+
+class _Unused:
 
     def close(self) -> None:
         self.app.close()

@@ -25,7 +25,7 @@ from collections.abc import Iterator
 from contextvars import ContextVar
 from typing import TYPE_CHECKING, Any
 
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Histogram, generate_latest
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.multiprocess import MultiProcessCollector
 
@@ -55,13 +55,46 @@ HTTP_LATENCY = Histogram("ttbi_http_request_duration_seconds",
                          ["method", "route", "status"], registry=None,
                          buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30))
 
+# Counted where it happens: deliveries, retries and failures by the processes that run cases (multiprocess files,
+# added up by the worker's or the local pool's /metrics), re-queued cases and lost messages by the API's reaper.
+DELIVERIES = Counter("ttbi_case_deliveries_total", "Cases claimed to run (a case run again counts again)")
+RETRIES = Counter("ttbi_case_retries_total", "Case messages sent again by a worker: the store was unreachable "
+                  "(store_unreachable) or the case's process died (process_lost)", ["reason"])
+FAILED = Counter("ttbi_cases_failed_total", "Cases failed, by reason: error (the model or the solver), time_limit "
+                 "(soft), hard_time_limit, gave_up (started TTBI_MAX_DELIVERIES times without a result)", ["reason"])
+REAPED = Counter("ttbi_reaped_cases_total", "Running cases the reaper re-queued: heartbeat silent past "
+                 "TTBI_STALE_AFTER_SECONDS (stale_heartbeat) or process known to be gone (process_gone)", ["reason"],
+                 registry=None)
+LOST_MESSAGES = Counter("ttbi_lost_messages_total", "Queued cases the reaper sent again: the broker no longer held "
+                        "their message (lost) or they were never handed over, the broker being down (unsent)",
+                        ["reason"], registry=None)
+FAILURE_REASONS = ("error", "time_limit", "hard_time_limit", "gave_up")
+REAP_REASONS, LOST_REASONS, RETRY_REASONS = ("stale_heartbeat", "process_gone"), ("lost", "unsent"), (
+    "store_unreachable", "process_lost")
+for _counter, _reasons in ((FAILED, FAILURE_REASONS), (REAPED, REAP_REASONS), (LOST_MESSAGES, LOST_REASONS),
+                           (RETRIES, RETRY_REASONS)):
+    for _reason in _reasons:  # every series exists from the start, at 0 (rates need the first sample)
+        _counter.labels(reason=_reason)
 
-def observe_case(state: str, wall_seconds: float, solver_seconds: float | None = None) -> None:
-    """Record one finished case (succeeded, failed or cancelled); never lets a metrics problem fail a case."""
+
+def count(counter: Counter, amount: int = 1, **labels: str) -> None:
+    """Increment a counter; never lets a metrics problem fail a case or a reaper tick."""
+    try:
+        (counter.labels(**labels) if labels else counter).inc(amount)
+    except Exception:  # e.g. an unwritable PROMETHEUS_MULTIPROC_DIR
+        log.warning("metric %s not recorded", counter._name, exc_info=True)
+
+
+def observe_case(state: str, wall_seconds: float, solver_seconds: float | None = None,
+                 failure: str | None = None) -> None:
+    """Record one finished case (succeeded, failed or cancelled; `failure`: the reason of a failed one, one of
+    FAILURE_REASONS); never lets a metrics problem fail a case."""
     try:
         CASE_DURATION.labels(state=state).observe(wall_seconds)
         if solver_seconds is not None:
             SOLVER_TIME.observe(solver_seconds)
+        if state == "failed":
+            FAILED.labels(reason=failure or "error").inc()
     except Exception:  # e.g. an unwritable PROMETHEUS_MULTIPROC_DIR
         log.warning("case metrics not recorded", exc_info=True)
 
@@ -183,6 +216,8 @@ def install_observability(app: FastAPI) -> None:
         configure_logging("json")
     registry = CollectorRegistry()
     registry.register(HTTP_LATENCY)
+    registry.register(REAPED)
+    registry.register(LOST_MESSAGES)
     registry.register(StoreCollector(settings, app))
     if settings.executor == "local":  # the pool's processes run cases here and write their metrics to files
         ensure_multiprocess_dir()

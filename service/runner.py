@@ -27,7 +27,7 @@ from solver.fingerprint import solver_fingerprint
 from .db.models import Case, Peak, Series, Study, utcnow
 from .db.queries import encode_series, refresh_study_state
 from .db.session import session_scope
-from .observability import observe_case
+from .observability import DELIVERIES, FAILED, count, observe_case
 
 log = logging.getLogger("ttbi.runner")
 
@@ -84,6 +84,12 @@ def claimant_alive(claimed_by: str | None) -> bool | None:
     return True
 
 
+def claim_prefix(pid: int) -> str:
+    """The start of the claims of process `pid` of this host (and pid namespace): its parent (a Celery worker's
+    main process) releases or fails its case by it, in its own namespace, whatever host reads the store."""
+    return f"{_host()}|{pid}|"
+
+
 def claimant_gone(claimed_by: str | None) -> bool:
     """True if the claiming process is known to be gone: it ran on this host (same pid namespace) and no process
     with its pid and start time exists. A claim from another host is never judged here (its heartbeat is)."""
@@ -97,7 +103,7 @@ def owned_by(local_run: str | None):
 
 
 def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
-           local_run: str | None = None) -> dict | None:
+           local_run: str | None = None, worker: str | None = None) -> dict | None:
     """Move the case to running if it is queued, or running with a stale heartbeat or a claimant process that is
     gone (a SIGKILLed worker on this host: its redelivered message runs the case at once); return its model.
 
@@ -110,7 +116,7 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
         stale = utcnow() - timedelta(seconds=stale_after)
         claimable = or_(Case.state == "queued", and_(Case.state == "running", Case.heartbeat_at < stale))
         start = {"state": "running", "deliveries": Case.deliveries + 1, "started_at": utcnow(),
-                 "heartbeat_at": utcnow(), "progress": 0.0, "claimed_by": me}
+                 "heartbeat_at": utcnow(), "progress": 0.0, "claimed_by": me, "worker": worker}
         claimed = session.execute(
             update(Case).where(Case.id == case_id, claimable, Case.deliveries < max_deliveries, mine)
             .values(**start)
@@ -136,6 +142,7 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
                 case.state, case.finished_at = "failed", utcnow()
                 case.error = f"gave up after {case.deliveries} deliveries without a result (worker lost each time)"
                 refresh_study_state(session, case.study_id)
+                count(FAILED, reason="gave_up")
             return None
         if study is not None and study.cancel_requested:
             case.state, case.finished_at = "cancelled", utcnow()
@@ -143,7 +150,37 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
             return None
         refresh_study_state(session, case.study_id)
         channels = (study.definition or {}).get("channels", []) if study else []
-        return {"model": case.model, "channels": channels, "study_id": case.study_id}
+        claim = {"model": case.model, "channels": channels, "study_id": case.study_id}
+    count(DELIVERIES)
+    return claim
+
+
+def release_claim(url: str, case_id: str, claimed: str) -> bool:
+    """Hand a running case back without spending a delivery: queued again as before its claim, if it is still
+    claimed by a process whose claim starts with `claimed` (see claim_prefix). Returns whether it was. The claiming
+    process may still run: its heartbeat and its result no longer match the claim, so they write nothing."""
+    with session_scope(url) as session:
+        released = session.execute(
+            update(Case).where(Case.id == case_id, Case.state == "running", Case.claimed_by.startswith(claimed))
+            .values(state="queued", deliveries=Case.deliveries - 1, claimed_by=None, heartbeat_at=None,
+                    progress=0.0, queued_at=utcnow(), worker=None)).rowcount
+        if released:
+            refresh_study_state(session, session.get(Case, case_id).study_id)
+    return bool(released)
+
+
+def fail_claim(url: str, case_id: str, claimed: str, error: str, reason: str) -> bool:
+    """Fail a running case claimed by a process whose claim starts with `claimed` (it was killed at the hard time
+    limit): stored once, never run again. Returns whether it was."""
+    with session_scope(url) as session:
+        failed = session.execute(
+            update(Case).where(Case.id == case_id, Case.state == "running", Case.claimed_by.startswith(claimed))
+            .values(state="failed", error=error, finished_at=utcnow())).rowcount
+        if failed:
+            refresh_study_state(session, session.get(Case, case_id).study_id)
+    if failed:
+        count(FAILED, reason=reason)
+    return bool(failed)
 
 
 class _Heartbeat:
@@ -178,10 +215,20 @@ class _Heartbeat:
         return not self.cancelled
 
     def _run(self) -> None:
-        while not self._stop.wait(self.interval):
-            self.beat()
+        # A beat that fails (the store briefly unreachable, its connection cut) is tried again soon, on a new
+        # connection, rather than a whole interval later: a few failed writes in a row must not let the heartbeat go
+        # stale (the reaper would take a healthy run away).
+        failures = 0
+        while not self._stop.wait(self.interval if failures == 0 else min(self.interval / 4, 0.05 * 2**failures)):
+            if self.beat():
+                if failures:
+                    log.info("case %s: heartbeat stored again after %d failed attempt(s)", self.case_id, failures)
+                failures = 0
+            else:
+                failures += 1
 
-    def beat(self) -> None:
+    def beat(self) -> bool:
+        """Write the heartbeat (and the latest progress); returns whether it was stored."""
         fraction, self.fraction = self.fraction, None
         values: dict = {"heartbeat_at": utcnow()}
         if fraction is not None:
@@ -196,25 +243,27 @@ class _Heartbeat:
                 if fraction is not None:  # followers of the study see the new progress
                     session.execute(update(Study).where(Study.id == self.study_id)
                                     .values(event_seq=Study.event_seq + 1))
-        except Exception as error:  # e.g. the store is briefly unreachable: skip this beat; the thread must live on
-            log.warning("case %s: heartbeat not stored (%s)", self.case_id, type(error).__name__)
+        except Exception as error:  # e.g. the store is briefly unreachable: try again soon; the thread must live on
+            log.warning("case %s: heartbeat not stored (%s), trying again", self.case_id, type(error).__name__)
             if fraction is not None and self.fraction is None:
                 self.fraction = fraction  # written with the next beat
-            return
+            return False
         self.cancelled = bool(cancelled)
+        return True
 
 
 def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_seconds: float = 2.0,
              series_max_points: int = 20000, stale_after_seconds: float = 10.0,
              time_limit_errors: tuple[type[BaseException], ...] = (), time_limit: float | None = None,
-             local_run: str | None = None) -> str:
+             local_run: str | None = None, worker: str | None = None) -> str:
     """Run one stored case and store its result; returns the case's final state (or 'skipped').
 
     `time_limit_errors` are the exceptions an executor raises inside the case when its time is up (Celery's
     SoftTimeLimitExceeded); the case then fails with a message naming the limit. `local_run`: the local `ttbi run`
-    whose pool calls this (None: the server's executor); only cases of studies it owns are run.
+    whose pool calls this (None: the server's executor); only cases of studies it owns are run. `worker`: the Celery
+    worker (node name) whose process runs it, recorded on the case.
     """
-    claim = _claim(url, case_id, max_deliveries, stale_after_seconds, local_run)
+    claim = _claim(url, case_id, max_deliveries, stale_after_seconds, local_run, worker)
     if claim is None:
         return "skipped"
     with _Heartbeat(url, case_id, claim["study_id"], heartbeat_seconds) as heartbeat:
@@ -236,7 +285,7 @@ def _run_claimed(url: str, case_id: str, claim: dict, heartbeat: _Heartbeat, ser
     except time_limit_errors:
         limit = f" of {time_limit:g} s" if time_limit else ""
         return _finish(url, case_id, "failed", None, f"TimeLimit: the case exceeded the time limit per case{limit} "
-                       "(TTBI_TASK_SOFT_TIME_LIMIT)", time.perf_counter() - started)
+                       "(TTBI_TASK_SOFT_TIME_LIMIT)", time.perf_counter() - started, failure="time_limit")
     except (SolverError, ValidationError, ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
         log.warning("case %s failed: %s", case_id, error)
         return _finish(url, case_id, "failed", None, f"{type(error).__name__}: {error}", time.perf_counter() - started)
@@ -250,7 +299,7 @@ def _run_claimed(url: str, case_id: str, claim: dict, heartbeat: _Heartbeat, ser
 
 
 def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall: float,
-            attempts: int = 4) -> str:
+            attempts: int = 4, failure: str | None = None) -> str:
     """Store the outcome in one transaction, only if this delivery still owns the running case.
 
     A lost database connection rolls the transaction back (nothing partial is stored) and the write is retried
@@ -261,7 +310,7 @@ def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall
         try:
             stored = _store(url, case_id, state, payload, error, wall)
             if stored != "skipped":
-                observe_case(stored, wall, payload[0].meta.get("wall_time") if payload else None)
+                observe_case(stored, wall, payload[0].meta.get("wall_time") if payload else None, failure)
             return stored
         except DBAPIError as failure:
             if attempt == attempts:

@@ -6,7 +6,7 @@ import logging
 import time
 from datetime import UTC, datetime, timedelta
 
-from sqlalchemy import Connection, func, select, text, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from .config import Settings
@@ -20,20 +20,26 @@ from .db.queries import (
     stale_running,
     unsent_queued,
 )
-from .db.session import session_factory, session_scope
+from .db.session import guarded_session_factory, session_scope
 from .executor import Executor
+from .lease import StoreLease
+from .observability import LOST_MESSAGES, REAPED, count, request_id
 from .runner import claimant_alive, claimant_gone
 from .study import StudyDefinition, expand
 
 log = logging.getLogger("ttbi.studies")
 
 
-def hand_over(settings: Settings, executor: Executor, case_ids: list[str], urgent: bool = False) -> bool:
-    """Give cases to the executor (`urgent`: ahead of the queued ones); if it cannot take them (broker down), mark
-    them unsent so the reaper sends them as soon as the broker answers again. Returns whether they were handed
-    over."""
+def hand_over(settings: Settings, executor: Executor, case_ids: list[str], urgent: bool = False,
+              resent: bool = False) -> bool:
+    """Give cases to the executor (`urgent`: ahead of the queued ones; `resent`: ahead of those sent since); if it
+    cannot take them (broker down), mark them unsent so the reaper sends them as soon as the broker answers again.
+    Returns whether they were handed over."""
     try:
-        executor.submit(case_ids, urgent=urgent)
+        if resent:
+            executor.submit(case_ids, urgent=urgent, resent=True)
+        else:
+            executor.submit(case_ids, urgent=urgent)
         return True
     except Exception as error:  # kombu/redis raise many types for an unreachable broker
         log.warning("%d case(s) not handed to the executor (%s: %s); the reaper sends them later", len(case_ids),
@@ -53,7 +59,7 @@ def submit_study(settings: Settings, definition: StudyDefinition, executor: Exec
     sees its cases unowned); None: the server runs it."""
     specs = expand(definition, settings.max_cases_per_study, settings.max_steps_per_case)
     with session_scope(settings.database_url) as session:
-        study = create_study(session, definition, specs, owner)
+        study = create_study(session, definition, specs, owner, request_id.get())
         if local_run is not None:
             study.local_run, study.local_run_heartbeat_at = local_run, utcnow()
         study_id = study.id
@@ -162,9 +168,10 @@ def requeue_study(settings: Settings, study_id: str, executor: Executor | None, 
         # The previous owner's queued cases are in no queue of the new one; the current owner's are.
         ids = [case_id for case_id, state in rows if state in states or (changed and state == "queued")]
         if again:
+            retried = {"request_id": request_id.get()} if request_id.get() else {}  # this request's, from now on
             session.execute(update(Case).where(Case.id.in_(again))
                             .values(state="queued", deliveries=0, error=None, progress=0.0, finished_at=None,
-                                    heartbeat_at=None))
+                                    heartbeat_at=None, **retried))
             session.execute(update(Study).where(Study.id == study_id)
                             .values(cancel_requested=False, finished_at=None))
         if ids:
@@ -226,120 +233,160 @@ class LocalLease:
                 refresh_study_state(session, self.study_id)
 
 
-def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True) -> list[str]:
+REAPER_LEASE = "reaper"
+
+
+def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True, lease: StoreLease | None = None,
+         scan_for_lost: bool = True) -> list[str]:
     """Hand cases to the executor again when their message is gone; returns their ids.
 
-    - running cases whose heartbeat is stale (their worker died): back to queued (unless `judge_stale` is False);
+    - running cases whose heartbeat is stale (their worker died or is cut off; unless `judge_stale` is False), or
+      whose process is known to be gone (it ran on this host): back to queued, sent ahead of every queued case;
     - queued cases never handed over (the broker was down when they were submitted), once the broker answers;
-    - queued cases handed over long ago while the executor holds no message at all (Redis restarted and lost its
-      queue, or the API that owned the local pool stopped). A message that still exists somewhere only leads to a
-      duplicate delivery, which run_case skips.
+    - queued cases handed over more than TTBI_LOST_MESSAGE_AFTER_SECONDS ago whose message the executor no longer
+      holds (Redis restarted without its data, the API that owned the local pool stopped), whatever else is
+      queued: sent again in their order (oldest study first, by position), ahead of cases sent since. Only when
+      `scan_for_lost` and the executor holds fewer messages than there are queued cases (the full scan of the
+      broker is then worth it). An executor that cannot list its messages is trusted only when it holds none.
+      A message that still exists somewhere only leads to a duplicate delivery, which run_case skips.
+
+    With a `lease`, it is renewed first in the same transaction: nothing is re-queued unless this process still
+    holds it (returns [] then).
 
     Only the server's studies: a study owned by a local `ttbi run` (Study.local_run) is never touched, whether that
     run lives or not (a stopped run's study waits for `ttbi run FILE` or a retry).
     """
     mine = server_cases()
-    with session_scope(settings.database_url) as session:
-        stale = stale_running(session, settings.stale_after_seconds, mine) if judge_stale else []
+    factory = _reaper_sessions(settings)
+    held: set[str] | None = None
+    backlog: int | None = None
+    if executor is not None:  # broker I/O before the transaction, which must never sit idle (see _reaper_sessions)
+        held_count = executor.held_count()
+        if held_count is not None and scan_for_lost:
+            with session_scope(settings.database_url, factory) as session:
+                queued = session.execute(select(func.count()).select_from(Case)
+                                         .where(Case.state == "queued", Case.queued_at.is_not(None), mine)).scalar_one()
+            if held_count < queued:
+                held = executor.held_case_ids()
+        backlog = held_count if held is None else None
+    with session_scope(settings.database_url, factory) as session:
+        if lease is not None and not lease.renew(session):
+            return []
+        gone = _reaped_running(session, settings.stale_after_seconds, judge_stale, mine)
+        stale = [case_id for case_id, _ in gone]
         requeue(session, stale)
         for study_id in {session.get(Case, i).study_id for i in stale}:
             refresh_study_state(session, study_id)
-        backlog = executor.backlog() if executor is not None else None
-        ids: list[str] = []
-        if backlog is not None:
-            ids += [i for i in unsent_queued(session, mine) if i not in stale]
-        if backlog == 0:
-            ids += [i for i in lost_queued(session, settings.lost_message_after_seconds, mine)
-                    if i not in stale + ids]
+        unsent: list[str] = []
+        lost: list[str] = []
+        if executor is not None and (held is not None or backlog is not None):  # the broker answers
+            unsent = [i for i in unsent_queued(session, mine) if i not in stale]
+        if held is not None:
+            lost = lost_queued(session, settings.lost_message_after_seconds, mine, exclude=held | set(unsent))
+        elif backlog == 0:
+            lost = lost_queued(session, settings.lost_message_after_seconds, mine, exclude=set(unsent))
+    for case_id, why in gone:
+        count(REAPED, reason=why.split(":")[0])
+    if unsent:
+        count(LOST_MESSAGES, len(unsent), reason="unsent")
+        log.info("%d queued case(s) never handed over (the broker was down): sent now", len(unsent))
+    if lost:
+        count(LOST_MESSAGES, len(lost), reason="lost")
+        log.warning("%d queued case(s) whose message the broker no longer holds: sent again in their order, ahead "
+                    "of cases sent since", len(lost))
     if executor is not None and stale:
         hand_over(settings, executor, stale, urgent=True)  # their worker died mid-case: next, not last
-    if executor is not None and ids:
-        hand_over(settings, executor, ids)
-    return stale + ids
+    if executor is not None and lost:
+        hand_over(settings, executor, lost, resent=True)
+    if executor is not None and unsent:
+        hand_over(settings, executor, unsent)
+    return stale + lost + unsent
+
+
+def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *where) -> list[tuple[str, str]]:
+    """Running cases to re-queue, with the reason: a heartbeat older than `stale_after` s (if `judge_stale`), or a
+    process known to be gone (it ran on this host: exact, whatever the heartbeat says). One log line per case."""
+    now = utcnow()
+    cutoff = now - timedelta(seconds=stale_after)
+    rows = session.execute(select(Case.id, Case.study_id, Case.claimed_by, Case.heartbeat_at, Case.worker,
+                                  Case.request_id, Case.deliveries)
+                           .where(Case.state == "running", *where)).all()
+    out: list[tuple[str, str]] = []
+    for case_id, study_id, claimed_by, heartbeat_at, worker, request, deliveries in rows:
+        silent = heartbeat_at is None or _aware(heartbeat_at) < cutoff
+        if judge_stale and silent:
+            reason = "stale_heartbeat"
+        elif claimant_gone(claimed_by):
+            reason = "process_gone"
+        else:
+            continue
+        age = (now - _aware(heartbeat_at)).total_seconds() if heartbeat_at is not None else float("nan")
+        log.warning("case %s of study %s re-queued (%s): claimed by %s%s, heartbeat %.1f s old, delivery %d",
+                    case_id, study_id[:8], reason, claimed_by, f" on worker {worker}" if worker else "", age,
+                    deliveries, extra={"case_id": case_id, "request_id": request})
+        out.append((case_id, reason))
+    return out
+
+
+def _reaper_sessions(settings: Settings):
+    """The reaper's sessions: a transaction of a frozen or cut-off reaper is ended by PostgreSQL after half a lease
+    (its locks on the lease row and on cases go with it), and a lock it waits for fails after an interval."""
+    return guarded_session_factory(settings.database_url, settings.reaper_lease_seconds / 2,
+                                   max(settings.reaper_interval_seconds, 1.0))
 
 
 class Reaper:
-    """The reaper of a deployment: one at a time, however many API processes run.
+    """The reaper of a deployment: one at a time, however many API processes run, on PostgreSQL and SQLite alike.
 
-    On PostgreSQL the process holding a session-level advisory lock reaps; the others try to take the lock at each
-    tick, so another takes over within one interval when the holder stops (its connection closes and the lock goes
-    with it). The embedded SQLite store has one API process, which always reaps.
+    The process holding the lease `reaper` (a row of the `leases` table: holder and expiry) reaps. It renews the
+    lease at every tick (TTBI_REAPER_INTERVAL_SECONDS) in the transaction of that tick's reaping; the others try to
+    take it at each tick and do so once it has expired (TTBI_REAPER_LEASE_SECONDS without renewal). A holder that
+    stops, freezes or is cut off from the store is therefore replaced within one lease period and one interval
+    (at most two lease periods), and its own late work cannot commit (its renewal fails first).
 
-    Stale heartbeats are judged only once this reaper has reached the store for a whole stale-after period: after an
-    outage of the store (or a start) the running cases' heartbeats are old because nobody could write them, not
-    because their workers are gone, and they get that long to beat again.
+    Stale heartbeats are judged only once this process has reached the store for a whole stale-after period, held
+    the lease or not: after an outage of the store (or a start) the running cases' heartbeats are old because nobody
+    could write them, not because their workers are gone, and they get that long to beat again.
     """
-
-    LOCK_KEY = 0x7474_6269_7265_6170  # "ttbireap"; any constant shared by every process of the deployment
 
     def __init__(self, settings: Settings, executor: Executor | None):
         self.settings = settings
         self.executor = executor
-        self.connection: Connection | None = None
-        self.elected = not settings.database_url.startswith("postgres")
+        self.lease = StoreLease(REAPER_LEASE, settings.reaper_lease_seconds)
         self.reachable_since: float | None = None  # time.monotonic() of the first tick since the store answered
+        self._last_scan = -float("inf")
 
-    def _store_answered(self) -> None:
-        if self.reachable_since is None:
-            self.reachable_since = time.monotonic()
-
-    def _hold_lock(self) -> bool:
-        if not self.settings.database_url.startswith("postgres"):
-            self._store_answered()  # not asked yet: reap() below tells, and forgets it if the store does not answer
-            return True
-        engine = session_factory(self.settings.database_url).kw["bind"]
-        try:
-            if self.connection is None:
-                connection = engine.connect()
-                got = connection.execute(text("SELECT pg_try_advisory_lock(:key)"),
-                                         {"key": self._key()})
-                if not got.scalar():
-                    connection.rollback()
-                    connection.close()
-                    self._store_answered()
-                    return False
-                connection.commit()
-                self.connection = connection
-                log.info("this process is the reaper (advisory lock %x)", self.LOCK_KEY)
-            else:
-                self.connection.execute(text("SELECT 1"))  # the lock lives as long as this connection
-                self.connection.commit()
-            self._store_answered()
-            return True
-        except Exception as error:  # connection lost: so is the lock; try again next tick
-            log.warning("reaper lock lost (%s)", type(error).__name__)
-            self.reachable_since = None
-            if self.connection is not None:
-                self.connection.invalidate()
-                self.connection = None
-            return False
+    @property
+    def elected(self) -> bool:
+        return self.lease.held
 
     def tick(self) -> list[str]:
-        self.elected = self._hold_lock()
-        if not self.elected or self.reachable_since is None:
-            return []
+        judge = self.reachable_since is not None and (
+            time.monotonic() - self.reachable_since >= self.settings.stale_after_seconds)
+        # The full scan of the broker for lost messages at most every quarter of the lost-message time.
+        scan = time.monotonic() - self._last_scan >= self.settings.lost_message_after_seconds / 4
         try:
-            return reap(self.settings, self.executor,
-                        judge_stale=time.monotonic() - self.reachable_since >= self.settings.stale_after_seconds)
+            reaped = reap(self.settings, self.executor, judge_stale=judge, lease=self.lease, scan_for_lost=scan)
         except Exception:
             self.reachable_since = None
+            self.lease.held = False  # unknown: renewed (or not) at the next tick that reaches the store
             raise
+        if self.reachable_since is None:
+            self.reachable_since = time.monotonic()
+        if scan and self.lease.held:
+            self._last_scan = time.monotonic()
+        return reaped
 
     def close(self) -> None:
-        if self.connection is not None:
-            try:
-                # Released now rather than when the server notices the closed connection: the next process takes
-                # over at its next tick.
-                self.connection.execute(text("SELECT pg_advisory_unlock(:key)"), {"key": self._key()})
-                self.connection.commit()
-            except Exception:  # the connection is gone already, and the lock with it
-                pass
-            finally:
-                self.connection.invalidate()
-                self.connection = None
-
-    def _key(self) -> int:
-        return self.LOCK_KEY - 2**64 if self.LOCK_KEY >= 2**63 else self.LOCK_KEY  # PostgreSQL's bigint
+        """Release the lease at once (a clean stop): the next process takes over at its next tick."""
+        if not self.lease.held:
+            return
+        try:
+            with session_scope(self.settings.database_url, _reaper_sessions(self.settings)) as session:
+                self.lease.release(session)
+        except Exception as error:  # the store is gone: the lease expires by itself
+            log.warning("reaper lease not released (%s); it expires in %g s", type(error).__name__,
+                        self.settings.reaper_lease_seconds)
 
 
 def delete_study(settings: Settings, study_id: str) -> dict[str, int]:

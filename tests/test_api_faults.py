@@ -133,13 +133,19 @@ class DownBroker(NoExecutor):
         super().__init__()
         self.up = False
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         if not self.up:
             raise ConnectionRefusedError("broker down")
         super().submit(case_ids, urgent)
 
     def backlog(self) -> int | None:
         return 0 if self.up else None
+
+    def held_count(self) -> int | None:
+        return 0 if self.up else None
+
+    def held_case_ids(self) -> set[str] | None:
+        return set() if self.up else None
 
 
 def test_submit_while_the_broker_is_down_is_202_and_the_reaper_sends_the_cases_later(sqlite_url) -> None:

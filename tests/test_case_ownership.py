@@ -243,11 +243,17 @@ class RecordingExecutor:
     def __init__(self) -> None:
         self.submitted: list[str] = []
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         self.submitted += case_ids
 
     def backlog(self) -> int:
         return 0
+
+    def held_count(self) -> int:
+        return 0
+
+    def held_case_ids(self) -> set[str]:
+        return set()
 
     def close(self) -> None:
         pass

@@ -24,12 +24,18 @@ class NoExecutor:
         self.submitted: list[str] = []
         self.urgent: list[str] = []  # submitted ahead of the queue (cases whose worker died)
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         self.submitted += case_ids
         self.urgent += case_ids if urgent else []
 
     def backlog(self) -> int | None:
         return None  # unknown: the reaper never re-sends queued cases
+
+    def held_count(self) -> int | None:
+        return None
+
+    def held_case_ids(self) -> set[str] | None:
+        return None
 
     def close(self) -> None:
         pass

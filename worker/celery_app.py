@@ -16,6 +16,7 @@ atexit.register(lambda: os.getpid() == _OWNER and shutil.rmtree(_METRICS_DIR, ig
 
 import logging  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 
 from celery import Celery, signals  # noqa: E402
 from celery.exceptions import SoftTimeLimitExceeded, WorkerLostError  # noqa: E402
@@ -25,8 +26,9 @@ from sqlalchemy.exc import DBAPIError  # noqa: E402
 
 from service.config import get_settings, safe_url, settings_problem  # noqa: E402
 from service.executor import QUEUE, TASK_NAME, URGENT_PRIORITY, case_process_init  # noqa: E402
-from service.observability import REQUEST_ID_TASK_HEADER, case_context, configure_logging  # noqa: E402
-from service.runner import run_case  # noqa: E402
+from service.fleet import WorkerHeartbeat  # noqa: E402
+from service.observability import REQUEST_ID_TASK_HEADER, RETRIES, case_context, configure_logging, count  # noqa: E402
+from service.runner import claim_prefix, fail_claim, release_claim, run_case  # noqa: E402
 from solver.warmup import warm_up  # noqa: E402
 
 log = logging.getLogger("ttbi.worker")
@@ -40,7 +42,7 @@ app.conf.update(
     task_acks_late=True,  # a case whose worker dies is redelivered ...
     task_reject_on_worker_lost=True,  # ... instead of being acknowledged and lost
     worker_prefetch_multiplier=1,  # long tasks: never hold a queue of cases behind a running one
-    task_soft_time_limit=settings.task_soft_time_limit or None,  # 0: no soft limit
+    task_soft_time_limit=settings.task_soft_time_limit or None,  # 0: no soft limit (default: derived from the hard)
     task_time_limit=settings.task_time_limit,
     # Redis redelivers unacknowledged messages after the visibility timeout: keep it above the hard limit.
     broker_transport_options={"visibility_timeout": settings.task_time_limit + 600},
@@ -74,10 +76,16 @@ def _logging(logger: logging.Logger, **_) -> None:
     configure_logging(settings.log_format, loggers=(logger.name if logger.name != "root" else "",))
 
 
+_fleet: list[WorkerHeartbeat] = []  # this worker's row in the store's fleet (GET /api/v1/workers), once ready
+
+
 @signals.worker_ready.connect
 def _serve_metrics(sender=None, **_) -> None:
     concurrency = getattr(getattr(sender, "controller", None), "concurrency", settings.workers)  # --concurrency wins
     log.info("store at %s answers; concurrency %s", safe_url(settings.database_url), concurrency)
+    if sender is not None:
+        _hand_back_before_cancelling(sender)
+        _fleet.append(WorkerHeartbeat(settings, sender.hostname, int(concurrency)).start())
     if not settings.worker_metrics_port:
         return
     from prometheus_client import start_http_server
@@ -90,6 +98,42 @@ def _serve_metrics(sender=None, **_) -> None:
     except OSError as error:  # another worker on this machine holds the port: run without metrics
         log.warning("metrics not served on port %d (%s); set TTBI_WORKER_METRICS_PORT to a free port",
                     settings.worker_metrics_port, error.strerror)
+
+
+@signals.worker_shutting_down.connect
+def _draining(**_) -> None:
+    for heartbeat in _fleet:  # shown as draining from now on: it takes no new case
+        threading.Thread(target=heartbeat.drain, daemon=True).start()  # not in the signal handler itself
+
+
+@signals.worker_shutdown.connect
+def _leave_fleet(**_) -> None:
+    for heartbeat in _fleet:
+        heartbeat.stop()
+
+
+def _hand_back_before_cancelling(consumer) -> None:
+    """On a cold or soft shutdown (SIGQUIT, or SIGINT twice) Celery cancels the cases still running and their
+    messages go back to the broker. Before that, hand each case back in the store (queued again, its delivery not
+    counted): the next worker then claims it at once as a queued case. Judged here, by the pool process of this
+    worker that claimed it (same host and pid namespace), never from another host or container."""
+    cancel = consumer.cancel_active_requests
+
+    def release_then_cancel() -> None:
+        from celery.worker import state
+
+        for request in list(state.active_requests):
+            if request.acknowledged or not request.worker_pid or not request.args:
+                continue
+            try:
+                if release_claim(settings.database_url, request.args[0], claim_prefix(request.worker_pid)):
+                    log.info("case %s: handed back for another worker (soft shutdown)", request.args[0],
+                             extra={"case_id": request.args[0]})
+            except Exception as error:  # the store is unreachable: the reaper re-queues it when it goes stale
+                log.warning("case %s: not handed back (%s)", request.args[0], type(error).__name__)
+        cancel()
+
+    consumer.cancel_active_requests = release_then_cancel
 
 
 @signals.worker_init.connect
@@ -109,7 +153,21 @@ def _start_pool_process(**_) -> None:
 class CaseRequest(Request):
     """A case whose pool process died (OOM killer, kill -9) is sent again ahead of the queued cases, instead of
     Celery's requeue (task_reject_on_worker_lost), which puts it behind every one of them. Its claim then sees that
-    the process is gone and runs it at once. Runs in the worker's main process."""
+    the process is gone and runs it at once. A case that reached the hard time limit (its process is killed) fails
+    once, with the limit as its error: running it again would only reach the limit again. Runs in the worker's main
+    process."""
+
+    def on_timeout(self, soft, timeout):
+        from celery.worker import state
+
+        if not soft and not state.should_terminate and self.args and self.worker_pid:
+            try:
+                fail_claim(settings.database_url, self.args[0], claim_prefix(self.worker_pid),
+                           f"hard time limit ({timeout:g} s): the case ran longer than TTBI_TASK_TIME_LIMIT and its "
+                           "process was stopped", "hard_time_limit")
+            except Exception as error:  # the store is unreachable: the reaper re-queues it, it fails at the cap
+                log.warning("case %s: hard time limit not stored (%s)", self.args[0], type(error).__name__)
+        return super().on_timeout(soft, timeout)
 
     def on_failure(self, exc_info, send_failed_event=True, return_ok=False):
         error = exc_info.exception
@@ -122,6 +180,7 @@ class CaseRequest(Request):
                 log.warning("case %s: lost with its process, not sent again (%s)", self.args, type(failure).__name__)
             else:
                 log.warning("case %s: lost with its process (%s); sent again ahead of the queue", self.args[0], error)
+                count(RETRIES, reason="process_lost")
                 self.acknowledge()  # the requeue in Request.on_failure is then a no-op; the rest of it still runs
         return super().on_failure(exc_info, send_failed_event=send_failed_event, return_ok=return_ok)
 
@@ -134,11 +193,13 @@ def run_case_task(self, case_id: str) -> str:
             state = run_case(settings.database_url, case_id, max_deliveries=settings.max_deliveries,
                              heartbeat_seconds=settings.heartbeat_seconds, series_max_points=settings.series_max_points,
                              stale_after_seconds=settings.stale_after_seconds,
-                             time_limit_errors=(SoftTimeLimitExceeded,), time_limit=settings.task_soft_time_limit)
+                             time_limit_errors=(SoftTimeLimitExceeded,), time_limit=settings.task_soft_time_limit,
+                             worker=self.request.hostname)
         except SoftTimeLimitExceeded:
             return "timeout"
         except DBAPIError as error:  # the store was unreachable before the case was claimed or stored: try again
             log.warning("case %s: store unreachable (%s), retrying", case_id, type(error).__name__)
+            count(RETRIES, reason="store_unreachable")
             raise self.retry(exc=error, countdown=2, max_retries=10) from error
         log.info("case %s: %s", case_id, state)
         return state

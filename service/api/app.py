@@ -19,7 +19,7 @@ from ..observability import install_observability
 from ..studies import Reaper
 from ..study import StudyDefinition
 from . import errors
-from .routes import cases, dashboard, events, health, metrics, plots, results, studies, tokens
+from .routes import cases, dashboard, events, health, metrics, plots, results, studies, tokens, workers
 from .routes.dashboard import WEB
 from .schemas import Problem
 
@@ -56,7 +56,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app.include_router(dashboard.router)
     app.include_router(health.router)
     for router in (studies.router, cases.router, results.router, plots.router, events.router, tokens.router,
-                   metrics.router):
+                   workers.router, metrics.router):
         app.include_router(router)
     return app
 
@@ -81,7 +81,7 @@ class DeclaredLengthLimit:
 
 
 async def _reap_forever(reaper: Reaper, interval: float) -> None:
-    """Re-queue lost cases; with PostgreSQL only the elected API process does it (Reaper holds the lock)."""
+    """Re-queue lost cases; only the API process holding the reaper's lease does it (see Reaper)."""
     while True:
         await asyncio.sleep(interval)
         try:

@@ -204,6 +204,40 @@ class Tokens(BaseModel):
     items: list[Token]
 
 
+class RunningCase(BaseModel):
+    id: str
+    study_id: str
+    progress: float = Field(description="Fraction of the solver's time steps done (0-1)")
+    deliveries: int = Field(description="Times the case was started (this run included)")
+    started_at: Time | None
+    heartbeat_age_seconds: float | None = Field(description="Seconds since the case's heartbeat, s")
+
+
+class WorkerInfo(BaseModel):
+    name: str = Field(description="Celery node name (celery worker -n)")
+    host: str
+    pid: int = Field(description="Process id of the worker's main process, in its own host or container")
+    version: str = Field(description="ttbi version of the worker")
+    solver_fingerprint: str | None = Field(description="Solver build (source and numeric libraries); results are "
+                                           "reused only between equal fingerprints")
+    concurrency: int = Field(description="Cases the worker runs at once")
+    state: str = Field(description="running; draining (shutting down: finishes or hands back its cases, takes no "
+                       "new one); lost (heartbeat older than TTBI_STALE_AFTER_SECONDS: killed, frozen or cut off)")
+    started_at: Time
+    heartbeat_at: Time
+    heartbeat_age_seconds: float = Field(description="Seconds since the worker's heartbeat, s")
+    running_cases: list[RunningCase]
+
+
+class Workers(BaseModel):
+    items: list[WorkerInfo]
+    unattributed: list[RunningCase] = Field(description="Running cases of no listed worker: a local process "
+                                            "pool's, or a worker gone from the fleet (the reaper re-queues them "
+                                            "once their heartbeat is stale)")
+    reaper: str | None = Field(description="The API process holding the reaper's lease (host|pid|token), if held")
+    reaper_lease_expires_at: Time | None
+
+
 class Health(BaseModel):
     status: str
 

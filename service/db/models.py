@@ -122,6 +122,39 @@ class Case(Base):
     # solver.solver_fingerprint() of the run that computed this case's result (for a reused case: of the result it
     # reports). NULL for results stored before fingerprints existed: never reused, still readable.
     solver_fingerprint: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # The X-Request-ID of the request that submitted (or last retried) the case: every message sent for it, the
+    # reaper's re-sends included, carries it to the worker's log lines.
+    request_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    # The Celery worker (node name) whose process claimed the case; NULL for a local pool.
+    worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+
+
+class Lease(Base):
+    """A named lease held by one process until `expires_at` unless renewed (the reaper's: service/studies.py).
+    Taken over by another process once expired, so a frozen or partitioned holder cannot keep it."""
+
+    __tablename__ = "leases"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    holder: Mapped[str] = mapped_column(String(300))
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    acquired_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+class Worker(Base):
+    """A Celery worker of the fleet, written by its main process every heartbeat (GET /api/v1/workers)."""
+
+    __tablename__ = "workers"
+
+    name: Mapped[str] = mapped_column(String(200), primary_key=True)  # the node name, e.g. worker@host
+    host: Mapped[str] = mapped_column(String(300))  # host and pid namespace (service.runner.claimant's first part)
+    pid: Mapped[int] = mapped_column(Integer)
+    version: Mapped[str] = mapped_column(String(100))
+    solver_fingerprint: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    concurrency: Mapped[int] = mapped_column(Integer)
+    state: Mapped[str] = mapped_column(String(16))  # running, draining (shutting down: takes no new case)
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    heartbeat_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
 class Peak(Base):

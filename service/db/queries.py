@@ -32,8 +32,10 @@ def _check_storable(specs: list[CaseSpec]) -> None:
             raise StudyError("irregularity.seed", f"{spec.seed} is out of range; a seed is 0 to {MAX_SEED}")
 
 
-def create_study(session: Session, definition: StudyDefinition, specs: list[CaseSpec], owner: str | None) -> Study:
-    """Insert a study and its cases; cases identical to an earlier success are marked reused.
+def create_study(session: Session, definition: StudyDefinition, specs: list[CaseSpec], owner: str | None,
+                 request_id: str | None = None) -> Study:
+    """Insert a study and its cases (with the id of the request that submits them); cases identical to an earlier
+    success are marked reused.
 
     A result of the same owner is referenced; another owner's result is copied (peaks, series, solver facts) into
     the new case, so that no id of another owner's study ever shows in this one.
@@ -68,7 +70,7 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
     for position, spec in enumerate(specs):
         case = Case(study_id=study.id, position=position, params=spec.params, model=spec.model,
                     model_hash=spec.model_hash, speed=spec.speed, defect=spec.defect, seed=spec.seed,
-                    is_baseline=spec.is_baseline, added_baseline=spec.added_baseline)
+                    is_baseline=spec.is_baseline, added_baseline=spec.added_baseline, request_id=request_id)
         case.id = new_id()
         source = reusable.get(spec.model_hash)
         if source is not None:
@@ -679,15 +681,20 @@ def unsent_queued(session: Session, *where, limit: int = 10000) -> list[str]:
     return ids
 
 
-def lost_queued(session: Session, older_than: float, *where, limit: int = 10000) -> list[str]:
-    """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost)."""
+def lost_queued(session: Session, older_than: float, *where, exclude: set[str] = frozenset(),
+                limit: int = 10000) -> list[str]:
+    """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost), except
+    those in `exclude` (messages known to exist), in their order: oldest study first, then by position. Stamped as
+    sent now."""
     cutoff = utcnow() - timedelta(seconds=older_than)
-    ids = list(session.execute(
-        select(Case.id).where(Case.state == "queued", Case.queued_at < cutoff, *where).order_by(Case.queued_at)
-        .limit(limit)
-    ).scalars())
-    if ids:
-        session.execute(update(Case).where(Case.id.in_(ids)).values(queued_at=utcnow()))
+    rows = session.execute(
+        select(Case.id).join(Study, Study.id == Case.study_id)
+        .where(Case.state == "queued", Case.queued_at < cutoff, *where)
+        .order_by(Study.created_at, Study.id, Case.position).limit(limit + len(exclude))
+    ).scalars()
+    ids = [case_id for case_id in rows if case_id not in exclude][:limit]
+    for chunk in range(0, len(ids), 500):
+        session.execute(update(Case).where(Case.id.in_(ids[chunk : chunk + 500])).values(queued_at=utcnow()))
     return ids
 
 

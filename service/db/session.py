@@ -42,10 +42,25 @@ def session_factory(url: str) -> sessionmaker[Session]:
     return sessionmaker(make_engine(url), expire_on_commit=False)
 
 
+@lru_cache(maxsize=8)
+def guarded_session_factory(url: str, idle_in_transaction_seconds: float, lock_timeout_seconds: float
+                            ) -> sessionmaker[Session]:
+    """Sessions for work that must never stall others, nor be stalled: on PostgreSQL the server ends a transaction of
+    theirs left idle this long (its process frozen or cut off: the row locks it holds are released), and a lock
+    waited for this long fails the statement instead of waiting. SQLite: the plain factory (one host)."""
+    url = normalise_url(url)
+    if url.startswith("sqlite"):
+        return session_factory(url)
+    options = (f"-c idle_in_transaction_session_timeout={int(idle_in_transaction_seconds * 1000)} "
+               f"-c lock_timeout={int(lock_timeout_seconds * 1000)}")
+    engine = create_engine(url, pool_pre_ping=True, pool_size=2, max_overflow=2, connect_args={"options": options})
+    return sessionmaker(engine, expire_on_commit=False)
+
+
 @contextmanager
-def session_scope(url: str) -> Iterator[Session]:
-    """One short transaction: commit on success, roll back on error."""
-    session = session_factory(url)()
+def session_scope(url: str, factory: sessionmaker[Session] | None = None) -> Iterator[Session]:
+    """One short transaction: commit on success, roll back on error (sessions of `factory` if given)."""
+    session = (factory or session_factory(url))()
     try:
         yield session
         session.commit()
