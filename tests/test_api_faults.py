@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from datetime import timedelta
 
 import pytest
@@ -166,17 +167,27 @@ def test_submit_while_the_broker_is_down_is_202_and_the_reaper_sends_the_cases_l
         assert len(c.get("/api/v1/studies").json()["items"]) == 1  # one study: nothing for a client to retry
 
 
-def test_one_reaper_per_postgres_deployment(postgres_url) -> None:
-    migrations.upgrade(postgres_url)
-    settings = Settings(database_url=postgres_url)
+@pytest.mark.parametrize("store", ["sqlite", "postgres"])
+def test_one_reaper_per_deployment_by_a_lease_that_expires(store, request) -> None:
+    url = request.getfixturevalue(f"{store}_url")
+    migrations.upgrade(url)
+    settings = Settings(database_url=url, reaper_interval_seconds=0.1, reaper_lease_seconds=0.5)
     first, second = Reaper(settings, NoExecutor()), Reaper(settings, NoExecutor())
     try:
         first.tick()
         second.tick()
         assert first.elected and not second.elected
-        first.close()  # the elected process stops: the next one takes over at its next tick
+        first.close()  # the holder stops cleanly: the next one takes over at its next tick
         second.tick()
         assert second.elected
+        # The holder stops renewing (frozen, cut off): another process takes over once the lease has expired, and
+        # the old holder's next tick finds it gone and does nothing.
+        first.tick()
+        assert not first.elected
+        time.sleep(0.6)
+        first.tick()
+        assert first.elected
+        assert second.tick() == [] and not second.elected
     finally:
         first.close()
         second.close()

@@ -327,3 +327,90 @@ def test_submit_during_a_broker_outage_is_202_and_the_study_completes(postgres_u
     assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 6, summary
     assert len(httpx.get(f"{base}/api/v1/studies").json()["items"]) == 1
     _check_results(postgres_url, study_id)
+
+
+def _lease_holder(url: str) -> str | None:
+    from service.db.models import Lease
+
+    with session_scope(url) as session:
+        lease = session.get(Lease, "reaper")
+        return lease.holder if lease is not None else None
+
+
+def test_a_frozen_reaper_is_replaced_and_a_killed_workers_case_runs_again_within_15_s_with_default_settings(
+        postgres_url, processes) -> None:
+    """Two APIs, two workers, default timing. The API holding the reaper's lease is frozen (SIGSTOP: its
+    connections stay open, as in a network partition) and the worker running the only case is SIGKILLed with
+    its pool. The other API takes the lease over once it has expired and re-queues the case, which runs again on
+    the other worker; the frozen API, resumed, finds its lease gone and does not reap."""
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker, TTBI_LOG_FORMAT="json", **DEFAULT_TIMING)
+    lease_seconds = Settings(**{"database_url": postgres_url}).reaper_lease_seconds
+    workers = [processes.worker(env, concurrency=1, name=name) for name in ("worker1", "worker2")]
+    apis = {}
+    for name in ("api1", "api2"):
+        base = processes.api(env, name=name)
+        apis[processes.procs[-1].pid] = (base, processes.procs[-1], name)
+    deadline = time.monotonic() + 30
+    while (holder := _lease_holder(postgres_url)) is None:
+        assert time.monotonic() < deadline, "no API took the reaper's lease"
+        time.sleep(0.1)
+    frozen_pid = int(holder.split("|")[1])
+    assert frozen_pid in apis, (holder, list(apis))
+    (standby,) = [base for pid, (base, _, _) in apis.items() if pid != frozen_pid]
+    standby_name = next(name for pid, (_, _, name) in apis.items() if pid != frozen_pid)
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 2e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of several seconds
+    r = httpx.post(f"{standby}/api/v1/studies", json=study, headers={"X-Request-ID": "takeover-1"}, timeout=30)
+    assert r.status_code == 202, r.text
+    study_id = r.json()["id"]
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        victim = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        case_id, claimed_by, worker_name = victim.id, victim.claimed_by, victim.worker
+    assert victim.request_id == "takeover-1"
+    # The fleet as an operator sees it: both workers, this case on the one that claimed it.
+    fleet = httpx.get(f"{standby}/api/v1/workers", timeout=10).json()
+    assert sorted(w["name"].split("@")[0] for w in fleet["items"]) == ["worker1", "worker2"], fleet
+    running = {w["name"]: [c["id"] for c in w["running_cases"]] for w in fleet["items"]}
+    assert running[worker_name] == [case_id], fleet
+    assert all(w["heartbeat_age_seconds"] < 10 and w["version"] and w["state"] == "running" for w in fleet["items"])
+    assert fleet["reaper"] == holder
+    group = os.getpgid(int(claimed_by.split("|")[1]))
+    assert group in {w.pid for w in workers}
+
+    os.kill(frozen_pid, signal.SIGSTOP)
+    os.killpg(group, signal.SIGKILL)
+    frozen_at = time.monotonic()
+    try:
+        while _lease_holder(postgres_url) == holder:
+            assert time.monotonic() - frozen_at < 3 * lease_seconds, "the lease was not taken over"
+            time.sleep(0.05)
+        takeover = time.monotonic() - frozen_at
+        again_after = _seconds_until_running_again(postgres_url, case_id, claimed_by, frozen_at)
+        print(f"lease ({lease_seconds:g} s) taken over {takeover:.1f} s after SIGSTOP of its holder; case running "
+              f"again {again_after:.1f} s after SIGKILL of its worker")
+        assert takeover <= 2 * lease_seconds, takeover
+        assert again_after <= 15, again_after
+    finally:
+        os.kill(frozen_pid, signal.SIGCONT)
+    new_holder = _lease_holder(postgres_url)
+    assert int(new_holder.split("|")[1]) != frozen_pid
+    summary = _wait(standby, study_id)
+    assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 1, summary
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 2  # started twice, stored once
+    _check_results(postgres_url, study_id, channels=2)
+    # The resumed API renews nothing: the lease stays with the process that took it over.
+    time.sleep(2 * float(DEFAULT_TIMING["TTBI_REAPER_INTERVAL_SECONDS"]))
+    assert _lease_holder(postgres_url) == new_holder
+    # One log line for the re-queued case, a counter by reason, and the re-sent message kept the request id.
+    reaper_log = (processes.tmp_path / f"{standby_name}.log").read_text()
+    assert reaper_log.count(f"case {case_id} of study {study_id[:8]} re-queued") == 1, reaper_log
+    metrics = httpx.get(f"{standby}/metrics", timeout=10).text
+    reaped = [line for line in metrics.splitlines() if line.startswith("ttbi_reaped_cases_total{")]
+    assert sum(float(line.rsplit(" ", 1)[1]) for line in reaped) == 1, reaped
+    other = "worker2" if worker_name.startswith("worker1") else "worker1"
+    assert '"request_id": "takeover-1"' in (processes.tmp_path / f"{other}.log").read_text()
