@@ -92,6 +92,20 @@ def test_settings_that_cannot_work_refuse_to_start_with_one_line(tmp_path) -> No
                          "TTBI_HEARTBEAT_SECONDS (5 s)"], (command[0], lines)
 
 
+def test_the_soft_time_limit_follows_the_hard_one_and_a_soft_limit_at_or_above_it_is_one_line() -> None:
+    from service.config import settings_problem
+
+    assert Settings().task_soft_time_limit == 1800 and Settings().task_time_limit == 1900
+    assert Settings(task_time_limit=600).task_soft_time_limit == 540  # the hard limit alone: 10 % below it
+    assert Settings(task_time_limit=5000).task_soft_time_limit == 4900  # at most 100 s below
+    assert Settings(task_time_limit=3).task_soft_time_limit == 2
+    assert Settings(task_time_limit=600, task_soft_time_limit=0).task_soft_time_limit == 0  # none
+    with pytest.raises(ValidationError) as refused:
+        Settings(task_time_limit=600, task_soft_time_limit=600)
+    assert settings_problem(refused.value) == ("invalid settings: TTBI_TASK_SOFT_TIME_LIMIT (600 s) must be below "
+                                               "TTBI_TASK_TIME_LIMIT (600 s), or 0 for none")
+
+
 def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite_url) -> None:
     migrations.upgrade(sqlite_url)
     with session_scope(sqlite_url) as session:

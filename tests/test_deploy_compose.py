@@ -74,14 +74,17 @@ def test_commands_exist_in_the_code() -> None:
     assert float(_default(SERVICES["worker"]["cpus"])) >= 1
 
 
-def test_worker_grace_period_covers_a_case_and_the_soft_shutdown() -> None:
+def test_worker_grace_period_is_derived_from_the_case_time_limit_and_the_soft_shutdown() -> None:
+    from service.config import worker_stop_grace_seconds
+
     env = SERVICES["worker"]["environment"]
     hard = float(_default(env["TTBI_TASK_TIME_LIMIT"]))
     soft_shutdown = float(_default(env["TTBI_WORKER_SOFT_SHUTDOWN_SECONDS"]))
     assert hard == Settings.model_fields["task_time_limit"].default
     assert soft_shutdown == Settings.model_fields["worker_soft_shutdown_seconds"].default
     grace = _seconds(_default(SERVICES["worker"]["stop_grace_period"]))
-    assert grace >= hard + soft_shutdown + 10, (grace, hard, soft_shutdown)
+    assert grace == worker_stop_grace_seconds(hard, soft_shutdown), (grace, hard, soft_shutdown)
+    assert grace >= hard + soft_shutdown + 10
     assert _seconds(SERVICES["api"]["stop_grace_period"]) > 20  # uvicorn --timeout-graceful-shutdown 20
 
 

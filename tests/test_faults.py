@@ -226,15 +226,14 @@ def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, pr
     _check_results(postgres_url, study_id)
 
 
-def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_url, processes) -> None:
-    # The hard time limit kills the worker process running the long case, every time it is delivered.
-    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
-                         TTBI_MAX_DELIVERIES="2")
+def test_a_case_at_the_hard_time_limit_fails_once_naming_the_limit(postgres_url, processes) -> None:
+    # No soft limit: the hard time limit kills the process running the long case.
+    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0")
     # The two good cases must finish well inside the 3 s limit on a loaded machine: the coarse 1 ms step and one
     # rail element per sleeper bay (a fraction of a second each).
-    study = {"name": "poison", "base": {"train": {"cars": 1},
-                                        "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
-                      "solver": {"time_step": 1e-3}},
+    study = {"name": "too long", "base": {"train": {"cars": 1},
+                                          "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+                                          "solver": {"time_step": 1e-3}},
              "axes": {"train.speed": [100.0, 90.0, 1.0], "train.cars": [1, 1, 5]}, "mode": "zip",
              "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time
     study_id = _submit(base, study)
@@ -242,8 +241,32 @@ def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_ur
     assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1
     bad = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"][0]
     detail = httpx.get(f"{base}/api/v1/cases/{bad['id']}").json()
-    assert bad["speed"] == 1.0 and "gave up after 2 deliveries" in detail["error"]
+    assert bad["speed"] == 1.0 and detail["error"].startswith("hard time limit (3 s)"), detail["error"]
+    assert detail["deliveries"] == 1  # failed once, not run again until the delivery cap
     _check_results(postgres_url, study_id, channels=0)
+
+
+def test_poison_case_that_kills_its_process_stops_at_the_delivery_cap(postgres_url, processes) -> None:
+    """A case whose process dies every time it runs (here: SIGKILLed at each claim, as by the OOM killer) is
+    failed once it has been started TTBI_MAX_DELIVERIES times."""
+    base, _, _ = _deploy(postgres_url, processes, concurrency=1, TTBI_MAX_DELIVERIES="2")
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 2e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of several seconds
+    study_id = _submit(base, study)
+    killed: set[str] = set()
+    deadline = time.monotonic() + 120
+    while len(killed) < 2:
+        assert time.monotonic() < deadline, killed
+        with session_scope(postgres_url) as session:
+            case = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        if case.state == "running" and case.claimed_by not in killed:
+            os.kill(int(case.claimed_by.split("|")[1]), signal.SIGKILL)
+            killed.add(case.claimed_by)
+        time.sleep(0.05)
+    summary = _wait(base, study_id, timeout=120)
+    assert summary["state"] == "failed" and summary["counts"]["failed"] == 1, summary
+    detail = httpx.get(f"{base}/api/v1/cases/{case.id}").json()
+    assert "gave up after 2 deliveries" in detail["error"], detail["error"]
 
 
 # The defaults of service/config.py (the other tests here run with shorter times).
