@@ -437,3 +437,42 @@ def test_a_frozen_reaper_is_replaced_and_a_killed_workers_case_runs_again_within
     assert sum(float(line.rsplit(" ", 1)[1]) for line in reaped) == 1, reaped
     other = "worker2" if worker_name.startswith("worker1") else "worker1"
     assert '"request_id": "takeover-1"' in (processes.tmp_path / f"{other}.log").read_text()
+
+
+def test_a_soft_shutdown_hands_its_case_back_without_spending_a_delivery(postgres_url, processes) -> None:
+    """SIGQUIT (a redeploy's fast stop): after TTBI_WORKER_SOFT_SHUTDOWN_SECONDS the worker hands its running case
+    back in the store before Celery restores the message, so the other worker claims it as a queued case at once:
+    no stale heartbeat to wait for, no judgement of a pid from another host or container, no delivery spent."""
+    soft_shutdown = 1.0
+    base, env, _ = _deploy(postgres_url, processes, concurrency=1, TTBI_WORKER_SOFT_SHUTDOWN_SECONDS=str(soft_shutdown),
+                           **DEFAULT_TIMING)
+    first = processes.procs[-2]
+    processes.worker(env, concurrency=1, name="worker2")
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 1e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of many seconds
+    study_id = _submit(base, study)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        case = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        case_id, claimed_by = case.id, case.claimed_by
+    assert os.getpgid(int(claimed_by.split("|")[1])) == first.pid  # the first worker runs it
+    first.send_signal(signal.SIGQUIT)
+    stopped = time.monotonic()
+
+    def running_elsewhere(session) -> bool:
+        case = session.get(Case, case_id)
+        return case.state in ("running", "succeeded") and case.claimed_by != claimed_by
+
+    _wait_for(postgres_url, running_elsewhere, timeout=60)
+    again_after = time.monotonic() - stopped
+    print(f"case running on the other worker {again_after:.1f} s after SIGQUIT (soft shutdown {soft_shutdown:g} s)")
+    assert again_after <= 8, again_after
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 1  # handed back: its first delivery was not spent
+    assert first.wait(timeout=30) is not None
+    summary = _wait(base, study_id)
+    assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 1, summary
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 1
+    _check_results(postgres_url, study_id)
