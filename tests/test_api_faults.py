@@ -235,3 +235,52 @@ def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(
         states = session.execute(select(Case.state).where(Case.study_id == study_id)).scalars().all()
     assert set(states) == {"queued"} and len(broker.submitted) == 24  # submitted at creation, then re-sent
     assert len(broker.urgent) == 12  # ahead of the queued cases: their worker died mid-case
+
+
+def test_a_heartbeat_that_cannot_be_written_is_tried_again_before_the_case_goes_stale(sqlite_url, monkeypatch) -> None:
+    """Six writes in a row fail (the store's connections cut): the heartbeat is tried again within a fraction of
+    its interval on a new connection, so it is stored again long before the stale-after time and the reaper never
+    takes the running case away."""
+    import contextlib
+
+    from sqlalchemy.exc import OperationalError
+
+    import service.runner
+    from service.runner import _Heartbeat, claimant
+
+    migrations.upgrade(sqlite_url)
+    # The defaults' ratio (2 s / 10 s): six failed beats an interval apart would be silent past the stale-after time.
+    settings = Settings(database_url=sqlite_url, executor="local", heartbeat_seconds=0.5, stale_after_seconds=2.5)
+    with TestClient(create_app(settings, NoExecutor())) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(state="running", claimed_by=claimant(),
+                                                                      heartbeat_at=utcnow()))
+    failures = [6]
+    real_scope = service.runner.session_scope
+
+    @contextlib.contextmanager
+    def flaky_scope(url):
+        if failures[0] > 0:
+            failures[0] -= 1
+            raise OperationalError("UPDATE cases", {}, ConnectionResetError("connection cut"))
+        with real_scope(url) as session:
+            yield session
+
+    monkeypatch.setattr(service.runner, "session_scope", flaky_scope)
+    started = time.monotonic()
+    with _Heartbeat(sqlite_url, case_id, study_id, settings.heartbeat_seconds):
+        while failures[0] > 0:
+            assert time.monotonic() - started < 5, "the heartbeat was not tried again"
+            time.sleep(0.01)
+        recovered = time.monotonic()
+        time.sleep(0.3)
+    with session_scope(sqlite_url) as session:
+        beat = session.get(Case, case_id).heartbeat_at
+    # The six failed attempts and the next, successful one all fit in less than the stale-after time.
+    assert recovered - started < settings.stale_after_seconds, recovered - started
+    assert (utcnow() - beat.replace(tzinfo=utcnow().tzinfo)).total_seconds() < settings.stale_after_seconds
+    reaper = Reaper(settings, NoExecutor())
+    reaper.reachable_since = time.monotonic() - 2 * settings.stale_after_seconds  # judges stale heartbeats
+    assert case_id not in reaper.tick()

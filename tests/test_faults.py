@@ -476,3 +476,40 @@ def test_a_soft_shutdown_hands_its_case_back_without_spending_a_delivery(postgre
     with session_scope(postgres_url) as session:
         assert session.get(Case, case_id).deliveries == 1
     _check_results(postgres_url, study_id)
+
+
+def test_messages_lost_with_redis_are_sent_again_in_order_while_other_cases_are_queued(postgres_url, processes) -> None:
+    """Redis restarts empty mid-study and another study is submitted at once: the broker is not empty, yet the
+    first study's lost messages are sent again within about TTBI_LOST_MESSAGE_AFTER_SECONDS, ahead of the newer
+    study's cases, so the first study finishes first."""
+    base, env, redis_proc = _deploy(postgres_url, processes, concurrency=1)
+    port = int(env["TTBI_BROKER_URL"].rsplit(":", 1)[1].split("/")[0])
+    first = _submit(base)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == first,
+                                                                        Case.state == "succeeded")).first())
+    os.killpg(redis_proc.pid, signal.SIGKILL)  # every queued message of the first study is gone
+    redis_proc.wait(timeout=10)
+    processes.redis(port)  # an empty Redis on the same address
+    back = time.monotonic()
+    second = _submit(base, {**STUDY, "name": "submitted after the restart", "axes": {
+        **STUDY["axes"], "train.speed": [35, 50, 65, 70, 75, 80]}})  # 12 cases, none reused
+    with session_scope(postgres_url) as session:
+        lost = set(session.execute(select(Case.id).where(Case.study_id == first, Case.state == "queued")).scalars())
+    assert lost
+
+    def resent(session) -> bool:  # one of the lost cases runs again
+        return session.execute(select(Case.id).where(Case.id.in_(lost), Case.state != "queued")).first() is not None
+
+    _wait_for(postgres_url, resent, timeout=60)
+    print(f"first lost case running again {time.monotonic() - back:.1f} s after Redis came back")
+    summaries = {study_id: _wait(base, study_id, timeout=200) for study_id in (first, second)}
+    assert all(s["state"] == "succeeded" for s in summaries.values()), summaries
+    assert summaries[first]["finished_at"] < summaries[second]["finished_at"], summaries
+    with session_scope(postgres_url) as session:
+        rows = session.execute(select(Case.study_id, Case.position, Case.started_at)
+                               .where(Case.id.in_(lost))).all()
+        second_last_start = max(session.execute(select(Case.started_at).where(Case.study_id == second)).scalars())
+    runs = [started for _, _, started in sorted(rows, key=lambda r: r.position)]
+    assert runs == sorted(runs), rows  # in their order
+    assert max(runs) < second_last_start  # ahead of the newer study's queued cases
+    _check_results(postgres_url, first)
