@@ -19,6 +19,7 @@ from ..study import DEFECT_AXIS, MAX_LABEL, MAX_SEED, CaseSpec, StudyDefinition,
 from .models import CASE_STATES, Case, CaseState, Peak, Series, Study, new_id, utcnow
 
 TERMINAL = ("succeeded", "failed", "cancelled", "reused")
+RUNNING_PROGRESS_CAP = 0.99
 
 
 def _check_storable(specs: list[CaseSpec]) -> None:
@@ -147,7 +148,10 @@ def refresh_study_state(session: Session, study_id: str) -> Study:
 def _summary_columns() -> list:
     """Aggregates of a study's cases, for a GROUP BY over studies LEFT JOIN cases."""
     columns = [func.coalesce(func.sum(sql_case((Case.state == state, 1), else_=0)), 0).label(state) for state in CASE_STATES]
-    running = func.sum(sql_case((Case.state == CaseState.running, Case.progress), else_=0.0))
+    # A running case counts at most RUNNING_PROGRESS_CAP: its solver may have reported every step while its peaks are
+    # still computed and stored, and a study must not show 100 % before its last case is finished.
+    capped = sql_case((Case.progress > RUNNING_PROGRESS_CAP, RUNNING_PROGRESS_CAP), else_=Case.progress)
+    running = func.sum(sql_case((Case.state == CaseState.running, capped), else_=0.0))
     return [*columns, func.coalesce(running, 0.0).label("running_progress")]
 
 

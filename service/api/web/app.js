@@ -208,7 +208,8 @@ function countsText(counts) {
 }
 
 function progressCell(summary) {
-  const percent = Math.round(100 * summary.progress);
+  // Rounded down: 99.6 % is not done (the bar shows 100 only once every case is finished).
+  const percent = Math.floor(100 * summary.progress);
   return el("span", {},
     el("progress", { max: "100", value: String(percent), "aria-label": `progress ${percent} %` }), ` ${percent} %`,
     el("div", { class: "counts" }, countsText(summary.counts)));
