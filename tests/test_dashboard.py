@@ -306,3 +306,49 @@ def test_en1991_panel_shows_the_envelope_of_the_api(page, processes, sqlite_url)
     # The same summary drawn: the envelope with its limit line and φ'_dyn against speed, fetched from the plot route.
     for kind in ("en1991_envelope", "en1991_factor"):
         page.wait_for_function(f"document.getElementById('fig-{kind}')?.naturalWidth > 0", timeout=30_000)
+
+
+def test_the_fleet_shows_each_worker_with_its_running_cases_to_admins_only(page, processes, sqlite_url) -> None:
+    from sqlalchemy import select, update
+
+    from service.config import Settings
+    from service.db.models import Case, Worker, utcnow
+    from service.studies import submit_study
+    from service.study import StudyDefinition
+
+    migrations.upgrade(sqlite_url)
+    with session_scope(sqlite_url) as session:
+        admin, alice = create_token(session, "admin", admin=True), create_token(session, "alice")
+    # A study stored but not handed over, one of its cases running on a worker of another host.
+    study_id = submit_study(Settings(database_url=sqlite_url), StudyDefinition.model_validate(SMALL_STUDY), None)
+    now = utcnow()
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(
+            state="running", worker="w1@elsewhere", claimed_by="elsewhere/ns|7|1", heartbeat_at=now, progress=0.42,
+            deliveries=1, started_at=now))
+        for name in ("w1@elsewhere", "w2@elsewhere"):
+            session.add(Worker(name=name, host="elsewhere/pid:[1]", pid=7, version="9.9.9", solver_fingerprint="f" * 64,
+                               concurrency=2, state="running", started_at=now, heartbeat_at=now))
+    base = _server(processes, sqlite_url, TTBI_AUTH_REQUIRED="true")
+    assert httpx.get(f"{base}/api/v1/workers", headers={"Authorization": f"Bearer {alice}"}).status_code == 403
+    listed = httpx.get(f"{base}/api/v1/workers", headers={"Authorization": f"Bearer {admin}"}).json()
+    assert [w["name"] for w in listed["items"]] == ["w1@elsewhere", "w2@elsewhere"]
+    assert [c["id"] for c in listed["items"][0]["running_cases"]] == [case_id] and not listed["unattributed"]
+    assert listed["items"][0]["version"] == "9.9.9" and listed["items"][0]["heartbeat_age_seconds"] < 60
+    page.goto(f"{base}/")
+    page.get_by_label("Token").fill(admin)
+    page.get_by_role("button", name="Use token").click()
+    page.locator("#fleet").wait_for()
+    first = page.locator("#workers tr[data-worker='w1@elsewhere']")
+    cells = first.locator("td").all_inner_texts()
+    assert cells[0].startswith("w1@elsewhere") and cells[1] == "running" and cells[2].endswith("s ago")
+    assert "9.9.9" in cells[3] and case_id[:8] in cells[4] and "42 %" in cells[4]
+    assert page.locator("#workers tr[data-worker='w2@elsewhere'] td").nth(4).inner_text() == "none"
+    # A token that is not an admin's sees no fleet.
+    page.evaluate(f"sessionStorage.setItem('ttbi-token', '{alice}')")
+    with page.expect_response(lambda response: response.url.endswith("/api/v1/workers")) as answer:
+        page.reload()
+    assert answer.value.status == 403
+    page.locator("#message", has_text="studies shown").wait_for()
+    assert page.locator("#fleet").is_hidden()

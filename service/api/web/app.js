@@ -288,6 +288,41 @@ async function studiesPage() {
   if (body.items.some((s) => !TERMINAL.includes(s.state))) setTimeout(() => studiesPage().catch(() => {}), 3000);
 }
 
+// ---------------------------------------------------------------- the worker fleet (admin tokens only)
+function seconds(value) {
+  return value === null || value === undefined ? "–" : `${value < 10 ? value.toFixed(1) : Math.round(value)} s ago`;
+}
+
+function runningCase(c) {
+  return el("div", {}, el("a", { href: `/cases/${c.id}` }, el("code", { title: c.id }, c.id.slice(0, 8))),
+    ` ${Math.floor(100 * c.progress)} % · delivery ${c.deliveries} · heartbeat ${seconds(c.heartbeat_age_seconds)}`);
+}
+
+async function fleetPanel() {
+  const response = await api("/workers");
+  if (response.status === 403) return; // not an admin token: the panel stays hidden
+  const body = await response.json();
+  if (!response.ok) throw new ApiError(body.detail || response.statusText);
+  const rows = document.getElementById("workers");
+  rows.replaceChildren(...body.items.map((w) => el("tr", { "data-worker": w.name },
+    el("td", {}, w.name, el("div", { class: "counts" }, `${w.host} · pid ${w.pid} · ${w.concurrency} at once`)),
+    el("td", { class: `state ${w.state}` }, w.state),
+    el("td", {}, seconds(w.heartbeat_age_seconds)),
+    el("td", { class: "wide" }, w.version,
+      el("div", { class: "counts" }, el("code", { title: w.solver_fingerprint || "" },
+        (w.solver_fingerprint || "").slice(0, 12)))),
+    el("td", {}, w.running_cases.length ? w.running_cases.map(runningCase) : "none"))));
+  if (body.unattributed.length) {
+    rows.append(el("tr", { "data-worker": "" }, el("td", {}, "no listed worker"), el("td", {}, "–"), el("td", {}, "–"),
+      el("td", { class: "wide" }, "–"), el("td", {}, body.unattributed.map(runningCase))));
+  }
+  if (!rows.childElementCount) rows.append(el("tr", {}, el("td", { colspan: "5" }, "No worker and no running case.")));
+  document.getElementById("reaper").textContent = body.reaper
+    ? `Reaper: ${body.reaper} (lease until ${new Date(body.reaper_lease_expires_at).toISOString()})` : "Reaper: none";
+  document.getElementById("fleet").hidden = false;
+  setTimeout(() => fleetPanel().catch(() => {}), 3000);
+}
+
 // ---------------------------------------------------------------- one study
 const sortState = { key: "amplification", descending: true };
 const DEFECT_AXIS = "unsupported_sleepers";
@@ -700,4 +735,5 @@ async function casePage(caseId) {
 function start(page, id) {
   const run = { studies: studiesPage, study: studyPage, case: casePage }[page];
   run(id).catch((error) => say(error.message, true));
+  if (page === "studies") fleetPanel().catch(() => {});
 }
