@@ -284,3 +284,30 @@ def test_a_heartbeat_that_cannot_be_written_is_tried_again_before_the_case_goes_
     reaper = Reaper(settings, NoExecutor())
     reaper.reachable_since = time.monotonic() - 2 * settings.stale_after_seconds  # judges stale heartbeats
     assert case_id not in reaper.tick()
+
+
+def test_the_broker_lists_the_cases_of_its_messages(redis_url, sqlite_url) -> None:
+    """What the reaper compares the queued cases with: every message waiting in the queue (at any priority) and
+    every message delivered and not yet acknowledged, read back to their case ids."""
+    import json
+
+    import redis
+
+    from service.executor import UNACKED_KEY, CeleryExecutor
+
+    migrations.upgrade(sqlite_url)
+    executor = CeleryExecutor(Settings(database_url=sqlite_url, broker_url=redis_url, executor="celery"))
+    try:
+        executor.submit(["a" * 32, "b" * 32])
+        executor.submit(["c" * 32], urgent=True)
+        executor.submit(["d" * 32], resent=True)
+        client = redis.Redis.from_url(redis_url)
+        # As kombu keeps a delivered message: [message, exchange, routing key] under its delivery tag.
+        waiting = client.lpop("ttbi\x06\x163")
+        client.hset(UNACKED_KEY, "tag-1", json.dumps([json.loads(waiting), "", "ttbi"]))
+        assert executor.held_count() == 4
+        assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
+        client.lpush("ttbi", b"not a message")  # something else in the list is ignored, not fatal
+        assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
+    finally:
+        executor.close()
