@@ -168,7 +168,7 @@ class CeleryExecutor:
             with session_scope(self.settings.database_url) as session:
                 for chunk in range(0, len(case_ids), 500):
                     found.update(session.execute(select(Case.id, Case.request_id)
-                                                 .where(Case.id.in_(case_ids[chunk : chunk + 500]))).tuples().all())
+                                                 .where(Case.id.in_(case_ids[chunk : chunk + 500]))).all())
         except Exception as error:  # the messages matter more than their log context
             log.warning("request ids of %d case(s) not read (%s); sent without", len(case_ids), type(error).__name__)
         return found

@@ -66,6 +66,14 @@ def _metrics_scenario(sqlite_url: str) -> None:
     delta = {k: after[k] - before.get(k, 0) for k in (succeeded, duration_sum, solver_count, solver_sum)}
     assert delta[succeeded] == 2 and delta[solver_count] == 2
     assert 0 < delta[solver_sum] <= delta[duration_sum]
+    # Counters of the fleet: each case claimed once; every reason's series exists from the start.
+    deliveries = ("ttbi_case_deliveries_total", ())
+    assert after[deliveries] - before.get(deliveries, 0) == 2
+    for name, reasons in (("ttbi_cases_failed_total", ("error", "time_limit", "hard_time_limit", "gave_up")),
+                          ("ttbi_reaped_cases_total", ("stale_heartbeat", "process_gone")),
+                          ("ttbi_lost_messages_total", ("lost", "unsent"))):
+        for reason in reasons:
+            assert after[(name, (("reason", reason),))] == 0, (name, reason)
     created = ("ttbi_http_request_duration_seconds_count",
                (("method", "POST"), ("route", "/api/v1/studies"), ("status", "202")))
     assert after[created] - before.get(created, 0) == 1
