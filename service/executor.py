@@ -8,6 +8,7 @@ import json
 import logging
 import multiprocessing
 import os
+import threading
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Protocol
@@ -75,6 +76,7 @@ class LocalExecutor:
         self.local_run = local_run
         self.pool = self._new_pool()
         self.futures: dict[Future, str] = {}  # submitted, not yet returned -> its case
+        self._lock = threading.Lock()  # submit (request threads) and backlog (the reaper's thread) at once
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # The solver kernel is compiled into numba's on-disk cache by this process alone (concurrent writers can
@@ -92,23 +94,26 @@ class LocalExecutor:
             args = (s.database_url, case_id, s.max_deliveries, s.heartbeat_seconds, s.series_max_points,
                     s.stale_after_seconds, self.local_run)
             try:
-                self.futures[self.pool.submit(_run, *args)] = case_id
+                future = self.pool.submit(_run, *args)
             except BrokenProcessPool:
                 # A worker process died (a case that crashes its process): the pool is unusable, so start a new
                 # one. The lost case is re-queued by the reaper and stops at the delivery cap if it always crashes.
                 self.pool = self._new_pool()
-                self.futures[self.pool.submit(_run, *args)] = case_id
+                future = self.pool.submit(_run, *args)
+            with self._lock:
+                self.futures[future] = case_id
 
     def backlog(self) -> int:
-        self.futures = {f: case_id for f, case_id in self.futures.items() if not f.done()}
-        return len(self.futures)
+        with self._lock:
+            self.futures = {f: case_id for f, case_id in self.futures.items() if not f.done()}
+            return len(self.futures)
 
     def held_count(self) -> int:
         return self.backlog()
 
     def held_case_ids(self) -> set[str]:
-        self.backlog()
-        return set(self.futures.values())
+        with self._lock:
+            return {case_id for f, case_id in self.futures.items() if not f.done()}
 
     def close(self, grace_seconds: float = 0.0) -> None:
         """Stop: after up to `grace_seconds` for the submitted cases to return, queued work is dropped and running

@@ -7,6 +7,7 @@ import time
 from datetime import UTC, datetime, timedelta
 
 from sqlalchemy import func, select, update
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from .config import Settings
@@ -355,6 +356,7 @@ class Reaper:
         self.lease = StoreLease(REAPER_LEASE, settings.reaper_lease_seconds)
         self.reachable_since: float | None = None  # time.monotonic() of the first tick since the store answered
         self._last_scan = -float("inf")
+        self._store_down = False
 
     @property
     def elected(self) -> bool:
@@ -367,10 +369,19 @@ class Reaper:
         scan = time.monotonic() - self._last_scan >= self.settings.lost_message_after_seconds / 4
         try:
             reaped = reap(self.settings, self.executor, judge_stale=judge, lease=self.lease, scan_for_lost=scan)
-        except Exception:
+        except Exception as error:
             self.reachable_since = None
             self.lease.held = False  # unknown: renewed (or not) at the next tick that reaches the store
-            raise
+            if not isinstance(error, DBAPIError):
+                raise
+            if not self._store_down:  # once per outage, not every tick
+                log.warning("reaper: the store does not answer (%s); trying again every %g s", type(error).__name__,
+                            self.settings.reaper_interval_seconds)
+            self._store_down = True
+            return []
+        if self._store_down:
+            log.info("reaper: the store answers again")
+            self._store_down = False
         if self.reachable_since is None:
             self.reachable_since = time.monotonic()
         if scan and self.lease.held:
