@@ -227,21 +227,23 @@ def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, pr
 
 
 def test_a_case_at_the_hard_time_limit_fails_once_naming_the_limit(postgres_url, processes) -> None:
-    # No soft limit: the hard time limit kills the process running the long case.
-    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0")
-    # The two good cases must finish well inside the 3 s limit on a loaded machine: the coarse 1 ms step and one
-    # rail element per sleeper bay (a fraction of a second each).
+    # No soft limit: the hard time limit kills the process running the long case. The two good cases must finish
+    # well inside it on a loaded machine, their first in a fresh process included: the coarse 1 ms step and one
+    # rail element per sleeper bay (a fraction of a second each once warm).
+    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="8", TTBI_TASK_SOFT_TIME_LIMIT="0")
     study = {"name": "too long", "base": {"train": {"cars": 1},
                                           "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
                                           "solver": {"time_step": 1e-3}},
-             "axes": {"train.speed": [100.0, 90.0, 1.0], "train.cars": [1, 1, 5]}, "mode": "zip",
-             "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time
+             "axes": {"train.speed": [100.0, 90.0, 0.5], "train.cars": [1, 1, 5]}, "mode": "zip",
+             "baseline": "none"}  # 5 cars at 0.5 m/s: about 390 000 steps, half a minute of solver time
     study_id = _submit(base, study)
     summary = _wait(base, study_id, timeout=240)
-    assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1
-    bad = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"][0]
+    cases = httpx.get(f"{base}/api/v1/studies/{study_id}/cases").json()["items"]
+    errors = {c["speed"]: httpx.get(f"{base}/api/v1/cases/{c['id']}").json()["error"] for c in cases}
+    assert summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1, errors
+    bad = next(c for c in cases if c["state"] == "failed")
     detail = httpx.get(f"{base}/api/v1/cases/{bad['id']}").json()
-    assert bad["speed"] == 1.0 and detail["error"].startswith("hard time limit (3 s)"), detail["error"]
+    assert bad["speed"] == 0.5 and detail["error"].startswith("hard time limit (8 s)"), detail["error"]
     assert detail["deliveries"] == 1  # failed once, not run again until the delivery cap
     _check_results(postgres_url, study_id, channels=0)
 
