@@ -238,7 +238,7 @@ REAPER_LEASE = "reaper"
 
 
 def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True, lease: StoreLease | None = None,
-         scan_for_lost: bool = True) -> list[str]:
+         scan_for_lost: bool = True, force_scan: bool = False) -> list[str]:
     """Hand cases to the executor again when their message is gone; returns their ids.
 
     - running cases whose heartbeat is stale (their worker died or is cut off; unless `judge_stale` is False), or
@@ -265,9 +265,13 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         held_count = executor.held_count()
         if held_count is not None and scan_for_lost:
             with session_scope(settings.database_url, factory) as session:
-                queued = session.execute(select(func.count()).select_from(Case)
-                                         .where(Case.state == "queued", Case.queued_at.is_not(None), mine)).scalar_one()
-            if held_count < queued:
+                sent = dict(session.execute(
+                    select(Case.state, func.count()).where(Case.state.in_(("queued", "running")),
+                                                           Case.queued_at.is_not(None), mine)
+                    .group_by(Case.state)).all())
+            # A running case holds its delivered message: fewer messages than queued and running cases means some
+            # queued case has none. Duplicates could hide that, so `force_scan` lists the broker anyway.
+            if sent.get("queued", 0) and (force_scan or held_count < sent.get("queued", 0) + sent.get("running", 0)):
                 held = executor.held_case_ids()
         backlog = held_count if held is None else None
     with session_scope(settings.database_url, factory) as session:
@@ -355,7 +359,7 @@ class Reaper:
         self.executor = executor
         self.lease = StoreLease(REAPER_LEASE, settings.reaper_lease_seconds)
         self.reachable_since: float | None = None  # time.monotonic() of the first tick since the store answered
-        self._last_scan = -float("inf")
+        self._last_scan = self._last_forced_scan = -float("inf")
         self._store_down = False
 
     @property
@@ -365,10 +369,14 @@ class Reaper:
     def tick(self) -> list[str]:
         judge = self.reachable_since is not None and (
             time.monotonic() - self.reachable_since >= self.settings.stale_after_seconds)
-        # The full scan of the broker for lost messages at most every quarter of the lost-message time.
-        scan = time.monotonic() - self._last_scan >= self.settings.lost_message_after_seconds / 4
+        # The broker listed for lost messages at most every quarter of the lost-message time when it holds too few,
+        # and every two lost-message times whatever it holds (duplicate messages can hide a lost one).
+        now = time.monotonic()
+        scan = now - self._last_scan >= self.settings.lost_message_after_seconds / 4
+        force = now - self._last_forced_scan >= 2 * self.settings.lost_message_after_seconds
         try:
-            reaped = reap(self.settings, self.executor, judge_stale=judge, lease=self.lease, scan_for_lost=scan)
+            reaped = reap(self.settings, self.executor, judge_stale=judge, lease=self.lease, scan_for_lost=scan,
+                          force_scan=force)
         except Exception as error:
             self.reachable_since = None
             self.lease.held = False  # unknown: renewed (or not) at the next tick that reaches the store
@@ -384,8 +392,9 @@ class Reaper:
             self._store_down = False
         if self.reachable_since is None:
             self.reachable_since = time.monotonic()
-        if scan and self.lease.held:
-            self._last_scan = time.monotonic()
+        if self.lease.held:
+            self._last_scan = now if scan else self._last_scan
+            self._last_forced_scan = now if force else self._last_forced_scan
         return reaped
 
     def close(self) -> None:

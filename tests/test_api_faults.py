@@ -311,3 +311,47 @@ def test_the_broker_lists_the_cases_of_its_messages(redis_url, sqlite_url) -> No
         assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
     finally:
         executor.close()
+
+
+class ListingBroker(NoExecutor):
+    """A broker that holds messages for the given cases and lists them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held: set[str] = set()
+        self.resent: list[str] = []
+
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
+        super().submit(case_ids, urgent)
+        self.resent += case_ids if resent else []
+
+    def backlog(self) -> int:
+        return len(self.held)
+
+    def held_count(self) -> int:
+        return len(self.held)
+
+    def held_case_ids(self) -> set[str]:
+        return set(self.held)
+
+
+def test_lost_messages_are_found_among_queued_and_running_cases_and_sent_again_in_order(sqlite_url) -> None:
+    """The broker still holds messages (the running cases' delivered ones, some queued ones): the queued cases
+    without a message are sent again, in their order, ahead of newer ones, and only they."""
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = ListingBroker()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    old = utcnow() - timedelta(seconds=10 * settings.lost_message_after_seconds)
+    with session_scope(sqlite_url) as session:
+        ids = list(session.execute(select(Case.id).where(Case.study_id == study_id).order_by(Case.position))
+                   .scalars())
+        session.execute(update(Case).where(Case.study_id == study_id).values(queued_at=old))
+        session.execute(update(Case).where(Case.id.in_(ids[:4])).values(
+            state="running", heartbeat_at=utcnow(), claimed_by="elsewhere/ns|1|1"))
+    broker.held = set(ids[:4]) | set(ids[8:])  # as many messages as queued cases: the lost ones hide behind
+    reaper = Reaper(settings, broker)
+    reaper._last_forced_scan = time.monotonic()  # no periodic listing: found by the count alone
+    assert reaper.tick() == ids[4:8] and broker.resent == ids[4:8]  # in their order
+    assert reaper.tick() == []  # stamped as sent: not again before another lost-message time
