@@ -235,6 +235,7 @@ class LocalLease:
 
 
 REAPER_LEASE = "reaper"
+LOCK_NOT_AVAILABLE = "55P03"  # PostgreSQL's SQLSTATE of a lock_timeout
 
 
 def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True, lease: StoreLease | None = None,
@@ -378,8 +379,13 @@ class Reaper:
             reaped = reap(self.settings, self.executor, judge_stale=judge, lease=self.lease, scan_for_lost=scan,
                           force_scan=force)
         except Exception as error:
-            self.reachable_since = None
             self.lease.held = False  # unknown: renewed (or not) at the next tick that reaches the store
+            if isinstance(error, DBAPIError) and getattr(error.orig, "sqlstate", None) == LOCK_NOT_AVAILABLE:
+                # The store answered: a frozen or cut-off holder's transaction still locks the lease row, until
+                # PostgreSQL ends it (half a lease). Heartbeats were writable all along: no new wait for them.
+                log.info("reaper: the lease row is locked by a holder that does not answer; trying again")
+                return []
+            self.reachable_since = None
             if not isinstance(error, DBAPIError):
                 raise
             if not self._store_down:  # once per outage, not every tick

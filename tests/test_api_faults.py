@@ -355,3 +355,36 @@ def test_lost_messages_are_found_among_queued_and_running_cases_and_sent_again_i
     reaper._last_forced_scan = time.monotonic()  # no periodic listing: found by the count alone
     assert reaper.tick() == ids[4:8] and broker.resent == ids[4:8]  # in their order
     assert reaper.tick() == []  # stamped as sent: not again before another lost-message time
+
+
+def test_a_holder_frozen_in_the_middle_of_its_tick_is_cut_off_by_postgresql_and_replaced(postgres_url) -> None:
+    """A reaper frozen with its tick's transaction open still locks the lease row: PostgreSQL ends that transaction
+    after half a lease, and the other reaper, whose ticks meanwhile fail fast on the lock without losing its
+    reachable-since time, takes the lease over within two lease periods."""
+    import contextlib
+
+    from service.db.models import Lease
+    from service.studies import _reaper_sessions
+
+    migrations.upgrade(postgres_url)
+    settings = Settings(database_url=postgres_url, reaper_interval_seconds=0.5, reaper_lease_seconds=2)
+    holder, standby = Reaper(settings, NoExecutor()), Reaper(settings, NoExecutor())
+    frozen = _reaper_sessions(settings)()
+    try:
+        holder.tick()
+        standby.tick()
+        assert holder.elected and not standby.elected and standby.reachable_since is not None
+        reachable_since = standby.reachable_since
+        frozen.execute(select(Lease).where(Lease.name == "reaper").with_for_update())  # a tick that never ends
+        started = time.monotonic()
+        while not standby.elected:
+            assert time.monotonic() - started < 2 * settings.reaper_lease_seconds, "not taken over"
+            assert standby.tick() == []
+            time.sleep(settings.reaper_interval_seconds)
+        assert standby.reachable_since == reachable_since  # the lock waits were not an outage of the store
+        assert holder.tick() == [] and not holder.elected  # the old holder, resumed, does nothing
+    finally:
+        with contextlib.suppress(Exception):  # its connection was ended by the server
+            frozen.close()
+        holder.close()
+        standby.close()
