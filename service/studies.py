@@ -248,8 +248,9 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
     - queued cases handed over more than TTBI_LOST_MESSAGE_AFTER_SECONDS ago whose message the executor no longer
       holds (Redis restarted without its data, the API that owned the local pool stopped), whatever else is
       queued: sent again in their order (oldest study first, by position), ahead of cases sent since. Only when
-      `scan_for_lost` and the executor holds fewer messages than there are queued cases (the full scan of the
-      broker is then worth it). An executor that cannot list its messages is trusted only when it holds none.
+      `scan_for_lost` and the executor holds fewer messages than there are queued and running cases (the listing
+      of the broker is then worth it), or `force_scan`. An executor that cannot list its messages is trusted only
+      when it holds none.
       A message that still exists somewhere only leads to a duplicate delivery, which run_case skips.
 
     With a `lease`, it is renewed first in the same transaction: nothing is re-queued unless this process still
@@ -262,7 +263,10 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
     factory = _reaper_sessions(settings)
     held: set[str] | None = None
     backlog: int | None = None
-    if executor is not None:  # broker I/O before the transaction, which must never sit idle (see _reaper_sessions)
+    # Broker I/O before the transaction, which must never sit idle (see _reaper_sessions); none for a process that
+    # did not hold the lease at its last tick (its first tick as the holder re-queues running cases, the next one
+    # sends the queued ones).
+    if executor is not None and (lease is None or lease.held):
         held_count = executor.held_count()
         if held_count is not None and scan_for_lost:
             with session_scope(settings.database_url, factory) as session:
@@ -292,7 +296,7 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         elif backlog == 0:
             lost = lost_queued(session, settings.lost_message_after_seconds, mine, exclude=set(unsent))
     for case_id, why in gone:
-        count(REAPED, reason=why.split(":")[0])
+        count(REAPED, reason=why)
     if unsent:
         count(LOST_MESSAGES, len(unsent), reason="unsent")
         log.info("%d queued case(s) never handed over (the broker was down): sent now", len(unsent))

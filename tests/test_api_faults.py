@@ -352,6 +352,8 @@ def test_lost_messages_are_found_among_queued_and_running_cases_and_sent_again_i
             state="running", heartbeat_at=utcnow(), claimed_by="elsewhere/ns|1|1"))
     broker.held = set(ids[:4]) | set(ids[8:])  # as many messages as queued cases: the lost ones hide behind
     reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and reaper.elected  # the first tick takes the lease; the broker is asked from the next
+    reaper._last_scan = -float("inf")
     reaper._last_forced_scan = time.monotonic()  # no periodic listing: found by the count alone
     assert reaper.tick() == ids[4:8] and broker.resent == ids[4:8]  # in their order
     assert reaper.tick() == []  # stamped as sent: not again before another lost-message time
