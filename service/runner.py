@@ -37,13 +37,20 @@ def _aware(moment: datetime) -> datetime:
     return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
-def _process_start(pid: int) -> str | None:
-    """The start time of a process in clock ticks since boot (Linux), which tells a reused pid from the original."""
+def _process_stat(pid: int) -> tuple[str, str] | None:
+    """State and start time (clock ticks since boot) of a process (Linux); the start time tells a reused pid from the
+    original."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    return stat.rsplit(")", 1)[1].split()[19]  # field 22 of proc(5), counted after the command name
+    fields = stat.rsplit(")", 1)[1].split()  # fields 3... of proc(5), counted after the command name
+    return fields[0], fields[19]
+
+
+def _process_start(pid: int) -> str | None:
+    found = _process_stat(pid)
+    return found[1] if found else None
 
 
 def _host() -> str:
@@ -72,9 +79,11 @@ def claimant_alive(claimed_by: str | None) -> bool | None:
     pid, started = int(parts[1]), parts[2]
     if pid == os.getpid():
         return True
-    current = _process_start(pid)
+    current = _process_stat(pid)
     if current is not None:
-        return not started or current == started  # another start time: the pid now belongs to another process
+        if current[0] == "Z":  # exited, not yet reaped by its parent (e.g. a container without an init): gone
+            return False
+        return not started or current[1] == started  # another start time: the pid now belongs to another process
     try:
         os.kill(pid, 0)  # no /proc entry: ask the kernel
     except ProcessLookupError:

@@ -432,3 +432,22 @@ def test_the_ownership_migration_keeps_every_study_and_case_both_ways(kind, requ
             assert connection.execute(text("SELECT local_run FROM studies")).scalar() is None  # the server's
     finally:
         engine.dispose()
+
+
+def test_a_claim_of_a_process_that_exited_unreaped_is_gone() -> None:
+    """A zombie (exited, its parent has not reaped it: a container without an init) keeps its pid and start time
+    but runs nothing: its claim counts as gone, so the reaper on its host re-queues the case at once."""
+    from service.runner import _process_stat, claimant_alive
+
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.2)"])
+    claim = f"{_host()}|{proc.pid}|{_process_start(proc.pid)}"
+    try:
+        assert claimant_alive(claim) is True
+        deadline = time.monotonic() + 30
+        while (_process_stat(proc.pid) or ("Z",))[0] != "Z":  # exited, not waited for: a zombie
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert claimant_alive(claim) is False
+    finally:
+        proc.wait()
+    assert claimant_alive(claim) is False
