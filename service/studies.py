@@ -284,7 +284,6 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
             return []
         gone = _reaped_running(session, settings.stale_after_seconds, judge_stale, mine)
         stale = [case_id for case_id, _ in gone]
-        requeue(session, stale)
         for study_id in {session.get(Case, i).study_id for i in stale}:
             refresh_study_state(session, study_id)
         unsent: list[str] = []
@@ -314,8 +313,10 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
 
 
 def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *where) -> list[tuple[str, str]]:
-    """Running cases to re-queue, with the reason: a heartbeat older than `stale_after` s (if `judge_stale`), or a
-    process known to be gone (it ran on this host: exact, whatever the heartbeat says). One log line per case."""
+    """Re-queue running cases, and return them with the reason: a heartbeat older than `stale_after` s (if
+    `judge_stale`), or a process known to be gone (it ran on this host: exact, whatever the heartbeat says). Each
+    only under the claim and heartbeat judged: a case claimed again meanwhile (its message redelivered) or that
+    just beat is left running. One log line per case."""
     now = utcnow()
     cutoff = now - timedelta(seconds=stale_after)
     rows = session.execute(select(Case.id, Case.study_id, Case.claimed_by, Case.heartbeat_at, Case.worker,
@@ -329,6 +330,11 @@ def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *wh
         elif claimant_gone(claimed_by):
             reason = "process_gone"
         else:
+            continue
+        same_claim = Case.claimed_by.is_(None) if claimed_by is None else Case.claimed_by == claimed_by
+        same_beat = Case.heartbeat_at.is_(None) if heartbeat_at is None else Case.heartbeat_at == heartbeat_at
+        if not session.execute(update(Case).where(Case.id == case_id, Case.state == "running", same_claim, same_beat)
+                               .values(state="queued", progress=0.0, queued_at=utcnow())).rowcount:
             continue
         age = (now - _aware(heartbeat_at)).total_seconds() if heartbeat_at is not None else float("nan")
         log.warning("case %s of study %s re-queued (%s): claimed by %s%s, heartbeat %.1f s old, delivery %d",

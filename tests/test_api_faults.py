@@ -390,3 +390,38 @@ def test_a_holder_frozen_in_the_middle_of_its_tick_is_cut_off_by_postgresql_and_
             frozen.close()
         holder.close()
         standby.close()
+
+
+def test_the_reaper_leaves_a_case_claimed_again_while_it_judged_the_old_claim(sqlite_url, monkeypatch) -> None:
+    """The reaper finds a case whose process is gone; before it re-queues it, the case's redelivered message is
+    claimed by a new process (the worker's own re-send). The new run is left alone: re-queueing it would strand it
+    (its heartbeat and result no longer match) and spend a delivery."""
+    import service.studies
+
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = NoExecutor()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(
+            state="running", claimed_by="old|1|1", heartbeat_at=utcnow(), deliveries=1))
+
+    judged: list[str | None] = []
+
+    def gone_and_claimed_again(claimed_by: str | None) -> bool:
+        judged.append(claimed_by)
+        if claimed_by == "old|1|1":
+            with session_scope(sqlite_url) as other:  # the new claim commits first
+                other.execute(update(Case).where(Case.id == case_id).values(
+                    claimed_by="new|2|2", heartbeat_at=utcnow(), deliveries=2))
+            return True
+        return False
+
+    monkeypatch.setattr(service.studies, "claimant_gone", gone_and_claimed_again)
+    reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and "old|1|1" in judged
+    with session_scope(sqlite_url) as session:
+        case = session.get(Case, case_id)
+        assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)
