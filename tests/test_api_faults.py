@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from datetime import timedelta
 
 import pytest
@@ -91,7 +92,21 @@ def test_settings_that_cannot_work_refuse_to_start_with_one_line(tmp_path) -> No
                          "TTBI_HEARTBEAT_SECONDS (5 s)"], (command[0], lines)
 
 
-def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite_url) -> None:
+def test_the_soft_time_limit_follows_the_hard_one_and_a_soft_limit_at_or_above_it_is_one_line() -> None:
+    from service.config import settings_problem
+
+    assert Settings().task_soft_time_limit == 1800 and Settings().task_time_limit == 1900
+    assert Settings(task_time_limit=600).task_soft_time_limit == 540  # the hard limit alone: 10 % below it
+    assert Settings(task_time_limit=5000).task_soft_time_limit == 4900  # at most 100 s below
+    assert Settings(task_time_limit=3).task_soft_time_limit == 2
+    assert Settings(task_time_limit=600, task_soft_time_limit=0).task_soft_time_limit == 0  # none
+    with pytest.raises(ValidationError) as refused:
+        Settings(task_time_limit=600, task_soft_time_limit=600)
+    assert settings_problem(refused.value) == ("invalid settings: TTBI_TASK_SOFT_TIME_LIMIT (600 s) must be below "
+                                               "TTBI_TASK_TIME_LIMIT (600 s), or 0 for none")
+
+
+def test_reuse_is_per_owner_and_reveals_nothing_across_owners(sqlite_url) -> None:
     migrations.upgrade(sqlite_url)
     with session_scope(sqlite_url) as session:
         tokens = {name: create_token(session, name) for name in ("alice", "bob")}
@@ -102,28 +117,32 @@ def test_reuse_across_owners_copies_results_and_shows_no_other_owners_ids(sqlite
         first = c.post("/api/v1/studies", json=SMALL_STUDY, headers=alice).json()["id"]
         _fake_results(sqlite_url, first)
         with session_scope(sqlite_url) as session:
+            session.execute(update(Case).where(Case.study_id == first).values(wall_time=123.0,
+                                                                               meta={"wall_time": 123.0}))
             alice_ids = set(session.execute(select(Case.id).where(Case.study_id == first)).scalars())
+        # The same owner again: every case reused at once, referencing her own results.
         again = c.post("/api/v1/studies", json=SMALL_STUDY, headers=alice).json()["id"]
-        theirs = c.post("/api/v1/studies", json=SMALL_STUDY, headers=bob).json()["id"]
-        assert c.get(f"/api/v1/studies/{theirs}", headers=bob).json()["counts"]["reused"] == 12
-        # Same owner: referenced. Another owner: copied, so every id bob sees is his own.
+        assert c.get(f"/api/v1/studies/{again}", headers=alice).json()["counts"]["reused"] == 12
         mine = c.get(f"/api/v1/studies/{again}/cases", headers=alice).json()["items"]
         assert {x["result_case_id"] for x in mine} <= alice_ids
+        # Another owner: nothing reused, nothing finished, no timing: exactly what a model nobody ran looks like.
+        theirs = c.post("/api/v1/studies", json=SMALL_STUDY, headers=bob).json()["id"]
+        study = c.get(f"/api/v1/studies/{theirs}", headers=bob).json()
+        assert study["counts"]["reused"] == 0 and study["counts"]["queued"] == 12 and study["state"] == "queued"
         cases = c.get(f"/api/v1/studies/{theirs}/cases", headers=bob).json()["items"]
-        seen = str(cases) + str(c.get(f"/api/v1/studies/{theirs}/amplification",
-                                      params={"metric": "rail_acceleration_vertical_left_A"}, headers=bob).json())
+        seen = str(study) + str(cases)
         for x in cases:
-            assert x["result_case_id"] == x["id"]
             detail = c.get(f"/api/v1/cases/{x['id']}", headers=bob).json()
-            assert detail["peaks"]["rail_acceleration_vertical_left_A"] == x["speed"]
-            series = c.get(f"/api/v1/cases/{x['id']}/series", headers=bob).json()["series"]
-            assert series["time"] == [0.0, 1.0, 2.0]
+            assert detail["state"] == "queued" and detail["peaks"] == {} and not detail["meta"], detail
+            assert detail.get("wall_time") is None
             seen += str(detail)
-        assert not any(i in seen for i in alice_ids)
-        # Deleting alice's study leaves bob's copies whole.
-        assert c.delete(f"/api/v1/studies/{first}", params={"confirm": "true"}, headers=alice).status_code == 200
+        assert not any(i in seen for i in alice_ids) and "123.0" not in seen
+        # Once bob's own cases have run, he sees his own timing.
+        _fake_results(sqlite_url, theirs)
+        with session_scope(sqlite_url) as session:
+            session.execute(update(Case).where(Case.study_id == theirs).values(wall_time=4.5, meta={"wall_time": 4.5}))
         detail = c.get(f"/api/v1/cases/{cases[0]['id']}", headers=bob).json()
-        assert detail["peaks"]["rail_acceleration_vertical_left_A"] == cases[0]["speed"]
+        assert detail["meta"]["wall_time"] == 4.5 and detail["result_case_id"] == cases[0]["id"]
 
 
 class DownBroker(NoExecutor):
@@ -133,13 +152,19 @@ class DownBroker(NoExecutor):
         super().__init__()
         self.up = False
 
-    def submit(self, case_ids: list[str], urgent: bool = False) -> None:
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         if not self.up:
             raise ConnectionRefusedError("broker down")
         super().submit(case_ids, urgent)
 
     def backlog(self) -> int | None:
         return 0 if self.up else None
+
+    def held_count(self) -> int | None:
+        return 0 if self.up else None
+
+    def held_case_ids(self) -> set[str] | None:
+        return set() if self.up else None
 
 
 def test_submit_while_the_broker_is_down_is_202_and_the_reaper_sends_the_cases_later(sqlite_url) -> None:
@@ -160,17 +185,27 @@ def test_submit_while_the_broker_is_down_is_202_and_the_reaper_sends_the_cases_l
         assert len(c.get("/api/v1/studies").json()["items"]) == 1  # one study: nothing for a client to retry
 
 
-def test_one_reaper_per_postgres_deployment(postgres_url) -> None:
-    migrations.upgrade(postgres_url)
-    settings = Settings(database_url=postgres_url)
+@pytest.mark.parametrize("store", ["sqlite", "postgres"])
+def test_one_reaper_per_deployment_by_a_lease_that_expires(store, request) -> None:
+    url = request.getfixturevalue(f"{store}_url")
+    migrations.upgrade(url)
+    settings = Settings(database_url=url, reaper_interval_seconds=0.1, reaper_lease_seconds=0.5)
     first, second = Reaper(settings, NoExecutor()), Reaper(settings, NoExecutor())
     try:
         first.tick()
         second.tick()
         assert first.elected and not second.elected
-        first.close()  # the elected process stops: the next one takes over at its next tick
+        first.close()  # the holder stops cleanly: the next one takes over at its next tick
         second.tick()
         assert second.elected
+        # The holder stops renewing (frozen, cut off): another process takes over once the lease has expired, and
+        # the old holder's next tick finds it gone and does nothing.
+        first.tick()
+        assert not first.elected
+        time.sleep(0.6)
+        first.tick()
+        assert first.elected
+        assert second.tick() == [] and not second.elected
     finally:
         first.close()
         second.close()
@@ -204,3 +239,193 @@ def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(
         states = session.execute(select(Case.state).where(Case.study_id == study_id)).scalars().all()
     assert set(states) == {"queued"} and len(broker.submitted) == 24  # submitted at creation, then re-sent
     assert len(broker.urgent) == 12  # ahead of the queued cases: their worker died mid-case
+
+
+def test_a_heartbeat_that_cannot_be_written_is_tried_again_before_the_case_goes_stale(sqlite_url, monkeypatch) -> None:
+    """Six writes in a row fail (the store's connections cut): the heartbeat is tried again within a fraction of
+    its interval on a new connection, so it is stored again long before the stale-after time and the reaper never
+    takes the running case away."""
+    import contextlib
+
+    from sqlalchemy.exc import OperationalError
+
+    import service.runner
+    from service.runner import _Heartbeat, claimant
+
+    migrations.upgrade(sqlite_url)
+    # The defaults' ratio (2 s / 10 s): six failed beats an interval apart would be silent past the stale-after time.
+    settings = Settings(database_url=sqlite_url, executor="local", heartbeat_seconds=0.5, stale_after_seconds=2.5)
+    with TestClient(create_app(settings, NoExecutor())) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(state="running", claimed_by=claimant(),
+                                                                      heartbeat_at=utcnow()))
+    failures = [6]
+    real_scope = service.runner.session_scope
+
+    @contextlib.contextmanager
+    def flaky_scope(url):
+        if failures[0] > 0:
+            failures[0] -= 1
+            raise OperationalError("UPDATE cases", {}, ConnectionResetError("connection cut"))
+        with real_scope(url) as session:
+            yield session
+
+    monkeypatch.setattr(service.runner, "session_scope", flaky_scope)
+    started = time.monotonic()
+    with _Heartbeat(sqlite_url, case_id, study_id, settings.heartbeat_seconds):
+        while failures[0] > 0:
+            assert time.monotonic() - started < 5, "the heartbeat was not tried again"
+            time.sleep(0.01)
+        recovered = time.monotonic()
+        time.sleep(0.3)
+    with session_scope(sqlite_url) as session:
+        beat = session.get(Case, case_id).heartbeat_at
+    # The six failed attempts and the next, successful one all fit in less than the stale-after time.
+    assert recovered - started < settings.stale_after_seconds, recovered - started
+    assert (utcnow() - beat.replace(tzinfo=utcnow().tzinfo)).total_seconds() < settings.stale_after_seconds
+    reaper = Reaper(settings, NoExecutor())
+    reaper.reachable_since = time.monotonic() - 2 * settings.stale_after_seconds  # judges stale heartbeats
+    assert case_id not in reaper.tick()
+
+
+def test_the_broker_lists_the_cases_of_its_messages(redis_url, sqlite_url) -> None:
+    """What the reaper compares the queued cases with: every message waiting in the queue (at any priority) and
+    every message delivered and not yet acknowledged, read back to their case ids."""
+    import json
+
+    import redis
+
+    from service.executor import UNACKED_KEY, CeleryExecutor
+
+    migrations.upgrade(sqlite_url)
+    executor = CeleryExecutor(Settings(database_url=sqlite_url, broker_url=redis_url, executor="celery"))
+    try:
+        executor.submit(["a" * 32, "b" * 32])
+        executor.submit(["c" * 32], urgent=True)
+        executor.submit(["d" * 32], resent=True)
+        client = redis.Redis.from_url(redis_url)
+        # As kombu keeps a delivered message: [message, exchange, routing key] under its delivery tag.
+        waiting = client.lpop("ttbi\x06\x163")
+        client.hset(UNACKED_KEY, "tag-1", json.dumps([json.loads(waiting), "", "ttbi"]))
+        assert executor.held_count() == 4
+        assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
+        client.lpush("ttbi", b"not a message")  # something else in the list is ignored, not fatal
+        assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
+    finally:
+        executor.close()
+
+
+class ListingBroker(NoExecutor):
+    """A broker that holds messages for the given cases and lists them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held: set[str] = set()
+        self.resent: list[str] = []
+
+    def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
+        super().submit(case_ids, urgent)
+        self.resent += case_ids if resent else []
+
+    def backlog(self) -> int:
+        return len(self.held)
+
+    def held_count(self) -> int:
+        return len(self.held)
+
+    def held_case_ids(self) -> set[str]:
+        return set(self.held)
+
+
+def test_lost_messages_are_found_among_queued_and_running_cases_and_sent_again_in_order(sqlite_url) -> None:
+    """The broker still holds messages (the running cases' delivered ones, some queued ones): the queued cases
+    without a message are sent again, in their order, ahead of newer ones, and only they."""
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = ListingBroker()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    old = utcnow() - timedelta(seconds=10 * settings.lost_message_after_seconds)
+    with session_scope(sqlite_url) as session:
+        ids = list(session.execute(select(Case.id).where(Case.study_id == study_id).order_by(Case.position))
+                   .scalars())
+        session.execute(update(Case).where(Case.study_id == study_id).values(queued_at=old))
+        session.execute(update(Case).where(Case.id.in_(ids[:4])).values(
+            state="running", heartbeat_at=utcnow(), claimed_by="elsewhere/ns|1|1"))
+    broker.held = set(ids[:4]) | set(ids[8:])  # as many messages as queued cases: the lost ones hide behind
+    reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and reaper.elected  # the first tick takes the lease; the broker is asked from the next
+    reaper._last_scan = -float("inf")
+    reaper._last_forced_scan = time.monotonic()  # no periodic listing: found by the count alone
+    assert reaper.tick() == ids[4:8] and broker.resent == ids[4:8]  # in their order
+    assert reaper.tick() == []  # stamped as sent: not again before another lost-message time
+
+
+def test_a_holder_frozen_in_the_middle_of_its_tick_is_cut_off_by_postgresql_and_replaced(postgres_url) -> None:
+    """A reaper frozen with its tick's transaction open still locks the lease row: PostgreSQL ends that transaction
+    after half a lease, and the other reaper, whose ticks meanwhile fail fast on the lock without losing its
+    reachable-since time, takes the lease over within two lease periods."""
+    import contextlib
+
+    from service.db.models import Lease
+    from service.studies import _reaper_sessions
+
+    migrations.upgrade(postgres_url)
+    settings = Settings(database_url=postgres_url, reaper_interval_seconds=0.5, reaper_lease_seconds=2)
+    holder, standby = Reaper(settings, NoExecutor()), Reaper(settings, NoExecutor())
+    frozen = _reaper_sessions(settings)()
+    try:
+        holder.tick()
+        standby.tick()
+        assert holder.elected and not standby.elected and standby.reachable_since is not None
+        reachable_since = standby.reachable_since
+        frozen.execute(select(Lease).where(Lease.name == "reaper").with_for_update())  # a tick that never ends
+        started = time.monotonic()
+        while not standby.elected:
+            assert time.monotonic() - started < 2 * settings.reaper_lease_seconds, "not taken over"
+            assert standby.tick() == []
+            time.sleep(settings.reaper_interval_seconds)
+        assert standby.reachable_since == reachable_since  # the lock waits were not an outage of the store
+        assert holder.tick() == [] and not holder.elected  # the old holder, resumed, does nothing
+    finally:
+        with contextlib.suppress(Exception):  # its connection was ended by the server
+            frozen.close()
+        holder.close()
+        standby.close()
+
+
+def test_the_reaper_leaves_a_case_claimed_again_while_it_judged_the_old_claim(sqlite_url, monkeypatch) -> None:
+    """The reaper finds a case whose process is gone; before it re-queues it, the case's redelivered message is
+    claimed by a new process (the worker's own re-send). The new run is left alone: re-queueing it would strand it
+    (its heartbeat and result no longer match) and spend a delivery."""
+    import service.studies
+
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = NoExecutor()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(
+            state="running", claimed_by="old|1|1", heartbeat_at=utcnow(), deliveries=1))
+
+    judged: list[str | None] = []
+
+    def gone_and_claimed_again(claimed_by: str | None) -> bool:
+        judged.append(claimed_by)
+        if claimed_by == "old|1|1":
+            with session_scope(sqlite_url) as other:  # the new claim commits first
+                other.execute(update(Case).where(Case.id == case_id).values(
+                    claimed_by="new|2|2", heartbeat_at=utcnow(), deliveries=2))
+            return True
+        return False
+
+    monkeypatch.setattr(service.studies, "claimant_gone", gone_and_claimed_again)
+    reaper = Reaper(settings, broker)
+    assert reaper.tick() == [] and "old|1|1" in judged
+    with session_scope(sqlite_url) as session:
+        case = session.get(Case, case_id)
+        assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)

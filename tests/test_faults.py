@@ -226,24 +226,49 @@ def test_failing_case_is_reported_and_retried_and_others_finish(postgres_url, pr
     _check_results(postgres_url, study_id)
 
 
-def test_poison_case_that_kills_its_worker_stops_at_the_delivery_cap(postgres_url, processes) -> None:
-    # The hard time limit kills the worker process running the long case, every time it is delivered.
-    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="3", TTBI_TASK_SOFT_TIME_LIMIT="0",
-                         TTBI_MAX_DELIVERIES="2")
-    # The two good cases must finish well inside the 3 s limit on a loaded machine: the coarse 1 ms step and one
-    # rail element per sleeper bay (a fraction of a second each).
-    study = {"name": "poison", "base": {"train": {"cars": 1},
-                                        "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
-                      "solver": {"time_step": 1e-3}},
-             "axes": {"train.speed": [100.0, 90.0, 1.0], "train.cars": [1, 1, 5]}, "mode": "zip",
-             "baseline": "none"}  # 5 cars at 1 m/s: 194 975 steps, about 16 s of solver time
+def test_a_case_at_the_hard_time_limit_fails_once_naming_the_limit(postgres_url, processes) -> None:
+    # No soft limit: the hard time limit kills the process running the long case. The two good cases must finish
+    # well inside it on a loaded machine, their first in a fresh process included: the coarse 1 ms step and one
+    # rail element per sleeper bay (a fraction of a second each once warm).
+    base, _, _ = _deploy(postgres_url, processes, TTBI_TASK_TIME_LIMIT="8", TTBI_TASK_SOFT_TIME_LIMIT="0")
+    study = {"name": "too long", "base": {"train": {"cars": 1},
+                                          "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+                                          "solver": {"time_step": 1e-3}},
+             "axes": {"train.speed": [100.0, 90.0, 0.5], "train.cars": [1, 1, 5]}, "mode": "zip",
+             "baseline": "none"}  # 5 cars at 0.5 m/s: about 390 000 steps, half a minute of solver time
     study_id = _submit(base, study)
     summary = _wait(base, study_id, timeout=240)
-    assert summary["state"] == "failed" and summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1
-    bad = httpx.get(f"{base}/api/v1/studies/{study_id}/cases", params={"state": "failed"}).json()["items"][0]
+    cases = httpx.get(f"{base}/api/v1/studies/{study_id}/cases").json()["items"]
+    errors = {c["speed"]: httpx.get(f"{base}/api/v1/cases/{c['id']}").json()["error"] for c in cases}
+    assert summary["counts"]["succeeded"] == 2 and summary["counts"]["failed"] == 1, errors
+    bad = next(c for c in cases if c["state"] == "failed")
     detail = httpx.get(f"{base}/api/v1/cases/{bad['id']}").json()
-    assert bad["speed"] == 1.0 and "gave up after 2 deliveries" in detail["error"]
+    assert bad["speed"] == 0.5 and detail["error"].startswith("hard time limit (8 s)"), detail["error"]
+    assert detail["deliveries"] == 1  # failed once, not run again until the delivery cap
     _check_results(postgres_url, study_id, channels=0)
+
+
+def test_poison_case_that_kills_its_process_stops_at_the_delivery_cap(postgres_url, processes) -> None:
+    """A case whose process dies every time it runs (here: SIGKILLed at each claim, as by the OOM killer) is
+    failed once it has been started TTBI_MAX_DELIVERIES times."""
+    base, _, _ = _deploy(postgres_url, processes, concurrency=1, TTBI_MAX_DELIVERIES="2")
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 2e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of several seconds
+    study_id = _submit(base, study)
+    killed: set[str] = set()
+    deadline = time.monotonic() + 120
+    while len(killed) < 2:
+        assert time.monotonic() < deadline, killed
+        with session_scope(postgres_url) as session:
+            case = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        if case.state == "running" and case.claimed_by not in killed:
+            os.kill(int(case.claimed_by.split("|")[1]), signal.SIGKILL)
+            killed.add(case.claimed_by)
+        time.sleep(0.05)
+    summary = _wait(base, study_id, timeout=120)
+    assert summary["state"] == "failed" and summary["counts"]["failed"] == 1, summary
+    detail = httpx.get(f"{base}/api/v1/cases/{case.id}").json()
+    assert "gave up after 2 deliveries" in detail["error"], detail["error"]
 
 
 # The defaults of service/config.py (the other tests here run with shorter times).
@@ -327,3 +352,166 @@ def test_submit_during_a_broker_outage_is_202_and_the_study_completes(postgres_u
     assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 6, summary
     assert len(httpx.get(f"{base}/api/v1/studies").json()["items"]) == 1
     _check_results(postgres_url, study_id)
+
+
+def _lease_holder(url: str) -> str | None:
+    from service.db.models import Lease
+
+    with session_scope(url) as session:
+        lease = session.get(Lease, "reaper")
+        return lease.holder if lease is not None else None
+
+
+def test_a_frozen_reaper_is_replaced_and_a_killed_workers_case_runs_again_within_15_s_with_default_settings(
+        postgres_url, processes) -> None:
+    """Two APIs, two workers, default timing. The API holding the reaper's lease is frozen (SIGSTOP: its
+    connections stay open, as in a network partition) and the worker running the only case is SIGKILLed with
+    its pool. The other API takes the lease over once it has expired and re-queues the case, which runs again on
+    the other worker; the frozen API, resumed, finds its lease gone and does not reap."""
+    migrations.upgrade(postgres_url)
+    broker, _ = processes.redis()
+    env = _env(postgres_url, broker, TTBI_LOG_FORMAT="json", **DEFAULT_TIMING)
+    lease_seconds = Settings(**{"database_url": postgres_url}).reaper_lease_seconds
+    workers = [processes.worker(env, concurrency=1, name=name) for name in ("worker1", "worker2")]
+    apis = {}
+    for name in ("api1", "api2"):
+        base = processes.api(env, name=name)
+        apis[processes.procs[-1].pid] = (base, processes.procs[-1], name)
+    deadline = time.monotonic() + 30
+    while (holder := _lease_holder(postgres_url)) is None:
+        assert time.monotonic() < deadline, "no API took the reaper's lease"
+        time.sleep(0.1)
+    frozen_pid = int(holder.split("|")[1])
+    assert frozen_pid in apis, (holder, list(apis))
+    (standby,) = [base for pid, (base, _, _) in apis.items() if pid != frozen_pid]
+    standby_name = next(name for pid, (_, _, name) in apis.items() if pid != frozen_pid)
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 2e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of several seconds
+    r = httpx.post(f"{standby}/api/v1/studies", json=study, headers={"X-Request-ID": "takeover-1"}, timeout=30)
+    assert r.status_code == 202, r.text
+    study_id = r.json()["id"]
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        victim = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        case_id, claimed_by, worker_name = victim.id, victim.claimed_by, victim.worker
+    assert victim.request_id == "takeover-1"
+    # The fleet as an operator sees it: both workers, this case on the one that claimed it.
+    fleet = httpx.get(f"{standby}/api/v1/workers", timeout=10).json()
+    assert sorted(w["name"].split("@")[0] for w in fleet["items"]) == ["worker1", "worker2"], fleet
+    running = {w["name"]: [c["id"] for c in w["running_cases"]] for w in fleet["items"]}
+    assert running[worker_name] == [case_id], fleet
+    assert all(w["heartbeat_age_seconds"] < 10 and w["version"] and w["state"] == "running" for w in fleet["items"])
+    assert fleet["reaper"] == holder
+    group = os.getpgid(int(claimed_by.split("|")[1]))
+    assert group in {w.pid for w in workers}
+
+    os.kill(frozen_pid, signal.SIGSTOP)
+    os.killpg(group, signal.SIGKILL)
+    frozen_at = time.monotonic()
+    try:
+        while _lease_holder(postgres_url) == holder:
+            assert time.monotonic() - frozen_at < 3 * lease_seconds, "the lease was not taken over"
+            time.sleep(0.05)
+        takeover = time.monotonic() - frozen_at
+        again_after = _seconds_until_running_again(postgres_url, case_id, claimed_by, frozen_at)
+        print(f"lease ({lease_seconds:g} s) taken over {takeover:.1f} s after SIGSTOP of its holder; case running "
+              f"again {again_after:.1f} s after SIGKILL of its worker")
+        assert takeover <= 2 * lease_seconds, takeover
+        assert again_after <= 15, again_after
+    finally:
+        os.kill(frozen_pid, signal.SIGCONT)
+    new_holder = _lease_holder(postgres_url)
+    assert int(new_holder.split("|")[1]) != frozen_pid
+    summary = _wait(standby, study_id)
+    assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 1, summary
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 2  # started twice, stored once
+    _check_results(postgres_url, study_id, channels=2)
+    # The resumed API renews nothing: the lease stays with the process that took it over.
+    time.sleep(2 * float(DEFAULT_TIMING["TTBI_REAPER_INTERVAL_SECONDS"]))
+    assert _lease_holder(postgres_url) == new_holder
+    # One log line for the re-queued case, a counter by reason, and the re-sent message kept the request id.
+    reaper_log = (processes.tmp_path / f"{standby_name}.log").read_text()
+    assert reaper_log.count(f"case {case_id} of study {study_id[:8]} re-queued") == 1, reaper_log
+    metrics = httpx.get(f"{standby}/metrics", timeout=10).text
+    reaped = [line for line in metrics.splitlines() if line.startswith("ttbi_reaped_cases_total{")]
+    assert sum(float(line.rsplit(" ", 1)[1]) for line in reaped) == 1, reaped
+    other = "worker2" if worker_name.startswith("worker1") else "worker1"
+    assert '"request_id": "takeover-1"' in (processes.tmp_path / f"{other}.log").read_text()
+
+
+def test_a_soft_shutdown_hands_its_case_back_without_spending_a_delivery(postgres_url, processes) -> None:
+    """SIGQUIT (a redeploy's fast stop): after TTBI_WORKER_SOFT_SHUTDOWN_SECONDS the worker hands its running case
+    back in the store before Celery restores the message, so the other worker claims it as a queued case at once:
+    no stale heartbeat to wait for, no judgement of a pid from another host or container, no delivery spent."""
+    soft_shutdown = 1.0
+    base, env, _ = _deploy(postgres_url, processes, concurrency=1, TTBI_WORKER_SOFT_SHUTDOWN_SECONDS=str(soft_shutdown),
+                           **DEFAULT_TIMING)
+    first = processes.procs[-2]
+    processes.worker(env, concurrency=1, name="worker2")
+    study = {**STUDY, "base": {**STUDY["base"], "solver": {"time_step": 1e-4}}, "axes": {"train.speed": [20]},
+             "baseline": "none"}  # one case of many seconds
+    study_id = _submit(base, study)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == study_id,
+                                                                        Case.state == "running")).first())
+    with session_scope(postgres_url) as session:
+        case = session.execute(select(Case).where(Case.study_id == study_id)).scalar_one()
+        case_id, claimed_by = case.id, case.claimed_by
+    assert os.getpgid(int(claimed_by.split("|")[1])) == first.pid  # the first worker runs it
+    first.send_signal(signal.SIGQUIT)
+    stopped = time.monotonic()
+
+    def running_elsewhere(session) -> bool:
+        case = session.get(Case, case_id)
+        return case.state in ("running", "succeeded") and case.claimed_by != claimed_by
+
+    _wait_for(postgres_url, running_elsewhere, timeout=60)
+    again_after = time.monotonic() - stopped
+    print(f"case running on the other worker {again_after:.1f} s after SIGQUIT (soft shutdown {soft_shutdown:g} s)")
+    assert again_after <= 8, again_after
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 1  # handed back: its first delivery was not spent
+    assert first.wait(timeout=30) is not None
+    summary = _wait(base, study_id)
+    assert summary["state"] == "succeeded" and summary["counts"]["succeeded"] == 1, summary
+    with session_scope(postgres_url) as session:
+        assert session.get(Case, case_id).deliveries == 1
+    _check_results(postgres_url, study_id)
+
+
+def test_messages_lost_with_redis_are_sent_again_in_order_while_other_cases_are_queued(postgres_url, processes) -> None:
+    """Redis restarts empty mid-study and another study is submitted at once: the broker is not empty, yet the
+    first study's lost messages are sent again within about TTBI_LOST_MESSAGE_AFTER_SECONDS, ahead of the newer
+    study's cases, so the first study finishes first."""
+    base, env, redis_proc = _deploy(postgres_url, processes, concurrency=1)
+    port = int(env["TTBI_BROKER_URL"].rsplit(":", 1)[1].split("/")[0])
+    first = _submit(base)
+    _wait_for(postgres_url, lambda s: s.execute(select(Case.id).where(Case.study_id == first,
+                                                                        Case.state == "succeeded")).first())
+    os.killpg(redis_proc.pid, signal.SIGKILL)  # every queued message of the first study is gone
+    redis_proc.wait(timeout=10)
+    processes.redis(port)  # an empty Redis on the same address
+    back = time.monotonic()
+    second = _submit(base, {**STUDY, "name": "submitted after the restart", "axes": {
+        **STUDY["axes"], "train.speed": [35, 50, 65, 70, 75, 80]}})  # 12 cases, none reused
+    with session_scope(postgres_url) as session:
+        lost = set(session.execute(select(Case.id).where(Case.study_id == first, Case.state == "queued")).scalars())
+    assert lost
+
+    def resent(session) -> bool:  # one of the lost cases runs again
+        return session.execute(select(Case.id).where(Case.id.in_(lost), Case.state != "queued")).first() is not None
+
+    _wait_for(postgres_url, resent, timeout=60)
+    print(f"first lost case running again {time.monotonic() - back:.1f} s after Redis came back")
+    summaries = {study_id: _wait(base, study_id, timeout=200) for study_id in (first, second)}
+    assert all(s["state"] == "succeeded" for s in summaries.values()), summaries
+    assert summaries[first]["finished_at"] < summaries[second]["finished_at"], summaries
+    with session_scope(postgres_url) as session:
+        rows = session.execute(select(Case.study_id, Case.position, Case.started_at)
+                               .where(Case.id.in_(lost))).all()
+        second_last_start = max(session.execute(select(Case.started_at).where(Case.study_id == second)).scalars())
+    runs = [started for _, _, started in sorted(rows, key=lambda r: r.position)]
+    assert runs == sorted(runs), rows  # in their order
+    assert max(runs) < second_last_start  # ahead of the newer study's queued cases
+    _check_results(postgres_url, first)

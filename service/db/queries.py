@@ -9,7 +9,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Float, and_, cast, func, insert, literal, select, text, update
+from sqlalchemy import Float, and_, cast, func, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
 
@@ -19,6 +19,7 @@ from ..study import DEFECT_AXIS, MAX_LABEL, MAX_SEED, CaseSpec, StudyDefinition,
 from .models import CASE_STATES, Case, CaseState, Peak, Series, Study, new_id, utcnow
 
 TERMINAL = ("succeeded", "failed", "cancelled", "reused")
+RUNNING_PROGRESS_CAP = 0.99
 
 
 def _check_storable(specs: list[CaseSpec]) -> None:
@@ -32,11 +33,13 @@ def _check_storable(specs: list[CaseSpec]) -> None:
             raise StudyError("irregularity.seed", f"{spec.seed} is out of range; a seed is 0 to {MAX_SEED}")
 
 
-def create_study(session: Session, definition: StudyDefinition, specs: list[CaseSpec], owner: str | None) -> Study:
-    """Insert a study and its cases; cases identical to an earlier success are marked reused.
+def create_study(session: Session, definition: StudyDefinition, specs: list[CaseSpec], owner: str | None,
+                 request_id: str | None = None) -> Study:
+    """Insert a study and its cases (with the id of the request that submits them); cases identical to an earlier
+    success of the same owner are marked reused.
 
-    A result of the same owner is referenced; another owner's result is copied (peaks, series, solver facts) into
-    the new case, so that no id of another owner's study ever shows in this one.
+    Only the owner's own results are reused: a case another owner has computed runs again, so that neither the
+    other owner's timing nor the fact that someone ran that model ever shows (a case reused at once would tell).
     """
     _check_storable(specs)
     study = Study(name=definition.name, description=definition.description, owner=owner,
@@ -45,7 +48,7 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
     session.flush()
     from solver.fingerprint import solver_fingerprint
 
-    reusable: dict[str, tuple[str, bool]] = {}  # model hash -> (result case, of the same owner)
+    reusable: dict[str, str] = {}  # model hash -> the owner's result case
     # Only results computed by this very solver (source and numeric libraries) are reused; results stored before
     # fingerprints existed (NULL) or by another solver build never are.
     fingerprint = solver_fingerprint()
@@ -53,30 +56,25 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
         hashes = list({s.model_hash for s in specs})
         for chunk in range(0, len(hashes), 500):
             rows = session.execute(
-                select(Case.model_hash, Case.result_case_id, Study.owner).join(Study, Study.id == Case.study_id)
+                select(Case.model_hash, Case.result_case_id).join(Study, Study.id == Case.study_id)
                 .where(Case.model_hash.in_(hashes[chunk : chunk + 500]), Case.state == "succeeded",
-                       Case.solver_fingerprint == fingerprint)
+                       Case.solver_fingerprint == fingerprint,
+                       Study.owner.is_(None) if owner is None else Study.owner == owner)
             ).all()
-            for model_hash, result_id, source_owner in rows:
-                same = source_owner == owner
-                if model_hash not in reusable or (same and not reusable[model_hash][1]):
-                    reusable[model_hash] = (result_id, same)
+            reusable.update(rows)
     ids: dict[str, str] = {}
     cases = []
-    copies: list[tuple[str, str]] = []  # (new case, another owner's result case)
     now = utcnow()
     for position, spec in enumerate(specs):
         case = Case(study_id=study.id, position=position, params=spec.params, model=spec.model,
                     model_hash=spec.model_hash, speed=spec.speed, defect=spec.defect, seed=spec.seed,
-                    is_baseline=spec.is_baseline, added_baseline=spec.added_baseline)
+                    is_baseline=spec.is_baseline, added_baseline=spec.added_baseline, request_id=request_id)
         case.id = new_id()
         source = reusable.get(spec.model_hash)
         if source is not None:
             case.state, case.finished_at, case.progress = "reused", now, 1.0
             case.solver_fingerprint = fingerprint
-            case.result_case_id = source[0] if source[1] else case.id
-            if not source[1]:
-                copies.append((case.id, source[0]))
+            case.result_case_id = source
         ids[spec_key(spec)] = case.id
         cases.append(case)
     for case, spec in zip(cases, specs, strict=True):
@@ -84,22 +82,8 @@ def create_study(session: Session, definition: StudyDefinition, specs: list[Case
             case.baseline_case_id = ids.get(spec.baseline_key)
     session.add_all(cases)
     session.flush()
-    for target, source in copies:
-        _copy_result(session, source, target)
     refresh_study_state(session, study.id)
     return study
-
-
-def _copy_result(session: Session, source: str, target: str) -> None:
-    """Copy a result (peaks, series, solver facts) from one case to another, inside the database."""
-    session.execute(insert(Peak).from_select(["case_id", "metric", "value"],
-                                             select(literal(target), Peak.metric, Peak.value)
-                                             .where(Peak.case_id == source)))
-    session.execute(insert(Series).from_select(["case_id", "channel", "points", "data"],
-                                               select(literal(target), Series.channel, Series.points, Series.data)
-                                               .where(Series.case_id == source)))
-    original = session.get(Case, source)
-    session.execute(update(Case).where(Case.id == target).values(meta=original.meta, wall_time=original.wall_time))
 
 
 def counts(session: Session, study_id: str) -> dict[str, int]:
@@ -145,7 +129,10 @@ def refresh_study_state(session: Session, study_id: str) -> Study:
 def _summary_columns() -> list:
     """Aggregates of a study's cases, for a GROUP BY over studies LEFT JOIN cases."""
     columns = [func.coalesce(func.sum(sql_case((Case.state == state, 1), else_=0)), 0).label(state) for state in CASE_STATES]
-    running = func.sum(sql_case((Case.state == CaseState.running, Case.progress), else_=0.0))
+    # A running case counts at most RUNNING_PROGRESS_CAP: its solver may have reported every step while its peaks are
+    # still computed and stored, and a study must not show 100 % before its last case is finished.
+    capped = sql_case((Case.progress > RUNNING_PROGRESS_CAP, RUNNING_PROGRESS_CAP), else_=Case.progress)
+    running = func.sum(sql_case((Case.state == CaseState.running, capped), else_=0.0))
     return [*columns, func.coalesce(running, 0.0).label("running_progress")]
 
 
@@ -216,7 +203,7 @@ def study_page(session: Session, owner: str | None, states: list[str] | None, na
     if states:
         where.append(Study.state.in_(states))
     if name:
-        where.append(Study.name.contains(name))
+        where.append(Study.name.contains(name, autoescape=True))  # % and _ match themselves
     if after is not None:
         created, sid = after
         where.append((Study.created_at < created) | ((Study.created_at == created) & (Study.id < sid)))
@@ -679,15 +666,20 @@ def unsent_queued(session: Session, *where, limit: int = 10000) -> list[str]:
     return ids
 
 
-def lost_queued(session: Session, older_than: float, *where, limit: int = 10000) -> list[str]:
-    """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost)."""
+def lost_queued(session: Session, older_than: float, *where, exclude: set[str] = frozenset(),
+                limit: int = 10000) -> list[str]:
+    """Queued cases handed to the executor more than `older_than` seconds ago (their message may be lost), except
+    those in `exclude` (messages known to exist), in their order: oldest study first, then by position. Stamped as
+    sent now."""
     cutoff = utcnow() - timedelta(seconds=older_than)
-    ids = list(session.execute(
-        select(Case.id).where(Case.state == "queued", Case.queued_at < cutoff, *where).order_by(Case.queued_at)
-        .limit(limit)
-    ).scalars())
-    if ids:
-        session.execute(update(Case).where(Case.id.in_(ids)).values(queued_at=utcnow()))
+    rows = session.execute(
+        select(Case.id).join(Study, Study.id == Case.study_id)
+        .where(Case.state == "queued", Case.queued_at < cutoff, *where)
+        .order_by(Study.created_at, Study.id, Case.position).limit(limit + len(exclude))
+    ).scalars()
+    ids = [case_id for case_id in rows if case_id not in exclude][:limit]
+    for chunk in range(0, len(ids), 500):
+        session.execute(update(Case).where(Case.id.in_(ids[chunk : chunk + 500])).values(queued_at=utcnow()))
     return ids
 
 
@@ -698,7 +690,7 @@ def list_studies(session: Session, name: str | None = None, limit: int = 50) -> 
     """Studies newest first, optionally only those whose name contains `name`."""
     stmt = select(Study).order_by(Study.created_at.desc(), Study.id.desc()).limit(limit)
     if name:
-        stmt = stmt.where(Study.name.contains(name))
+        stmt = stmt.where(Study.name.contains(name, autoescape=True))  # % and _ match themselves
     return list(session.execute(stmt).scalars())
 
 
