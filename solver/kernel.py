@@ -350,6 +350,15 @@ def _cholesky_solve(S, g, out):
             L[r0 + uj] = p0
             L[r0 + uj + _U1] = (q0 - p0 * l10) * inv1
             i += 1
+    _cholesky_substitute(L, diag, stride, g, out)
+    return True
+
+
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+def _cholesky_substitute(L, diag, stride, g, out):
+    """out = (L Lᵀ)⁻¹ g with _cholesky_solve's flat factor: forward along the rows of L, then the solve with Lᵀ
+    along the rows of L too (column-oriented substitution)."""
+    n = g.size
     for i in range(n):
         ri = np.uint64(i) * stride
         s = g[i]
@@ -362,7 +371,6 @@ def _cholesky_solve(S, g, out):
         ri = np.uint64(i) * stride
         for k in range(np.uint64(i)):
             out[k] -= x * L[ri + k]
-    return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -800,42 +800,50 @@ class Model(_Schema):
             if self.irregularity.kind != "none":
                 raise ValueError("irregularity needs a track (track is null)")
         else:
-            track = self.track
-            if track.length is None:
-                track._derived_length = default_track_length(self.bridge)
-            if self.bridge is not None:
-                self._bridge_on_section(track, self.bridge)
-                if track.kind == "ballasted" and "deck_type" not in self.bridge.model_fields_set:
-                    self.bridge.deck_type = "ballasted"  # the EN 1990 limit of the track form modelled
-            located = [(f"unsupported_sleepers.{i}", s) for i, s in enumerate(self.unsupported_sleepers)]
-            for where, sleeper in located + [(f"output.sleepers.{i}", s) for i, s in enumerate(self.output.sleepers)]:
-                x = sleeper_position(track, sleeper)
-                if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
-                    raise ValueError(f"{where}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)")
-                if abs(x / track.sleeper_spacing - round(x / track.sleeper_spacing)) > 1e-6:
-                    raise ValueError(
-                        f"{where}: no sleeper at x = {x} m; sleepers are every {track.sleeper_spacing} m from x = 0"
-                    )
-            seats: dict[tuple[int, str], int] = {}
-            for i, sleeper in enumerate(self.unsupported_sleepers):
-                index = round(sleeper_position(track, sleeper) / track.sleeper_spacing)
-                for side in (("left", "right") if sleeper.side == "both" else (sleeper.side,)):
-                    j = seats.setdefault((index, side), i)
-                    if j != i and (sleeper.gap is not None or self.unsupported_sleepers[j].gap is not None):
-                        raise ValueError(f"unsupported_sleepers.{j} and unsupported_sleepers.{i} both describe the "
-                                         f"{side} rail seat of the sleeper at x = {index * track.sleeper_spacing} m "
-                                         "and one has a gap: give each rail seat once")
-            for name, x in self.output.points.items():
-                if not track.x_min <= x <= track.x_max:
-                    raise ValueError(f"output.points.{name}: x = {x:g} m is outside the modelled track: allowed "
-                                     f"range {track.x_min:g} m ≤ x ≤ {track.x_max:g} m (lead-in, section of "
-                                     "interest, lead-out)")
+            self._check_track(self.track)
         if self.solver.integrator == "generalized_alpha":
             gapped = [i for i, s in enumerate(self.unsupported_sleepers) if s.gap is not None]
             if gapped:
                 raise ValueError(
                     f"unsupported_sleepers.{gapped[0]}.gap: voided sleepers with a gap need solver.integrator "
                     "'newmark' (the gap supports' dashpots are not carried at the generalized-α intermediate time)")
+        self._check_stepping()
+        return self
+
+    def _check_track(self, track: Track) -> None:
+        """The track's derived length and the places given on it: sleepers, voids, output points."""
+        if track.length is None:
+            track._derived_length = default_track_length(self.bridge)
+        if self.bridge is not None:
+            self._bridge_on_section(track, self.bridge)
+            if track.kind == "ballasted" and "deck_type" not in self.bridge.model_fields_set:
+                self.bridge.deck_type = "ballasted"  # the EN 1990 limit of the track form modelled
+        located = [(f"unsupported_sleepers.{i}", s) for i, s in enumerate(self.unsupported_sleepers)]
+        for where, sleeper in located + [(f"output.sleepers.{i}", s) for i, s in enumerate(self.output.sleepers)]:
+            x = sleeper_position(track, sleeper)
+            if not track.x_min - 1e-9 <= x <= track.x_max + 1e-9:
+                raise ValueError(f"{where}: x = {x} m is outside the track ({track.x_min}–{track.x_max} m)")
+            if abs(x / track.sleeper_spacing - round(x / track.sleeper_spacing)) > 1e-6:
+                raise ValueError(
+                    f"{where}: no sleeper at x = {x} m; sleepers are every {track.sleeper_spacing} m from x = 0"
+                )
+        seats: dict[tuple[int, str], int] = {}
+        for i, sleeper in enumerate(self.unsupported_sleepers):
+            index = round(sleeper_position(track, sleeper) / track.sleeper_spacing)
+            for side in (("left", "right") if sleeper.side == "both" else (sleeper.side,)):
+                j = seats.setdefault((index, side), i)
+                if j != i and (sleeper.gap is not None or self.unsupported_sleepers[j].gap is not None):
+                    raise ValueError(f"unsupported_sleepers.{j} and unsupported_sleepers.{i} both describe the "
+                                     f"{side} rail seat of the sleeper at x = {index * track.sleeper_spacing} m "
+                                     "and one has a gap: give each rail seat once")
+        for name, x in self.output.points.items():
+            if not track.x_min <= x <= track.x_max:
+                raise ValueError(f"output.points.{name}: x = {x:g} m is outside the modelled track: allowed "
+                                 f"range {track.x_min:g} m ≤ x ≤ {track.x_max:g} m (lead-in, section of "
+                                 "interest, lead-out)")
+
+    def _check_stepping(self) -> None:
+        """The time step against the travel per step, and the number of steps."""
         cell = self.travel_cell()
         dt, v = self.time_step, self.train.speed
         # A wheel must sample every sleeper bay (and bridge element) at several points, or the moving contact
@@ -853,7 +861,7 @@ class Model(_Schema):
         if steps > self.solver.max_steps:
             raise ValueError(f"the run needs {steps if steps < 10**15 else format(steps, '.3g')} time steps, more than "
                              f"solver.max_steps = {self.solver.max_steps}")
-        return self
+
 
     @staticmethod
     def _bridge_on_section(track: Track, bridge: Bridge) -> None:

@@ -202,17 +202,7 @@ class Recorder:
         keep = model.output.keep_series
         self.disp, self.acc = self.u_probe @ self.P.T, self.a_probe @ self.P.T
         n_public = len(self.names)
-        rail_band = rail_acceleration_band(model)
-        if rail_band is not None:
-            meta["rail_acceleration_filter_hz"] = round(rail_band, 1)
-        for j, template in enumerate(self.names):
-            for quantity, data in (("displacement", self.disp[:, j]), ("acceleration", self.acc[:, j])):
-                name = template.format(q=quantity)
-                if rail_band is not None and quantity == "acceleration" and name.startswith("rail_"):
-                    data = zero_phase_lowpass(data, model.time_step, rail_band)
-                peaks[name] = float(np.max(np.abs(data)))
-                if keep:
-                    series[name] = data
+        self._probe_results(peaks, series, meta, keep)
         if model.bridge is not None:
             self._deck_metrics(peaks, series, meta, keep)
         c = train.contacts
@@ -228,15 +218,7 @@ class Recorder:
                 series["contact_force_vertical"] = force[0]
         self._lift_off_meta(meta, c, self.lam[:wheels])
         if train.car_body_dofs is not None:
-            # While the car's centre is inside the section of interest (not the entry and exit kicks).
-            lo, hi = section_of_interest(model)
-            centre = np.stack([self.mean_position(np.flatnonzero(c.car == car)) for car in range(train.cars)], axis=1)
-            inside = (centre >= lo) & (centre <= hi)
-            for k, word in ((1, "vertical"), (0, "lateral")):
-                peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k]), where=inside,
-                                                                       initial=0.0))
-                if keep:
-                    series[f"car_body_acceleration_{word}"] = self.car_acc[:, 0, k]
+            self._car_body_results(peaks, series, keep, c)
         if self.sprung_acc is not None:
             peaks["sprung_mass_acceleration"] = float(np.max(np.abs(self.sprung_acc)))
             if keep:
@@ -247,6 +229,33 @@ class Recorder:
             self._gap_meta(meta)
         apply_floors(peaks, train.static_wheel_load)
         return Result(peaks, self.time, series, meta)
+
+    def _probe_results(self, peaks: dict, series: dict, meta: dict, keep: bool) -> None:
+        """Displacements and accelerations at the output points; rail accelerations in the rail band."""
+        model = self.model
+        rail_band = rail_acceleration_band(model)
+        if rail_band is not None:
+            meta["rail_acceleration_filter_hz"] = round(rail_band, 1)
+        for j, template in enumerate(self.names):
+            for quantity, data in (("displacement", self.disp[:, j]), ("acceleration", self.acc[:, j])):
+                name = template.format(q=quantity)
+                if rail_band is not None and quantity == "acceleration" and name.startswith("rail_"):
+                    data = zero_phase_lowpass(data, model.time_step, rail_band)
+                peaks[name] = float(np.max(np.abs(data)))
+                if keep:
+                    series[name] = data
+
+    def _car_body_results(self, peaks: dict, series: dict, keep: bool, c) -> None:
+        """Car-body accelerations while the car's centre is inside the section of interest (not the entry and exit
+        kicks)."""
+        lo, hi = section_of_interest(self.model)
+        centre = np.stack([self.mean_position(np.flatnonzero(c.car == car)) for car in range(self.train.cars)], axis=1)
+        inside = (centre >= lo) & (centre <= hi)
+        for k, word in ((1, "vertical"), (0, "lateral")):
+            peaks[f"car_body_acceleration_{word}"] = float(np.max(np.abs(self.car_acc[:, :, k]), where=inside,
+                                                                   initial=0.0))
+            if keep:
+                series[f"car_body_acceleration_{word}"] = self.car_acc[:, 0, k]
 
     def _void_results(self, peaks: dict, series: dict, keep: bool, disp: np.ndarray, acc: np.ndarray) -> None:
         """Sleeper motion, support forces and pressures at and next to the voids. Elongation rates are rebuilt from
