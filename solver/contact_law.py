@@ -28,7 +28,7 @@ from .vehicle import Contacts
 SETTLED, CHANGED, CYCLE = 0, 1, 2
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def all_compressed(values, may_lift):
     """Every contact that may lift is compressed: its gap (or, all being closed, its force λ = k·gap) < 0."""
     for i in range(values.size):
@@ -37,7 +37,7 @@ def all_compressed(values, may_lift):
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def contact_state(gap, bonded, is_vertical, vertical_of, out):
     """The state the gaps imply, into `out`: a vertical contact is closed while compressed (gap < 0) or bonded; a
     lateral contact is closed while its wheel's vertical contact is (a lifted wheel carries no lateral force)."""
@@ -51,7 +51,7 @@ def contact_state(gap, bonded, is_vertical, vertical_of, out):
             out[i] = bonded[j] or gap[j] < 0.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _same(a, b):
     for i in range(a.size):
         if a[i] != b[i]:
@@ -59,7 +59,7 @@ def _same(a, b):
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def grazing_state(cycle, is_vertical, vertical_of, active, wheel):
     """The state that resolves a cycle of states (rows of `cycle`), into `active`: closed what is closed in every
     state of the cycle, and the wheels that flip in it (marked in `wheel`, on their vertical contacts) grazing:
@@ -82,7 +82,7 @@ def grazing_state(cycle, is_vertical, vertical_of, active, wheel):
             active[i] = False
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def release_tension(wheel, gap, active):
     """Open the grazing wheels that are in tension even so (gap ≥ 0); returns whether any opened."""
     opened = False
@@ -93,7 +93,7 @@ def release_tension(wheel, gap, active):
     return opened
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def step(gap, active, may_lift, bonded, is_vertical, vertical_of, seen, n_seen, new, wheel):
     """One iteration of the law after a solve of `active` gave `gap`: returns (SETTLED | CHANGED | CYCLE, n_seen).
 

@@ -354,7 +354,7 @@ def _cholesky_solve(S, g, out):
     return True
 
 
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy", inline="always")
 def _cholesky_substitute(L, diag, stride, g, out):
     """out = (L Lᵀ)⁻¹ g with _cholesky_solve's flat factor: forward along the rows of L, then the solve with Lᵀ
     along the rows of L too (column-oriented substitution)."""
@@ -650,7 +650,7 @@ class Recording(NamedTuple):
     sprung_acc: np.ndarray
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _effective_load(step, chunk, band, history, work):
     """r = the incremental effective load (history product) plus the moving forces, in band order."""
     r = work.r
@@ -663,7 +663,7 @@ def _effective_load(step, chunk, band, history, work):
     return r
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _free_motion(step, chunk, band, contacts, history, work, rows, g0):
     """The gaps of the contact-free motion g0 and the band rows under the contacts; returns `first`, the lowest
     band row a contact acts on (the passes of the contact part start there)."""
@@ -696,7 +696,7 @@ def _free_motion(step, chunk, band, contacts, history, work, rows, g0):
     return first
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _contact_forces(step, chunk, contacts, work, g0, S, cT, lam, counters):
     """λ for this step: the flexibility between the contacts renewed and contracted, then the usual step (all
     closed, all compressed: one solve, the law's own test) or the law's iteration. Returns False if the contact
@@ -731,7 +731,7 @@ def _contact_forces(step, chunk, contacts, work, g0, S, cT, lam, counters):
     return True
 
 
-@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy")
+@njit(cache=True, nogil=True, fastmath=FAST_MATH, error_model="numpy", inline="always")
 def _apply_contact_forces(step, chunk, band, contacts, work, rows, lam, first):
     """The contact forces' response added to the free one: their load is zero before band row `first`."""
     n_s = band.storage.size
@@ -750,7 +750,7 @@ def _apply_contact_forces(step, chunk, band, contacts, work, rows, lam, first):
         x0v[i] -= _row_dot(contacts.gv_indptr, contacts.gv_indices, contacts.gv_data, i, lam)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _carry_forces(step, chunk, band, contacts, history, rows, lam):
     """Generalized-α: c (f − B λ) of this step enters the next step's load (structure rows, vehicles A_v⁻¹)."""
     carry, weight = history.carry, history.carry_weight
@@ -767,7 +767,7 @@ def _carry_forces(step, chunk, band, contacts, history, rows, lam):
         carry[n_s + i] = -weight * _row_dot(contacts.gv_indptr, contacts.gv_indices, contacts.gv_data, i, lam)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _newmark_update(history, work):
     """[u; v; a] ← w_update [u; v; a; Δu] with Δu in work.r, and the packed copy; returns whether Δu is finite."""
     u, v, a = work.state[0], work.state[1], work.state[2]
@@ -785,7 +785,7 @@ def _newmark_update(history, work):
     return finite
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _record(row, recording, work, lam, n_s):
     u, a = work.state[0], work.state[2]
     for p in range(recording.probe_rows.size):
