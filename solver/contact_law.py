@@ -118,13 +118,6 @@ def step(gap, active, may_lift, bonded, is_vertical, vertical_of, seen, n_seen, 
     return CHANGED, n_seen
 
 
-def implied_state(contacts: Contacts, gap: np.ndarray) -> np.ndarray:
-    """contact_state for a train's contacts, as a new array."""
-    out = np.empty(gap.size, np.bool_)
-    contact_state(np.asarray(gap, float), contacts.bonded, contacts.direction == 0, contacts.vertical_of, out)
-    return out
-
-
 class ContactLaw:
     """The contact-state iteration of one run in Python (the reference path, the static start), with its counters
     (meta): the loop around `step` with a solve given as a function."""
@@ -141,9 +134,6 @@ class ContactLaw:
         self._seen = np.empty((max_iterations, m), np.bool_)
         self._new = np.empty(m, np.bool_)
         self._wheel = np.empty(m, np.bool_)
-
-    def all_compressed(self, values: np.ndarray) -> bool:
-        return bool(all_compressed(np.asarray(values, float), self.may_lift))
 
     def settle(self, solve: Callable[[np.ndarray], tuple], active: np.ndarray) -> tuple:
         """Iterate the contact state to a fixed point (Eq. 4): solve(active) -> (λ, gap, x); returns (λ, active, x).

@@ -24,23 +24,8 @@ from .metrics import (
     static_midspan_moments,
     zero_phase_lowpass,
 )
-from .model import (  # noqa: F401  (bending_frequency, en1991_deck_frequency_limit: old import path)
-    Bridge,
-    HslmTrain,
-    Model,
-    RailCar,
-    bending_frequency,
-    en1991_deck_frequency_limit,
-)
-from .registry import (  # noqa: F401  (metric_label: old import path)
-    SIDES,
-    SLIDING_STEP,
-    SLIDING_WINDOW,
-    describe,
-    metric_label,
-    void_metric_name,
-    void_seats,
-)
+from .model import Model
+from .registry import SIDES, void_metric_name, void_seats
 from .structure import Structure
 from .vehicle import TrainModel
 

@@ -100,7 +100,6 @@ def test_contact_state_is_the_no_tension_rule() -> None:
         # Eq. (4): a vertical contact closed while compressed or bonded; a lateral one while its wheel's vertical is.
         vertical = contacts.bonded | (gap < 0.0)
         np.testing.assert_array_equal(out, np.where(contacts.direction == 0, vertical, vertical[contacts.vertical_of]))
-        np.testing.assert_array_equal(contact_law.implied_state(contacts, gap), out)
 
 
 # A test-only contact law, put in place of the real one in a process that runs the solver's code as Python (numba's
