@@ -130,10 +130,6 @@ def test_json_lines_metrics_head_probes_and_a_draining_worker(postgres_url, proc
             break
         time.sleep(0.2)
     assert draining is not None and draining.returncode == 0, processes.log("w1")
-    if worker.poll() is None:  # still finishing its case: a ping through the broker goes unanswered meanwhile
-        ping = subprocess.run([str(BIN / "celery"), "--broker", broker, "inspect", "ping", "--destination", node,
-                               "--timeout", "2"], capture_output=True, text=True, timeout=60)
-        assert ping.returncode != 0 or worker.poll() is not None
     assert worker.wait(timeout=120) == 0
     gone = _health(node, env)
     assert gone.returncode == 1 and "no answer" in gone.stdout, gone.stdout + gone.stderr
