@@ -74,7 +74,8 @@ def machine_speed() -> dict:
     band) alone: best of several, so that a slow VM is visible next to the case figures."""
     import numpy as np
 
-    from solver import band_layout, kernel
+    from solver.integrators.kernel import band as band_passes
+    from solver.integrators.kernel import layout as band_layout
 
     rng = np.random.default_rng(0)
     a, b = rng.random((1000, 1000)), rng.random((1000, 1000))
@@ -87,12 +88,12 @@ def machine_speed() -> dict:
     lower = np.vstack([2.0 + rng.random(n), 0.1 * rng.standard_normal((kd, n))])
     lower_rows, _, inv_diag = band_layout.band_segments(lower)  # a full band: one segment of width kd
     rhs = rng.standard_normal(n)
-    kernel.forward(*lower_rows, inv_diag, rhs.copy(), 0)
+    band_passes.forward(*lower_rows, inv_diag, rhs.copy(), 0)
     band = float("inf")
     for _ in range(2000):
         x = rhs.copy()
         t0 = time.perf_counter()
-        kernel.forward(*lower_rows, inv_diag, x, 0)
+        band_passes.forward(*lower_rows, inv_diag, x, 0)
         band = min(band, time.perf_counter() - t0)
     return {"dgemm_1000_gflop_per_s": round(2e9 / dgemm / 1e9, 1), "forward_band_pass_us": round(1e6 * band, 1)}
 

@@ -16,10 +16,11 @@ next to no lateral force), opened only if even then in tension.
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
+from numba import config, njit
 
 from .vehicle import Contacts
 
@@ -118,6 +119,20 @@ def step(gap, active, may_lift, bonded, is_vertical, vertical_of, seen, n_seen, 
     return CHANGED, n_seen
 
 
+def _as_python(*functions) -> types.SimpleNamespace:
+    """The law's functions as plain Python, calling one another as Python: the same code objects, run by the
+    interpreter. The Python callers (the reference path, the static start) take these, so that a process compiles
+    only the kernel (a compiled `step` called from Python would compile the law a second time, on its own, at every
+    cold start); under NUMBA_DISABLE_JIT the module's functions are Python already and are used as they are, so that
+    a law replaced in this module reaches every path."""
+    if config.DISABLE_JIT:
+        return types.SimpleNamespace(**{f.__name__: f for f in functions})
+    namespace = dict(globals())
+    plain = {f.__name__: types.FunctionType(f.py_func.__code__, namespace, f.__name__) for f in functions}
+    namespace.update(plain)
+    return types.SimpleNamespace(**plain)
+
+
 class ContactLaw:
     """The contact-state iteration of one run in Python (the reference path, the static start), with its counters
     (meta): the loop around `step` with a solve given as a function."""
@@ -140,16 +155,17 @@ class ContactLaw:
         The state returned is the `active` given (the same object) when it did not change."""
         contacts, state = self.contacts, np.array(active, np.bool_)
         n_seen, settled, iteration = 0, False, 0
+        law = _PYTHON if not config.DISABLE_JIT else _as_python(step, release_tension)
         for iteration in range(1, self.max_iterations + 1):
             lam, gap, x = solve(state)
-            code, n_seen = step(np.asarray(gap, float), state, self.may_lift, contacts.bonded, self.is_vertical,
+            code, n_seen = law.step(np.asarray(gap, float), state, self.may_lift, contacts.bonded, self.is_vertical,
                                 contacts.vertical_of, self._seen, n_seen, self._new, self._wheel)
             if code == SETTLED:
                 settled = True
                 break
             if code == CYCLE:
                 lam, gap, x = solve(state)
-                if release_tension(self._wheel, np.asarray(gap, float), state):
+                if law.release_tension(self._wheel, np.asarray(gap, float), state):
                     lam, gap, x = solve(state)
                 self.grazing_resolutions += 1
                 settled = True
@@ -160,3 +176,6 @@ class ContactLaw:
         if np.array_equal(state, active):
             return lam, active, x
         return lam, state, x
+
+
+_PYTHON = _as_python(all_compressed, contact_state, _same, grazing_state, release_tension, step)

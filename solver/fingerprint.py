@@ -2,7 +2,7 @@
 
 Two runs of the same model give the same numbers when the solver package's code and the numeric libraries
 under it are the same. The code is hashed as syntax, not bytes: comments, docstrings, formatting, import lines
-and which file a definition sits in do not move a number, so they do not change the fingerprint; any changed
+and which file or subpackage a definition sits in do not move a number, so they do not change the fingerprint; any changed
 expression, statement or name does. The service keys reuse of stored results on this fingerprint, so a store that existed
 before a solver change never serves old peaks to new studies (a version string is not enough: it is rarely
 bumped when results move).
@@ -38,16 +38,24 @@ def _is_docstring(node: ast.stmt) -> bool:
     return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
 
 
+def _is_import_or_export(node: ast.stmt) -> bool:
+    if isinstance(node, ast.Import | ast.ImportFrom):
+        return True
+    targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+    return any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets)
+
+
 class _CodeOnly(ast.NodeTransformer):
-    """Drops what cannot change a computed number: docstrings (any bare string statement) and import statements
-    (a definition moved to another module changes only the lines that import it). An emptied body gets `pass`."""
+    """Drops what cannot change a computed number: docstrings (any bare string statement), import statements (a
+    definition moved to another module changes only the lines that import it) and `__all__` (the export list of a
+    package that re-exports it). An emptied body gets `pass`."""
 
     def generic_visit(self, node: ast.AST) -> ast.AST:
         super().generic_visit(node)
         for field in ("body", "orelse", "finalbody"):
             body = getattr(node, field, None)
             if isinstance(body, list) and body and all(isinstance(s, ast.stmt) for s in body):
-                kept = [s for s in body if not _is_docstring(s) and not isinstance(s, ast.Import | ast.ImportFrom)]
+                kept = [s for s in body if not _is_docstring(s) and not _is_import_or_export(s)]
                 setattr(node, field, kept or ([ast.Pass()] if field == "body" else []))
         return node
 

@@ -1,4 +1,4 @@
-"""docs/model-reference.md, generated from the model schema (solver/model.py): every field with its type, unit,
+"""docs/model-reference.md, generated from the model schema (solver/model/): every field with its type, unit,
 default, allowed range and meaning. `ttbi schema [FIELD]` prints the same text (field_reference)."""
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def render_section(section: Section) -> list[str]:
 
 PREAMBLE = """# Model reference: every field of a case
 
-Generated from the model schema, `solver/model.py` (`python -c 'from solver.model_doc import render_model_reference \
+Generated from the model schema, `solver/model/` (`python -c 'from solver.model_doc import render_model_reference \
 as r; print(r(), end="")' > docs/model-reference.md`); do not edit by hand, tests/test_model_reference.py checks it.
 `ttbi schema [FIELD]` prints the same text for one field or section; `ttbi metrics [PATTERN]` the metrics
 (docs/metrics.md).

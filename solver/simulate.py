@@ -1,8 +1,8 @@
 """The one entry point: simulate(model) -> Result.
 
-Two integrators solve the same equations: the reference path (reference.py) assembles and factorizes the
-whole coupled system at every step; the fast path (fast.py) factorizes the structure once and runs each
-chunk of steps in a compiled kernel (kernel.py). The contact state (no tension, Eq. 4) is iterated to a
+Two integrators solve the same equations: the reference path (integrators/reference.py) assembles and factorizes the
+whole coupled system at every step; the fast path (integrators/fast.py) factorizes the structure once and runs each
+chunk of steps in a compiled kernel (integrators/kernel/). The contact state (no tension, Eq. 4) is iterated to a
 fixed point within every step in both (contact_law.py).
 """
 
@@ -15,13 +15,12 @@ import numpy as np
 
 from . import __version__
 from .errors import SimulationCancelled, SolverError
-from .fast import FastIntegrator
 from .fingerprint import solver_fingerprint
+from .integrators import FastIntegrator, ReferenceIntegrator
 from .loads import MovingLoads
 from .model import Model
 from .newmark import Newmark
 from .recorder import Recorder, Result
-from .reference import ReferenceIntegrator
 from .static import static_state
 from .structure import build_structure
 from .timestep import mesh_meta

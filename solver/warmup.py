@@ -23,7 +23,7 @@ _WARM_UP_MODEL = {
 
 def kernel_compiled() -> bool:
     """Whether this process holds the compiled kernel already (compiled here, loaded from cache, or inherited)."""
-    from .kernel import run_chunk
+    from .integrators.kernel import run_chunk
 
     return bool(getattr(run_chunk, "signatures", True))  # NUMBA_DISABLE_JIT: plain Python, nothing to compile
 

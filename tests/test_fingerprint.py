@@ -52,7 +52,7 @@ def test_changed_solver_source_in_a_copy_changes_the_fingerprint_and_the_reuse_k
     assert solver_fingerprint(copy) == solver_fingerprint()  # an identical copy is the same solver
     assert model_hash(model, solver_fingerprint(copy)) == model_hash(model)
 
-    source = copy / "model.py"
+    source = copy / "model" / "base.py"
     text = source.read_text()
     edited = text.replace("GRAVITY = 9.81", "GRAVITY = 9.80665", 1)
     assert edited != text
@@ -91,6 +91,15 @@ def test_comments_docstrings_and_moved_definitions_keep_the_fingerprint(tmp_path
     end = text.index("\n\n\n", start)
     (copy / "docstrings.py").write_text("import ast\n\n\n" + text[start:end] + "\n")
     source.write_text(text[:start] + "from .docstrings import _is_docstring\n" + text[end:])
+    assert solver_fingerprint(copy) == before
+
+    # The same module moved into a subpackage that re-exports it (with an export list) is the same code too.
+    package = copy / "inspection"
+    package.mkdir()
+    (copy / "docstrings.py").rename(package / "docstrings.py")
+    (package / "__init__.py").write_text('"""Inspection."""\n\nfrom .docstrings import _is_docstring\n\n'
+                                         '__all__ = ["_is_docstring"]\n')
+    source.write_text(source.read_text().replace("from .docstrings import", "from .inspection import"))
     assert solver_fingerprint(copy) == before
 
     # A changed expression is another solver.

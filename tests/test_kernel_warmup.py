@@ -90,7 +90,7 @@ def test_the_warm_up_case_loads_every_specialization_of_the_kernel() -> None:
          "bridge": {"start": 2.0, "spans": [8.0]}, "train": {"cars": 1, "speed": 100.0},
          "output": {"points": {"A": 5.0}}},
     ]
-    code = ("import json, sys; from solver import Model, simulate; from solver.kernel import run_chunk; "
+    code = ("import json, sys; from solver import Model, simulate; from solver.integrators.kernel import run_chunk; "
             "from solver.warmup import warm_up; warm_up(); counts = [len(run_chunk.signatures)]; "
             "kinds = json.loads(sys.argv[1]); "
             "[simulate(Model.model_validate({**k, 'output': {**k.get('output', {}), 'keep_series': False}, "

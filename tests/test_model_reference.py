@@ -40,7 +40,7 @@ def _leaf_paths(cls, prefix: str = "") -> set[str]:
     out = set()
     for name, field in cls.model_fields.items():
         path = f"{prefix}{name}"
-        members = [a for a in re.findall(r"solver\.model\.(\w+)", str(field.annotation))]
+        members = [a for a in re.findall(r"solver\.model\.(?:\w+\.)*(\w+)", str(field.annotation))]
         nested = [getattr(sys.modules["solver.model"], m) for m in members]
         nested = [n for n in nested if isinstance(n, type) and issubclass(n, BaseModel)]
         if nested and str(field.annotation).startswith("list["):

@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver import Model, band_layout, contact_law, kernel
+from solver import Model, contact_law
 from solver.contact_law import ContactLaw
+from solver.integrators import kernel
+from solver.integrators.kernel import band, contact, flexibility, history
+from solver.integrators.kernel import layout as band_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +75,7 @@ def test_kernel_contact_law_equals_the_readable_one_on_constructed_states() -> N
         state_k = active.copy()
         lam_k = np.zeros(g0.size)
         counters = np.zeros(kernel.COUNTERS, np.int64)
-        ok = kernel.settle(S, g0, compliance, state_k, law.is_vertical & ~contacts.bonded, contacts.bonded,
+        ok = contact.settle(S, g0, compliance, state_k, law.is_vertical & ~contacts.bonded, contacts.bonded,
                            law.is_vertical, contacts.vertical_of, 30, lam_k, counters)
         assert ok
         np.testing.assert_array_equal(state_k, state_py, err_msg=f"trial {trial}")
@@ -156,17 +159,17 @@ def test_cholesky_solve_and_its_refusal_of_an_indefinite_matrix(n: int) -> None:
     out = np.zeros(n)
     upper = S.copy()
     upper[np.tril_indices(n, -1)] = np.nan  # only the upper triangle is read (the contraction writes only that)
-    assert kernel._cholesky_solve(upper, g, out)
+    assert contact._cholesky_solve(upper, g, out)
     np.testing.assert_allclose(out, np.linalg.solve(S, g), rtol=1e-10)
-    assert not kernel._cholesky_solve(-S, g, out)
+    assert not contact._cholesky_solve(-S, g, out)
     if n > 1:
         indefinite = S.copy()
         indefinite[n - 1, n - 1] = -1.0  # fails only at the last column
-        assert not kernel._cholesky_solve(indefinite, g, out)
+        assert not contact._cholesky_solve(indefinite, g, out)
         for column in (0, 1, n // 2):  # the first or the second column of a pair
             indefinite = S.copy()
             indefinite[column, column] = -1.0
-            assert not kernel._cholesky_solve(indefinite, g, out)
+            assert not contact._cholesky_solve(indefinite, g, out)
 
 
 @pytest.mark.parametrize("w", [4, 6])
@@ -191,16 +194,16 @@ def test_renewed_flexibility_rows_and_contraction_equal_the_dense_product(w: int
             moved[lo - 1 : lo + 1] = moved[hi - 1 : min(hi + 1, m)] = True
         c = rng.normal(size=(m, w))
         c[:lo] = c[hi:] = 0.0
-        kernel._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
+        flexibility._renew(F.ravel(), row_offset, local, dofs, moved, lo, hi, R)
         S0 = rng.normal(size=(m, m))  # the vehicles' part and the compliances; every upper entry of S is written
         S = np.full((m, m), np.nan)
-        kernel._contract(R, c, S0, S, lo, hi, np.zeros((w, m)))
+        flexibility._contract(R, c, S0, S, lo, hi, np.zeros((w, m)))
         index = local[dofs]
         expected = S0 + np.einsum("ia,iajb,jb->ij", c, F[index[:, :, None, None], index[None, None, :, :]], c)
         upper = np.triu_indices(m)
         np.testing.assert_allclose(S[upper], expected[upper], rtol=1e-12, atol=1e-12 * np.abs(expected).max())
         assert np.isnan(S[np.tril_indices(m, -1)]).all()  # the lower triangle is left to _mirror
-        kernel._mirror(S)
+        flexibility._mirror(S)
         np.testing.assert_array_equal(S, np.triu(S) + np.triu(S, 1).T)
         moved = rng.random(m) < 0.3
         dofs = np.where(moved[:, None], rng.choice(cdofs, size=(m, w)), dofs)
@@ -222,7 +225,7 @@ def test_band_passes_equal_dense_triangular_solves(start: int, kd: int, layout: 
     for d in range(min(kd, n - 1) + 1):
         lower[d, : n - d] = np.diag(L, -d)
     lower_rows, upper_rows, inv_diag = band_layout.band_segments(lower)
-    if layout == "uniform":  # kernel.backward_band on (n, kd) rows, as _backward_pass dispatches
+    if layout == "uniform":  # band.backward_band on (n, kd) rows, as _backward_pass dispatches
         upper_right = band_layout.band_upper_rows(lower)
     else:
         upper_right = np.zeros((0, 1))
@@ -230,13 +233,13 @@ def test_band_passes_equal_dense_triangular_solves(start: int, kd: int, layout: 
     b[:start] = 0.0
     x = b.copy()
     x[:start] = np.nan  # the pass treats the part before `start` as zero without reading it
-    kernel.forward(*lower_rows, inv_diag, x, start)
+    band.forward(*lower_rows, inv_diag, x, start)
     x[:start] = 0.0
     np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
     y = rng.normal(size=n)
     z = y.copy()
     z[:start] = np.nan  # not read either
-    kernel._backward_pass(upper_right, *upper_rows, inv_diag, z, start)
+    band._backward_pass(upper_right, *upper_rows, inv_diag, z, start)
     np.testing.assert_allclose(z[start:], np.linalg.solve(L.T, y)[start:] if start == 0 else
                                np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
 
@@ -262,13 +265,13 @@ def test_band_passes_on_a_varying_envelope_equal_dense_solves(start: int) -> Non
     b[:start] = 0.0
     x = b.copy()
     x[:start] = np.nan
-    kernel.forward(*lower_rows, inv_diag, x, start)
+    band.forward(*lower_rows, inv_diag, x, start)
     x[:start] = 0.0
     np.testing.assert_allclose(x, np.linalg.solve(L, b), rtol=1e-12, atol=1e-14)
     y = rng.normal(size=n)
     z = y.copy()
     z[:start] = np.nan
-    kernel.backward(*upper_rows, inv_diag, z, start)
+    band.backward(*upper_rows, inv_diag, z, start)
     np.testing.assert_allclose(z[start:], np.linalg.solve(L.T[start:, start:], y[start:]), rtol=1e-12, atol=1e-14)
 
 
@@ -287,8 +290,8 @@ def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
     r_const, carry = rng.normal(size=(2, n))
     r = np.full(n, np.nan)
     state = np.full(4 * n, np.nan)
-    kernel.pack_state(u, v, a, state)
-    kernel.history_product(table, columns, padded, r_const, carry, state, r)
+    history.pack_state(u, v, a, state)
+    history.history_product(table, columns, padded, r_const, carry, state, r)
     H = [sp.csr_matrix((values[:, c], indices.astype(np.int64), indptr), shape=(n, n)) for c in range(3)]
     expected = r_const + carry + H[0] @ u + H[1] @ v + H[2] @ a
     np.testing.assert_allclose(r, expected, rtol=1e-12, atol=1e-12)
@@ -297,18 +300,22 @@ def test_history_product_on_padded_segments_equals_the_sparse_product() -> None:
         r0, width, offset = table[s]
         for q in range(r0, table[s + 1, 0]):
             k = offset + (q - r0) * width
-            assert kernel._packed_dot_python(padded, state, columns, k, width) == pytest.approx(
+            assert history._packed_dot_python(padded, state, columns, k, width) == pytest.approx(
                 expected[q] - r_const[q] - carry[q], rel=1e-12, abs=1e-12)
 
 
 def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
-    # Never narrower, at most 15 columns of padding, monotonic (the segments' dynamic programming relies on it), and
-    # the measured cases: the 0.6 m sleepers' bridge rows (35) and the plain track's (9).
-    width = np.arange(kernel._NEAR, 120)
+    # Never narrower, at most 15 columns of padding, monotonic (the segments' dynamic programming relies on it), never
+    # costlier by the measured table than the row's own width, the cheapest within its padding, and unpadded where
+    # no wider width is cheaper: properties of whatever table a machine measures, not that table's values.
+    width = np.arange(band_layout._NEAR, 200)
     padded = band_layout.pass_width(width)
     assert np.all(padded >= width) and np.all(padded - width <= 15) and np.all(np.diff(padded) >= 0)
-    chosen = dict(zip(width.tolist(), padded.tolist(), strict=True))
-    assert [chosen[w] for w in (9, 16, 25, 35, 36)] == [9, 16, 36, 36, 36]
+    cost = band_layout.pass_cost
+    assert np.all(cost(padded) <= cost(width))
+    within = np.stack([cost(width + k) for k in range(16)])
+    assert np.all(cost(padded) == within.min(axis=0))
+    assert np.all((padded == width) == (cost(width) <= within.min(axis=0)))
 
 
 @pytest.mark.parametrize(("data", "uniform"), [({"track": {"elements_per_sleeper_bay": 1}}, True),
@@ -317,7 +324,7 @@ def test_pass_widths_round_up_to_cheaper_vector_lengths_only() -> None:
 def test_full_backward_layout_choice_is_measured_on_unpadded_segments(data: dict, uniform: bool) -> None:
     # The choices docs/model.md gives (Band layouts), as the fast integrator makes them: the padding of pass_width
     # must not move them.
-    from solver.fast import FastIntegrator
+    from solver.integrators import FastIntegrator
     from solver.loads import MovingLoads
     from solver.newmark import Newmark
     from solver.structure import build_structure

@@ -125,7 +125,7 @@ def test_a_singular_car_raises_a_solver_error_naming_the_vehicle_fields() -> Non
 def test_a_non_finite_state_stops_the_kernel_with_the_time_it_happened() -> None:
     # The kernel returns a status instead of raising; the fast integrator turns it into a SolverError naming the
     # time (an unstable integration shows as this). A NaN put into the state after the static start stands in.
-    from solver.fast import FastIntegrator
+    from solver.integrators import FastIntegrator
     from solver.newmark import Newmark
     from solver.recorder import Recorder
 

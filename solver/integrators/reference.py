@@ -9,15 +9,15 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .contact_law import ContactLaw
-from .errors import SolverError
-from .loads import LoadChunk
-from .newmark import Newmark
-from .state import NewmarkState
-from .structure import Structure
-from .surface import ContactSet
-from .system import block_diag, contact_vectors, vehicle_block
-from .vehicle import TrainModel
+from ..contact_law import ContactLaw
+from ..errors import SolverError
+from ..loads import LoadChunk
+from ..newmark import Newmark
+from ..state import NewmarkState
+from ..structure import Structure
+from ..surface import ContactSet
+from ..system import block_diag, contact_vectors, vehicle_block
+from ..vehicle import TrainModel
 
 
 class ReferenceIntegrator:

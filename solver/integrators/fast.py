@@ -17,16 +17,17 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from . import band_layout, kernel
-from .errors import SolverError
-from .linalg import BandedCholesky
-from .loads import LoadChunk
-from .newmark import Newmark
-from .state import NewmarkState
-from .structure import Structure
-from .surface import ContactSet, SurfaceMap, contact_dofs, contact_width
-from .system import vehicle_block
-from .vehicle import TrainModel
+from ..errors import SolverError
+from ..linalg import BandedCholesky
+from ..loads import LoadChunk
+from ..newmark import Newmark
+from ..state import NewmarkState
+from ..structure import Structure
+from ..surface import ContactSet, SurfaceMap, contact_dofs, contact_width
+from ..system import vehicle_block
+from ..vehicle import TrainModel
+from . import kernel
+from .kernel import layout as band_layout
 
 
 class FastIntegrator:

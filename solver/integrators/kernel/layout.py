@@ -1,5 +1,5 @@
 """The fast path's data layouts, planned in numpy before a run: the band factor's segments and stored widths, the
-history product's padded rows, aligned buffers. The compiled kernel (kernel.py) reads what these build.
+history product's padded rows, aligned buffers. The compiled kernel (the other modules of this package) reads them.
 
 The tuning constants here are timings of one machine (named with each); a wrong value on other hardware costs speed,
 never correctness: every layout is tested against dense solves and the sparse product.
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# The kernel's band passes keep the last _NEAR results of a pass in registers (kernel.py: t1..t4 and the
+# The kernel's band passes keep the last _NEAR results of a pass in registers (band.py: t1..t4 and the
 # data[n + 3] offsets are written for 4; this is not a free parameter): a stored row is at least this wide.
 _NEAR = 4
 # Segment boundaries fall on multiples of this many rows; a new segment costs about as much as this many row
@@ -22,6 +22,13 @@ _SEGMENT_COST = 64
 # the kernel with cycle counters, 2026-12-16). Only that pass chooses: a choice at all four passes gained ~3 % more
 # per step but cost 5.7 s more cold compile (26.1 against 20.4 s), both variants being inlined at every call.
 UNIFORM_BAND_UP_TO = 2.0
+
+# ns per row of the forward pass alone by the length of its vector part (width − _NEAR = 0, 1, …, 40), measured on
+# a Zen 2 VM (2026-12-17). Lengths that are multiples of 4, and most of all of 16, run without the scalar or the
+# short-vector remainder of LLVM's vectorized dot product (16 elements a main-loop iteration).
+_PASS_ROW_NS = (4.93, 5.31, 5.31, 5.33, 5.33, 5.41, 5.76, 6.47, 5.55, 5.91, 6.59, 7.1, 5.84, 6.71, 7.18, 7.77, 6.39,
+                7.42, 7.8, 8.36, 8.64, 9.89, 10.59, 11.06, 9.72, 10.66, 11.23, 11.82, 10.66, 11.44, 12.04, 12.58, 8.72,
+                9.7, 10.3, 10.91, 11.14, 12.27, 12.69, 13.08, 11.52)
 
 
 def band_upper_rows(lower: np.ndarray) -> np.ndarray:
@@ -85,29 +92,23 @@ def backward_runs_uniform(lower: np.ndarray) -> bool:
     return n * kd <= UNIFORM_BAND_UP_TO * segmented
 
 
-# ns per row of the forward pass alone by the length of its vector part (width − _NEAR = 0, 1, …, 40), measured on
-# a Zen 2 VM (2026-12-17). Lengths that are multiples of 4, and most of all of 16, run without the scalar or the
-# short-vector remainder of LLVM's vectorized dot product (16 elements a main-loop iteration).
-_PASS_ROW_NS = (4.93, 5.31, 5.31, 5.33, 5.33, 5.41, 5.76, 6.47, 5.55, 5.91, 6.59, 7.1, 5.84, 6.71, 7.18, 7.77, 6.39,
-                7.42, 7.8, 8.36, 8.64, 9.89, 10.59, 11.06, 9.72, 10.66, 11.23, 11.82, 10.66, 11.44, 12.04, 12.58, 8.72,
-                9.7, 10.3, 10.91, 11.14, 12.27, 12.69, 13.08, 11.52)
+def pass_cost(width: np.ndarray) -> np.ndarray:
+    """The measured cost (_PASS_ROW_NS, ns) of a band-pass row stored `width` (≥ _NEAR) columns wide; past the
+    table periodic in 16 columns, plus a main-loop iteration per 16 columns."""
+    table = np.asarray(_PASS_ROW_NS)
+    last = table.size - 1
+    far = np.asarray(width, np.int64) - _NEAR
+    extra = np.maximum(0, far - last + 15) // 16
+    return table[far - 16 * extra] + extra * (table[32] - table[16])
 
 
 def pass_width(width: np.ndarray) -> np.ndarray:
-    """The width a band pass stores for rows that reach `width` (≥ _NEAR) columns: the cheapest by _PASS_ROW_NS
-    within 15 more columns (zeros in the added ones), past the table periodic in 16 columns. The 0.6 m sleepers'
-    bridge rows reach 35 columns (12.6 ns a row), stored as 36 (8.7 ns); the plain track's 9 stay 9."""
-    table = np.asarray(_PASS_ROW_NS)
-    last = table.size - 1
-
-    def cost(far):  # past the table: its last 16 columns again, plus a main-loop iteration per 16 columns
-        extra = np.maximum(0, far - last + 15) // 16
-        return table[far - 16 * extra] + extra * (table[32] - table[16])
-
-    far = np.asarray(width, np.int64) - _NEAR
-    candidates = far[..., None] + np.arange(16)
-    best = np.argmin(cost(candidates), axis=-1)  # the first of equal costs: the narrowest
-    return _NEAR + np.take_along_axis(candidates, best[..., None], axis=-1)[..., 0]
+    """The width a band pass stores for rows that reach `width` (≥ _NEAR) columns: the cheapest by pass_cost
+    within 15 more columns (zeros in the added ones), the narrowest of equal costs. The 0.6 m sleepers' bridge rows
+    reach 35 columns (12.6 ns a row), stored as 36 (8.7 ns); the plain track's 9 stay 9."""
+    candidates = np.asarray(width, np.int64)[..., None] + np.arange(16)
+    best = np.argmin(pass_cost(candidates), axis=-1)  # the first of equal costs: the narrowest
+    return np.take_along_axis(candidates, best[..., None], axis=-1)[..., 0]
 
 
 def _segments(width: np.ndarray, narrowest: int = _NEAR, cost_per_segment: int = _SEGMENT_COST,
