@@ -5,13 +5,15 @@ from __future__ import annotations
 import hashlib
 import secrets
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
-from .db.models import ApiToken, utcnow
+from .db.models import ApiToken, EventTicket, utcnow
 
 TOKEN_PREFIX = "ttbi_"
+EVENT_TICKET_SECONDS = 60.0  # how long an event ticket may be redeemed (once) after it was made
 
 
 @dataclass(frozen=True)
@@ -70,3 +72,38 @@ def revoked_tokens(session: Session, token_ids: list[str]) -> set[str]:
     valid = set(session.execute(select(ApiToken.id).where(ApiToken.id.in_(token_ids),
                                                           ApiToken.revoked_at.is_(None))).scalars())
     return set(token_ids) - valid
+
+
+def create_event_ticket(session: Session, principal: Principal, study_id: str,
+                        lifetime: float = EVENT_TICKET_SECONDS) -> tuple[str, datetime]:
+    """A ticket that opens the event stream of `study_id` once, within `lifetime` seconds, as `principal`'s token.
+
+    The ticket is random (it encodes nothing: not the study, the owner nor the token); only its SHA-256 is stored.
+    Expired tickets are deleted here, so the table holds at most the last minute's. Returns (ticket, expiry)."""
+    if principal.token_id is None:
+        raise TokenError("an event ticket needs a caller with a token")
+    now = utcnow()
+    session.execute(delete(EventTicket).where(EventTicket.expires_at < now))
+    ticket = secrets.token_urlsafe(32)
+    expires = now + timedelta(seconds=lifetime)
+    session.add(EventTicket(ticket_hash=_digest(ticket), token_id=principal.token_id, study_id=study_id,
+                            expires_at=expires))
+    session.flush()
+    return ticket, expires
+
+
+def redeem_event_ticket(session: Session, ticket: str, study_id: str) -> Principal | None:
+    """The principal of an event ticket made for `study_id`, unexpired and unused, whose token is not revoked; the
+    ticket is used up (deleted) whether or not it is valid for this study. None when it is not valid."""
+    row = session.execute(select(EventTicket, ApiToken).join(ApiToken, ApiToken.id == EventTicket.token_id)
+                          .where(EventTicket.ticket_hash == _digest(ticket))).first()
+    if row is None:
+        return None
+    stored, token = row
+    # Whoever deletes the row redeems it: two requests with one ticket cannot both open a stream.
+    if not session.execute(delete(EventTicket).where(EventTicket.ticket_hash == stored.ticket_hash)).rowcount:
+        return None
+    expires = stored.expires_at if stored.expires_at.tzinfo else stored.expires_at.replace(tzinfo=UTC)
+    if stored.study_id != study_id or expires < utcnow() or token.revoked_at is not None:
+        return None
+    return Principal(owner=token.name, admin=token.is_admin, token_id=token.id)

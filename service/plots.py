@@ -1,7 +1,8 @@
 """Figures of a study (matplotlib, PNG or SVG): the one place that turns stored peaks and series into plots.
 
 Kinds (the paper's figures in brackets):
-- ``speed``: peak of a metric against train speed, one line per defect, the intact baseline dashed (Figs. 10, 16);
+- ``speed``: peak of a metric against train speed (in the unit the study gave its speeds in), one line per defect,
+  the intact baseline a wide grey line with round markers (Figs. 10, 16);
 - ``sleepers``: peak against the number of unsupported sleepers per location and side, from the intact
   baseline at 0 (Figs. 8, 14);
 - ``heatmap``: amplification factor over two study axes (1 = intact baseline);
@@ -37,7 +38,7 @@ from solver.registry import MetricFamily, UnknownMetricError, check_names, descr
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, amplification_summary, amplification_unavailable, peaks_of, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
-from .study import DEFECT_AXIS, INTACT, names_of_models
+from .study import DEFECT_AXIS, INTACT, SPEED_UNITS, names_of_models, speed_unit
 
 EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metric, channel or axes
 KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS)
@@ -228,9 +229,10 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
     floor = factor * metric_floor(session, max(rows, key=lambda r: r.peak).case_id, metric)
     styles = defect_styles(session, study)
     lines: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    unit = speed_unit(study.definition or {})
     for r in rows:
         lines[(INTACT if r.is_baseline else r.defect, _other_axes(r, SPEED_AXIS, DEFECT_AXIS))].append(
-            (r.speed, r.peak * factor))
+            (r.speed / SPEED_UNITS[unit], r.peak * factor))
     fig = _new_figure()
     ax = fig.axes[0]
     # The baseline first, wide and pale: defect curves drawn on it stay visible, and say when they coincide.
@@ -244,7 +246,7 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
             continue
         same = " (= intact)" if _same_as(points, baselines.get(other, {})) else ""
         ax.plot(x, y, label=f"{defect}{suffix}{same}", zorder=3, **styles.get(defect, {}))
-    ax.set_xlabel("Train speed (m/s)")
+    ax.set_xlabel(f"Train speed ({unit})")
     ax.set_ylabel(label)
     finish_y_axis(ax, floor)
     _title(ax, study, metric, "peak against speed", _representative_model(session, study))

@@ -227,6 +227,15 @@ def range_items(path: str, spec: dict) -> list[tuple[str, float]]:
              round(axis.si(k)) if integers else axis.si(k)) for k in range(axis.count)]
 
 
+def speed_unit(definition: dict) -> str:
+    """The unit the study's speeds were written in: a train.speed range's 'unit' ('km/h' or 'm/s'), else m/s (the
+    model's unit: lists and mappings of speeds are given in m/s)."""
+    axis = (definition.get("axes") or {}).get("train.speed")
+    if isinstance(axis, dict) and is_range(axis) and axis.get("unit") in SPEED_UNITS:
+        return axis["unit"]
+    return "m/s"
+
+
 def axis_size(path: str, values: list | dict) -> int:
     """How many values an axis has, without listing a range's values."""
     return parse_range(path, values).count if is_range(values) else len(values)  # type: ignore[arg-type]

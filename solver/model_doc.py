@@ -50,6 +50,26 @@ def unit_of(description: str) -> str:
     return found.group(1) if found else ""
 
 
+def field_unit(path: str) -> str | None:
+    """The unit of the model field at a dotted path ('train.speed' -> 'm/s', 'bridge.spans.0.length' -> 'm'): the
+    one its description states, '' for a whole number (a count, a train number) or a field without one; None when
+    no field has that path. A field of several classes (train.vehicle's kinds) takes the first class that has it."""
+    classes: list[type[BaseModel]] = [Model]
+    field: FieldInfo | None = None
+    for key in path.split("."):
+        if key.isdigit() and field is not None:
+            continue  # an item of a list: the list's own classes
+        field = next((c.model_fields[key] for c in classes if key in c.model_fields), None)
+        if field is None:
+            return None
+        classes = _models_in(field.annotation)
+    if field is None or classes:
+        return None
+    unit = unit_of(field.description or "")
+    whole = "int" in _type_name(field.annotation).split(" ") and "float" not in _type_name(field.annotation)
+    return "" if whole and unit in ("", "-") else unit
+
+
 def _models_in(annotation: object) -> list[type[BaseModel]]:
     """The schema classes inside an annotation (Optional, list, Annotated and unions unwrapped)."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from datetime import timedelta
 
 import httpx
 import pytest
@@ -15,7 +16,7 @@ import migrations
 from service.api.app import create_app
 from service.auth import create_token
 from service.config import Settings
-from service.db.models import ApiToken, Case
+from service.db.models import ApiToken, Case, utcnow
 from service.db.queries import refresh_study_state
 from service.db.session import session_scope
 
@@ -171,3 +172,97 @@ def test_revoking_a_token_ends_its_open_streams_within_one_heartbeat(secured, mo
         refresh_study_state(session, studies["bob"])
     threads["bob"].join(timeout=30)
     assert "bob" in ended and "event: end" in seen["bob"], seen["bob"]
+
+
+def _ticket(client, study_id: str, who: str) -> dict:
+    answer = client.post(f"/api/v1/studies/{study_id}/event-ticket", headers=_as(client, who))
+    assert answer.status_code == 200, answer.text
+    return answer.json()
+
+
+def test_an_event_ticket_opens_one_stream_of_one_study_once(secured) -> None:
+    from service.db.models import EventTicket
+
+    alice = secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, "alice")).json()["id"]
+    other = secured.post("/api/v1/studies", json={**SMALL_STUDY, "name": "other"},
+                         headers=_as(secured, "alice")).json()["id"]
+    made = _ticket(secured, alice, "alice")
+    ticket = made["ticket"]
+    assert made["url"] == f"/api/v1/studies/{alice}/events?ticket={ticket}"
+    # The ticket reveals nothing: random, not the study, the owner, the token or its prefix; stored as a hash only.
+    assert len(ticket) == 43 and alice not in ticket and "alice" not in ticket
+    assert not set(secured.tokens.values()) & {ticket} and secured.tokens["alice"][:10] not in ticket
+    with session_scope(secured.url) as session:
+        (stored,) = session.execute(select(EventTicket)).scalars().all()
+        assert stored.ticket_hash != ticket and len(stored.ticket_hash) == 64 and stored.study_id == alice
+    with secured.stream("GET", made["url"]) as stream:  # no bearer header: the ticket is the credential
+        assert stream.status_code == 200
+        assert any(line.startswith("data:") for line in _head(stream.iter_lines()))
+    # Used: a second opening is refused, as is a ticket of another study, and the ticket works on no other route.
+    again = secured.get(made["url"])
+    assert again.status_code == 401 and "event ticket" in again.json()["detail"]
+    assert again.headers["content-type"].startswith("application/problem+json")
+    wrong = _ticket(secured, alice, "alice")["ticket"]
+    assert secured.get(f"/api/v1/studies/{other}/events", params={"ticket": wrong}).status_code == 401
+    assert secured.get(f"/api/v1/studies/{alice}", params={"ticket": _ticket(secured, alice, "alice")["ticket"]}
+                       ).status_code == 401
+    # Another owner gets no ticket for the study; an expired ticket opens nothing.
+    assert secured.post(f"/api/v1/studies/{alice}/event-ticket", headers=_as(secured, "bob")).status_code == 404
+    late = _ticket(secured, alice, "alice")
+    with session_scope(secured.url) as session:
+        session.execute(update(EventTicket).values(expires_at=utcnow() - timedelta(seconds=1)))
+    assert secured.get(late["url"]).status_code == 401
+    # Expired tickets are deleted when the next one is made.
+    _ticket(secured, alice, "alice")
+    with session_scope(secured.url) as session:
+        assert len(session.execute(select(EventTicket)).scalars().all()) == 1
+
+
+def _head(lines) -> list[str]:
+    out = []
+    for line in lines:
+        out.append(line)
+        if line.startswith("data:"):
+            return out
+    return out
+
+
+def test_revoking_a_token_ends_the_streams_its_tickets_opened(secured, monkeypatch) -> None:
+    import threading
+
+    from service.api.routes import events
+    from service.auth import revoke_token
+
+    monkeypatch.setattr(events, "HEARTBEAT_SECONDS", 1.0)
+    study_id = secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, "alice")).json()["id"]
+    unused = _ticket(secured, study_id, "alice")
+    opened = _ticket(secured, study_id, "alice")
+    seen: list[str] = []
+    ended = threading.Event()
+
+    def follow() -> None:
+        with secured.stream("GET", opened["url"]) as stream:
+            for line in stream.iter_lines():
+                seen.append(line)
+        ended.set()
+
+    thread = threading.Thread(target=follow, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not any(line.startswith("data:") for line in seen):
+        assert time.monotonic() < deadline, seen
+        time.sleep(0.05)
+    with session_scope(secured.url) as session:
+        revoke_token(session, "alice")
+    assert ended.wait(timeout=10), "the stream a ticket opened outlives the revocation of its token"
+    assert "event: end" not in seen
+    assert secured.get(unused["url"]).status_code == 401  # a ticket of a revoked token opens nothing either
+    assert secured.post(f"/api/v1/studies/{study_id}/event-ticket", headers=_as(secured, "alice")).status_code == 401
+
+
+def test_without_tokens_the_ticket_is_none_and_the_stream_open(sqlite_url) -> None:
+    migrations.upgrade(sqlite_url)
+    with TestClient(create_app(Settings(database_url=sqlite_url, executor="local"), NoExecutor())) as client:
+        study_id = client.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+        made = client.post(f"/api/v1/studies/{study_id[:8]}/event-ticket").json()
+        assert made == {"url": f"/api/v1/studies/{study_id}/events", "ticket": None, "expires_at": None}

@@ -26,6 +26,15 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 CHROMIUM = os.environ.get("TTBI_CHROMIUM", shutil.which("chromium") or "/usr/bin/chromium")
 
 
+def assert_accessible(page) -> None:
+    """axe-core (the engine of axe-playwright-python) finds no serious or critical violation on the page as shown."""
+    from axe_playwright_python.sync_playwright import Axe
+
+    found = Axe().run(page).response["violations"]
+    bad = [v for v in found if v["impact"] in ("serious", "critical")]
+    assert not bad, [(v["id"], v["impact"], v["help"], [n["target"] for n in v["nodes"]][:5]) for v in bad]
+
+
 @pytest.fixture(scope="module")
 def browser():
     if not os.path.exists(CHROMIUM):
@@ -61,12 +70,15 @@ def _server(processes, sqlite_url, **extra) -> str:
 def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes, sqlite_url) -> None:
     base = _server(processes, sqlite_url)
     study_id = httpx.post(f"{base}/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    streams: list[str] = []
+    page.on("request", lambda request: streams.append(request.url) if request.resource_type == "eventsource" else None)
     page.goto(f"{base}/")
     page.get_by_role("link", name="small").click()
     page.wait_for_url(f"{base}/studies/{study_id}")
     # Live progress over SSE, no reload: the bar reaches 100 % and the state turns succeeded.
     page.locator("#progress progress[value='100']").wait_for(timeout=120_000)
     page.locator("#state", has_text="succeeded").wait_for(timeout=30_000)
+    assert streams and all(url.endswith(f"/api/v1/studies/{study_id}/events") for url in streams)  # EventSource
     # The page opens on the study's governing metric (the rule of `ttbi run`, GET .../amplification-summary) and
     # lists the worst factor of every quantity, the governing one named.
     answer = httpx.get(f"{base}/api/v1/studies/{study_id}/amplification-summary").json()
@@ -104,12 +116,15 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
         assert peak.endswith(f" {unit}") and baseline.endswith(f" {unit}")
         assert float(peak.split()[0]) == pytest.approx(r["peak"] * factor, rel=1e-3)
         assert float(baseline.split()[0]) == pytest.approx(r["baseline_peak"] * factor, rel=1e-3)
-    # Warnings of the factors (the coarse time step of this test, a wheel off the rail) are shown: a ⚠ per warning
-    # on each row, each message listed once.
+    # Warnings of the factors (the coarse time step of this test, a wheel off the rail) are shown as text: on each
+    # row a ⚠ and the warning's kind per warning, a link to its message, listed once below (the link's description).
     message = api[0]["warnings"][0]["message"]
     assert "solver.time_step" in message
     assert page.locator("#amplification tr .warn").count() == sum(len(r["warnings"]) for r in api)
-    assert page.locator("#amplification tr .warn").first.get_attribute("title") == message
+    first = page.locator("#amplification tr .warn").first
+    assert first.get_attribute("title") is None and first.inner_text() == "⚠1 time step coarser than recommended"
+    target = page.locator(f"#{first.get_attribute('aria-describedby')}")
+    assert first.get_attribute("href") == f"#{target.get_attribute('id')}" and message in target.inner_text()
     listed = page.locator("#amplification-warnings li").all_inner_texts()
     assert {text.split(" ", 1)[1] for text in listed} == {w["message"] for r in api for w in r["warnings"]}
     assert any("wheel left the rail" in text for text in listed)
@@ -127,8 +142,13 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     page.keyboard.press("Enter")
     speeds = [float(t.split()[0]) for t in page.locator("#amplification tr td:first-child").all_inner_texts()]
     assert speeds in (sorted(speeds), sorted(speeds, reverse=True))
-    # Figures are there, and the CSV download is the API's CSV.
+    # Figures are there, above the table, and the CSV download is the API's CSV. The caption says what is drawn.
     page.locator("#fig-heatmap[src^='blob:']").wait_for()
+    assert page.evaluate("document.getElementById('fig-speed').compareDocumentPosition("
+                         "document.getElementById('amplification')) & Node.DOCUMENT_POSITION_FOLLOWING")
+    assert "wide grey line" in page.locator("#fig-speed + figcaption").inner_text()
+    assert "dashed" not in page.locator("#fig-speed + figcaption").inner_text()
+    assert_accessible(page)
     with page.expect_download() as download:
         page.get_by_role("button", name="Download CSV").click()
     csv_bytes = Path(download.value.path()).read_bytes()
@@ -150,6 +170,13 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     shown = httpx.get(f"{base}/api/v1/cases/{page.url.rsplit('/', 1)[1]}").json()["warnings"]
     concerning = [w for w in shown if any(fnmatch.fnmatchcase(metric, p) for p in w["metrics"] or ["*"])]
     assert concerning and page.locator("#peaks tr", has_text=metric).locator(".warn").count() == len(concerning)
+    # A long table shows its first rows and a button for the others.
+    peak_rows = page.locator("#peaks tr")
+    if peak_rows.count() > 40:
+        assert page.locator("#peaks tr:not([hidden])").count() == 40
+        page.get_by_role("button", name=f"Show all {peak_rows.count()} rows").click()
+        assert page.locator("#peaks tr:not([hidden])").count() == peak_rows.count()
+    assert_accessible(page)
     # The list shows the study finished, with its counts, its short id and its creation time in the one format.
     page.goto(f"{base}/")
     row = page.locator("#studies tr", has_text="small")
@@ -157,6 +184,10 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     assert study_id[:8] in row.inner_text()
     assert re.search(r"created \d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC[+−]\d\d:\d\d", row.inner_text())
     assert row.locator("time").first.get_attribute("datetime").endswith("Z")
+    # The state filter offers the API's states (GET /states), not a copy of them.
+    states = httpx.get(f"{base}/api/v1/states").json()["study"]["all"]
+    assert page.locator("#state option").all_inner_texts() == ["any", *states]
+    assert_accessible(page)
 
 
 def test_empty_amplification_says_why_and_failed_cases_are_listed(page, processes, sqlite_url) -> None:
@@ -227,6 +258,8 @@ def test_token_is_asked_once_and_kept_for_the_session(page, processes, sqlite_ur
     base = _server(processes, sqlite_url, TTBI_AUTH_REQUIRED="true")
     headers = {"Authorization": f"Bearer {secret}"}
     study_id = httpx.post(f"{base}/api/v1/studies", json=SMALL_STUDY, headers=headers).json()["id"]
+    urls: list[tuple[str, str]] = []
+    page.on("request", lambda request: urls.append((request.resource_type, request.url)))
     page.goto(f"{base}/")
     page.get_by_label("Token").fill(secret)
     page.get_by_role("button", name="Use token").click()
@@ -235,6 +268,11 @@ def test_token_is_asked_once_and_kept_for_the_session(page, processes, sqlite_ur
     page.locator("#progress progress[value='100']").wait_for(timeout=120_000)
     assert page.url.endswith(study_id)
     assert page.locator("#login input").count() == 0
+    # Live progress came over EventSource with a single-use ticket of this study; the token is in no URL.
+    streams = [url for kind, url in urls if kind == "eventsource"]
+    assert streams and all(re.search(rf"/api/v1/studies/{study_id}/events\?ticket=[A-Za-z0-9_-]{{43}}$", url)
+                           for url in streams), streams
+    assert not [url for _, url in urls if secret in url]
 
 
 def test_phone_width_keeps_everything_reachable(browser, processes, sqlite_url) -> None:
@@ -258,8 +296,13 @@ def test_live_progress_resumes_after_the_server_restarts(page, processes, sqlite
 
     migrations.upgrade(sqlite_url)
     port = free_port()
+    # The stopped pool's running cases are re-queued because their processes are gone (exact, at once) and its queued
+    # ones because no pool holds their message (after 1 s): no stale heartbeat is needed. A short stale-after time
+    # would only take cases from live, slow processes of the new pool on a busy machine (a heartbeat waits for the
+    # store's lock), each time spending one of the three deliveries of a case: the two cases the stop interrupted
+    # have one spent already.
     env = {"TTBI_DATABASE_URL": sqlite_url, "TTBI_EXECUTOR": "local", "TTBI_WORKERS": "2",
-           "TTBI_HEARTBEAT_SECONDS": "0.3", "TTBI_LOST_MESSAGE_AFTER_SECONDS": "1", "TTBI_STALE_AFTER_SECONDS": "3",
+           "TTBI_HEARTBEAT_SECONDS": "0.3", "TTBI_LOST_MESSAGE_AFTER_SECONDS": "1", "TTBI_STALE_AFTER_SECONDS": "60",
            "TTBI_REAPER_INTERVAL_SECONDS": "0.5"}
     base = processes.api(env, port=port, name="api1")
     study = {**SMALL_STUDY, "name": "restart", "axes": {**SMALL_STUDY["axes"], "train.speed": [30, 40, 50, 60]}}
@@ -272,7 +315,11 @@ def test_live_progress_resumes_after_the_server_restarts(page, processes, sqlite
     page.locator("#message", has_text="reconnecting").wait_for(timeout=30_000)
     processes.api(env, port=port, name="api2")  # the new API re-queues what the old pool had not finished
     page.locator("#progress progress[value='100']").wait_for(timeout=180_000)
-    assert httpx.get(f"{base}/api/v1/studies/{study_id}").json()["counts"]["succeeded"] == 12
+    cases = httpx.get(f"{base}/api/v1/studies/{study_id}/cases").json()["items"]
+    outcome = {c["id"][:8]: (c["state"], c["deliveries"], c["error"]) for c in cases}
+    assert all(c["state"] == "succeeded" for c in cases), outcome
+    # Started twice at most: once by the stopped API (the interrupted ones), once by the new one.
+    assert max(c["deliveries"] for c in cases) <= 2, outcome
 
 
 def test_en1991_panel_shows_the_envelope_of_the_api(page, processes, sqlite_url) -> None:
@@ -302,6 +349,13 @@ def test_en1991_panel_shows_the_envelope_of_the_api(page, processes, sqlite_url)
     for key, what in (("max_dynamic_factor", "deflection"), ("max_dynamic_factor_moment", "moment/stress")):
         assert f"max φ'_dyn ({what}) {variant[key]['value']:.3f} (-) ({variant[key]['train']} at " in governing
     assert page.locator("#en1991 h3").inner_text().endswith("pass" if variant["ok"] else "FAIL")
+    # The study gave its speeds in km/h: every speed of the page is shown in km/h.
+    page.locator("#cases tr").nth(3).wait_for()
+    speeds = page.locator("#cases tr td:nth-child(2)").all_inner_texts()
+    assert sorted(set(speeds)) == ["250 km/h", "300 km/h"], speeds
+    # The figures come first, the speed-by-speed table after them.
+    assert page.evaluate("document.getElementById('fig-en1991_envelope').compareDocumentPosition("
+                         "document.querySelector('#en1991 table')) & Node.DOCUMENT_POSITION_FOLLOWING")
     assert "limit 3.5 m/s² (ballasted)" in page.locator("#en1991 h3").inner_text()
     # The same summary drawn: the envelope with its limit line and φ'_dyn against speed, fetched from the plot route.
     for kind in ("en1991_envelope", "en1991_factor"):

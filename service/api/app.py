@@ -21,7 +21,19 @@ from ..observability import configure_logging, install_observability
 from ..studies import Reaper
 from . import errors
 from .deps import ID_PATTERN, WHOLE_ID_PATTERN
-from .routes import cases, dashboard, events, health, metrics, plots, results, studies, tokens, workers
+from .routes import (
+    cases,
+    dashboard,
+    event_tickets,
+    events,
+    health,
+    metrics,
+    plots,
+    results,
+    studies,
+    tokens,
+    workers,
+)
 from .routes.dashboard import WEB
 from .schemas import Problem
 from .study_schema import study_definition_schema
@@ -58,8 +70,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app.mount("/static", StaticFiles(directory=WEB), name="static")
     app.include_router(dashboard.router)
     app.include_router(health.router)
-    for router in (studies.router, cases.router, results.router, plots.router, events.router, tokens.router,
-                   workers.router, metrics.router):
+    for router in (studies.router, cases.router, results.router, plots.router, events.router, event_tickets.router,
+                   tokens.router, workers.router, metrics.router):
         app.include_router(router)
     return app
 

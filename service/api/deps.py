@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from solver.registry import name_pattern
 
-from ..auth import Principal, authenticate
+from ..auth import Principal, authenticate, redeem_event_ticket
 from ..config import Settings
 from ..db.models import CASE_STATES, STUDY_STATES, Case, Study
 from ..db.queries import case_filters, visible_case, visible_study
@@ -148,6 +148,38 @@ def declared(pattern: str, **schema: Any) -> dict[str, Any]:
 def matches(pattern: str, text: str) -> bool:
     # fullmatch: '$' of a Python pattern also matches before a final newline, which JSON Schema's does not.
     return re.fullmatch(pattern.removeprefix("^").removesuffix("$"), text) is not None
+
+
+TICKET_PATTERN = r"^[A-Za-z0-9_-]{43}$"  # secrets.token_urlsafe(32)
+
+
+def _redeem(url: str, ticket: str, study_id: str) -> Principal | None:
+    with session_scope(url) as session:
+        return redeem_event_ticket(session, ticket, study_id)
+
+
+async def get_stream_principal(
+    study_id: str, settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+    ticket: Annotated[str | None, Query(
+        description="An event ticket of this study (POST /api/v1/studies/{study_id}/event-ticket), for clients that "
+        "cannot send the bearer header (a browser's EventSource): it opens one stream, within a minute of being "
+        "made, as the token that made it. Ignored when the server runs without tokens",
+        json_schema_extra=declared(TICKET_PATTERN))] = None,
+) -> Principal | None:
+    """The caller of an event stream: the bearer token, or an event ticket of this very study (used up here). A
+    stream opened with a ticket belongs to the ticket's token, so revoking that token ends it as any other."""
+    if ticket is None or not settings.auth_required:
+        return await get_principal(settings, credentials)
+    principal = await asyncio.to_thread(_redeem, settings.database_url, ticket, study_id)
+    if principal is None:
+        raise HTTPException(401, "the event ticket is unknown, used, expired, of another study or of a revoked "
+                            f"token: ask for a new one (POST /api/v1/studies/{study_id}/event-ticket)",
+                            headers={"WWW-Authenticate": "Bearer"})
+    return principal
+
+
+StreamPrincipalDep = Annotated[Principal | None, Depends(get_stream_principal)]
 
 
 def states_of(text: str | None, allowed: tuple[str, ...], field: str = "state") -> list[str] | None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Annotated, Any, Generic, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, Field
 
@@ -70,6 +70,20 @@ class Study(BaseModel):
 
 class StudyDetail(Study):
     definition: dict[str, Any] = Field(description="The study definition as stored (StudyDefinition)")
+    speed_unit: Literal["m/s", "km/h"] = Field(description="The unit the study's speeds were written in (a "
+                                               "train.speed range's unit, else m/s); speeds are stored in m/s")
+    speed_display_factor: float = Field(description="Speed in speed_unit = stored speed (m/s) x this factor")
+    axis_units: dict[str, str] = Field(description="Axis path -> the unit of its model field as data ('m/s', 'N/m', "
+                                       "'-' dimensionless; '' for whole numbers and fields without a unit)")
+
+
+class EventTicket(BaseModel):
+    """Permission to open one study's event stream once, for a client that cannot send the bearer header."""
+
+    url: str = Field(description="The path of the stream to open (GET), the ticket in its query when there is one")
+    ticket: str | None = Field(description="Random and single-use: it encodes nothing (not the study, the owner nor "
+                               "the token); null when the server runs without tokens (the stream needs none)")
+    expires_at: Time | None = Field(description="The stream must be opened before then (null: no ticket)")
 
 
 class ResultWarning(BaseModel):
@@ -107,6 +121,8 @@ class Case(BaseModel):
 class CaseDetail(Case):
     model: dict[str, Any] = Field(description="The fully resolved solver model (SI units)")
     peaks: dict[str, float] = Field(description="Metric -> peak value in the metric's unit (docs/metrics.md)")
+    peak_warnings: dict[str, list[int]] = Field(default_factory=dict, description="Metric -> the positions in "
+                                                "`warnings` of the warnings that concern its peak")
     meta: dict[str, Any] | None = Field(description="Solver facts of the run (steps, times in s, warnings)")
 
 
@@ -250,6 +266,8 @@ class Ready(BaseModel):
 class MetricInfo(BaseModel):
     """One metric (or family with placeholders) of the registry."""
 
+    name: str | None = Field(None, description="The concrete name asked for (GET /metrics?name=...), its quantity "
+                             "and description with the placeholders filled in; null in the catalogue")
     pattern: str = Field(description="Name with placeholders, e.g. rail_acceleration_{direction}_{side}_{point}")
     unit: str = Field(description="SI unit of the stored value")
     quantity: str
@@ -263,6 +281,18 @@ class MetricInfo(BaseModel):
     peak: bool = Field(description="A peak of each case (GET /cases/{id}, amplification, results)")
     series: bool = Field(description="A time history (a study's channels, GET /cases/{id}/series)")
     series_note: str
+
+
+class StateNames(BaseModel):
+    all: list[str] = Field(description="Every state, in the order of a life cycle")
+    finished: list[str] = Field(description="The states that do not change any more without a retry")
+
+
+class States(BaseModel):
+    """The states of studies and cases, as the store keeps them."""
+
+    study: StateNames
+    case: StateNames
 
 
 class En1991Point(BaseModel):

@@ -187,3 +187,16 @@ class ApiToken(Base):
     is_admin: Mapped[bool] = mapped_column(Boolean, default=False)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class EventTicket(Base):
+    """A short-lived, single-use permission to open one study's event stream (a browser's EventSource sends no
+    bearer header). Made by the holder of an API token; only the SHA-256 of the random ticket is stored. The stream
+    it opens belongs to that token: revoking the token ends it."""
+
+    __tablename__ = "event_tickets"
+
+    ticket_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    token_id: Mapped[str] = mapped_column(String(32), ForeignKey("api_tokens.id", ondelete="CASCADE"))
+    study_id: Mapped[str] = mapped_column(String(32))
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), index=True)

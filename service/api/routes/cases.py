@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import PlainTextResponse
 
 from ... import csvsafe
-from ...db.queries import case_page, case_row, peaks_of, series_of
+from ...db.queries import case_page, case_row, peaks_of, series_of, warnings_of
 from ...filters import check_channels, split
 from ..deps import (
     CASE_CURSOR_PATTERN,
@@ -49,7 +49,10 @@ def list_cases(study_id: str, session: SessionDep, principal: PrincipalDep, filt
 def get_case(case_id: str, session: SessionDep, principal: PrincipalDep) -> CaseDetail:
     """A case with its resolved model, peaks, timings and error."""
     case = case_or_404(session, case_id, principal)
-    return CaseDetail(**case_row(case), model=case.model, peaks=peaks_of(session, case), meta=case.meta)
+    row, peaks = case_row(case), peaks_of(session, case)
+    concerning = {name: [row["warnings"].index(w) for w in warnings_of(case.meta, name)] for name in peaks}
+    return CaseDetail(**row, model=case.model, peaks=peaks, meta=case.meta,
+                      peak_warnings={name: at for name, at in concerning.items() if at})
 
 
 @router.get("/cases/{case_id}/series", operation_id="get_case_series", response_model=CaseSeries, responses=CSV)

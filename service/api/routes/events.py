@@ -24,7 +24,7 @@ from ...auth import revoked_tokens
 from ...config import Settings
 from ...db.queries import study_summary, visible_study
 from ...db.session import session_scope
-from ..deps import PrincipalDep, owner_filter
+from ..deps import StreamPrincipalDep, owner_filter
 from ..schemas import Study as StudySchema
 from . import API_PREFIX
 
@@ -214,8 +214,9 @@ class StudyWatchers:
             responses={200: {"content": {"text/event-stream": {"schema": EVENT_SCHEMA}},
                              "description": "Events 'progress' (a Study as JSON) and a last 'end'; ids resume with "
                              "Last-Event-ID"}})
-async def events(study_id: str, request: Request, principal: PrincipalDep):
-    """Progress of a study as Server-Sent Events until it is finished."""
+async def events(study_id: str, request: Request, principal: StreamPrincipalDep):
+    """Progress of a study as Server-Sent Events until it is finished. With tokens: the bearer header, or an event
+    ticket of this study (`ticket`, POST .../event-ticket) for a browser's EventSource."""
     watchers: StudyWatchers = request.app.state.watchers
     owner = owner_filter(principal)
     current = await watchers.current(study_id)  # shared by every follower arriving now: one query

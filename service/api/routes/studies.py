@@ -9,10 +9,12 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import ValidationError
 
+from solver.model_doc import field_unit
+
 from ...db.queries import study_page, study_summary
 from ...en1991 import En1991Error, en1991_summary
 from ...studies import StudyBusy, cancel_study, delete_study, retry_study, submit_study
-from ...study import StudyDefinition
+from ...study import SPEED_UNITS, StudyDefinition, speed_unit
 from ..bodies import BodyError, parse_body, read_body
 from ..deps import (
     NO_NUL_PATTERN,
@@ -117,7 +119,12 @@ def list_studies(session: SessionDep, principal: PrincipalDep,
 def get_study(study_id: str, session: SessionDep, principal: PrincipalDep) -> StudyDetail:
     """State, counts by state, progress, times and ETA, and the stored definition."""
     study = study_or_404(session, study_id, principal)
-    return StudyDetail(**study_summary(session, study), definition=study.definition)
+    definition = study.definition or {}
+    unit = speed_unit(definition)
+    paths = [*(definition.get("axes") or {}), *(["irregularity.seed"] if definition.get("seeds") else [])]
+    units = {path: found for path in paths if (found := field_unit(path)) is not None}
+    return StudyDetail(**study_summary(session, study), definition=study.definition, speed_unit=unit,
+                       speed_display_factor=1.0 / SPEED_UNITS[unit], axis_units=units)
 
 
 @router.get("/studies/{study_id}/en1991", operation_id="get_study_en1991", response_model=En1991Summary,

@@ -1,10 +1,11 @@
 // ttbi dashboard: plain JavaScript over the JSON API (/api/v1). The API token, when the server needs one, is
-// entered once and kept in sessionStorage; every request sends it as a bearer token (never in a URL).
+// entered once and kept in sessionStorage; every request sends it as a bearer token (never in a URL). The event
+// stream, which a browser's EventSource opens without headers, takes a single-use ticket of one study instead.
+// States, metric quantities and units come from the API as data (GET /states, /metrics?name=, /studies/{id}).
 "use strict";
 
 const API = "/api/v1";
 const TOKEN_KEY = "ttbi-token";
-const TERMINAL = ["succeeded", "failed", "cancelled"];
 
 function authHeaders(extra = {}) {
   const token = sessionStorage.getItem(TOKEN_KEY);
@@ -91,34 +92,33 @@ function when(value) {
   return el("time", { datetime: moment.toISOString(), title: moment.toISOString() }, text);
 }
 
-// ---------------------------------------------------------------- units
-// Metric units come from the registry (GET /metrics): the same placeholders as solver/registry.py.
-const PLACEHOLDER = { direction: "vertical|lateral", side: "left|right", point: "[A-Za-z0-9]+", i: "\\d+", k: "\\d+",
-  n: "\\d+", adjacent: "(?:_prev|_next)?" };
-let catalogue = null;
+// ---------------------------------------------------------------- states and units (from the API)
+let statesOnce = null;
 
-function metricCatalogue() {
-  catalogue ??= getJson("/metrics").then((specs) => specs
-    .sort((a, b) => (a.pattern.split("{").length - b.pattern.split("{").length) ||
-      (Number(!a.pattern.includes("_wheel{k}")) - Number(!b.pattern.includes("_wheel{k}"))))
-    .map((spec) => {
-      const source = spec.pattern.replace(/[.*+?^$()|[\]\\]/g, "\\$&")
-        .replace(/\{(\w+)\}/g, (_, key) => `(?<${key}>${PLACEHOLDER[key] || "[^_]+"})`);
-      return { ...spec, regex: new RegExp(`^${source}$`) };
-    }));
-  return catalogue;
+// The states of studies and cases and which of them are finished (GET /states).
+function states() {
+  statesOnce ??= getJson("/states");
+  return statesOnce;
 }
 
-// The registry entry of a concrete name, its quantity with the placeholders filled in (as registry.describe does).
-async function metricSpec(name) {
-  for (const spec of await metricCatalogue()) {
-    const match = spec.regex.exec(name);
-    if (match) {
-      const fill = (text) => text.replace(/\{(\w+)\}/g, (whole, key) => match.groups?.[key] ?? whole);
-      return { ...spec, quantity: fill(spec.quantity), description: fill(spec.description) };
-    }
+// Registry entries of concrete metric names (GET /metrics?name=a,b): quantity with its placeholders filled in, SI
+// unit, display unit and factor. Asked once per name, 40 names a request.
+const specs = new Map();
+
+async function metricSpecs(names) {
+  const wanted = [...new Set(names)].filter((name) => !specs.has(name));
+  for (let i = 0; i < wanted.length; i += 40) {
+    const chunk = wanted.slice(i, i + 40);
+    const answer = getJson(`/metrics?name=${encodeURIComponent(chunk.join(","))}`)
+      .then((entries) => new Map(entries.map((entry) => [entry.name, entry])))
+      .catch(() => new Map());  // a name the registry does not know: shown in SI, marked so
+    for (const name of chunk) specs.set(name, answer.then((found) => found.get(name) || null));
   }
-  return null;
+  return new Map(await Promise.all([...new Set(names)].map(async (name) => [name, await specs.get(name)])));
+}
+
+async function metricSpec(name) {
+  return (await metricSpecs([name])).get(name);
 }
 
 // A stored SI value in its metric's display unit ("72.600 kN"); the unit is never left out.
@@ -129,59 +129,34 @@ function withUnit(spec, value) {
   return `${number(value * spec.display_factor)} ${unit}`;
 }
 
-// Units of model paths (axes of a study) from the solver model's JSON schema: descriptions end in ", UNIT".
-let modelSchema = null;
+// Speeds in the unit the study was written in (GET /studies/{id}: speed_unit, speed_display_factor).
+let speedShown = { unit: "m/s", factor: 1 };
 
-function unitOfDescription(description) {
-  const tail = (description || "").split(", ").pop().split(" (")[0].trim();
-  return /^[A-Za-zµμΩ°%·/²³⁴⁻¹-]{1,12}$/.test(tail) ? tail : null;
+function useStudyUnits(study) {
+  speedShown = { unit: study.speed_unit || "m/s", factor: study.speed_display_factor || 1 };
 }
 
-// The description and type of the field at a dotted path (through $ref, nullable anyOf and the vehicle kinds' oneOf).
-function fieldAt(schema, node, parts) {
-  if (!node) return null;
-  if (!parts.length) {
-    const types = [node.type, ...(node.anyOf || []).map((branch) => branch.type)];
-    return node.description ? { description: node.description, integer: types.includes("integer") } : null;
-  }
-  if (node.$ref) return fieldAt(schema, schema.$defs[node.$ref.split("/").pop()], parts);
-  for (const branch of [...(node.anyOf || []), ...(node.oneOf || []), ...(node.allOf || [])]) {
-    const found = fieldAt(schema, branch, parts);
-    if (found) return found;
-  }
-  const [head, ...rest] = parts;
-  if (node.properties && node.properties[head]) return fieldAt(schema, node.properties[head], rest);
-  if (node.items && /^\d+$/.test(head)) return fieldAt(schema, node.items, rest);
-  return null;
+function speedText(speed) {
+  return `${Number((speed * speedShown.factor).toPrecision(6))} ${speedShown.unit}`;
 }
 
-async function pathUnit(path) {
-  modelSchema ??= getJson("/model-schema").catch(() => ({}));
-  const schema = await modelSchema;
-  if (!schema.properties) return null;
-  const field = fieldAt(schema, schema, path.split("."));
-  if (!field) return null;
-  const unit = unitOfDescription(field.description);
-  return unit === "-" && field.integer ? "" : unit;  // a count or a train number: no "(dimensionless)"
-}
-
-// An axis label as the user wrote it, with the field's unit when the label is a bare number ("20 m/s", not "20").
-async function paramText(path, label) {
+// An axis label as the user wrote it, with its field's unit (GET /studies/{id}: axis_units) when the label is a
+// bare number ("20 m/s", not "20"); whole numbers (counts, train numbers) have none.
+function paramText(units, path, label) {
   if (label === "" || !Number.isFinite(Number(label))) return label;
-  const unit = await pathUnit(path);
-  if (!unit) return label;  // no unit known (or an integer count)
+  const unit = units[path];
+  if (!unit) return label;
   return unit === "-" ? `${label} (dimensionless)` : `${label} ${unit}`;
 }
 
-async function paramsText(params, skip = []) {
-  const parts = [];
-  for (const [path, label] of Object.entries(params)) {
-    if (!skip.includes(path)) parts.push(`${path} = ${await paramText(path, label)}`);
-  }
+function paramsText(units, params, skip = []) {
+  const parts = Object.entries(params).filter(([path]) => !skip.includes(path))
+    .map(([path, label]) => `${path} = ${paramText(units, path, label)}`);
   return parts.join(", ") || "–";
 }
 
-// Result warnings: each row shows ⚠N with the message as tooltip; the distinct messages are listed once below.
+// Result warnings as text: each row names its warnings ("⚠1 time step coarser than recommended"), a link to the
+// message listed once below the table, which is also the link's description for screen readers.
 function warningRegistry(list) {
   const numbers = new Map();
   list.replaceChildren();
@@ -190,10 +165,37 @@ function warningRegistry(list) {
     if (n === undefined) {
       n = numbers.size + 1;
       numbers.set(warning.message, n);
-      list.append(el("li", {}, el("span", { class: "warn" }, `⚠${n}`), " ", warning.message));
+      list.append(el("li", { id: `${list.id}-${n}` }, el("span", { class: "warn" }, `⚠${n}`), " ", warning.message));
     }
-    return el("span", { class: "warn", title: warning.message, "aria-label": `warning: ${warning.message}` }, `⚠${n}`);
+    const what = (warning.code || "warning").replaceAll("_", " ");
+    return el("a", { class: "warn", href: `#${list.id}-${n}`, "aria-describedby": `${list.id}-${n}` },
+      `⚠${n} ${what}`);
   });
+}
+
+// A long table shows its first `limit` rows and a button for the others (the figures below stay in reach).
+const shownInFull = new Set();
+
+function limitRows(body, limit) {
+  const rows = [...body.children];
+  const box = body.closest(".scroll") || body.closest("table");
+  let toggle = box.nextElementSibling?.classList.contains("more-rows") ? box.nextElementSibling : null;
+  if (rows.length <= limit) {
+    toggle?.remove();
+    return;
+  }
+  const full = shownInFull.has(body.id);
+  rows.forEach((row, i) => { row.hidden = !full && i >= limit; });
+  if (!toggle) {
+    toggle = el("button", { type: "button", class: "more-rows", "aria-controls": body.id,
+      onclick: () => {
+        if (shownInFull.has(body.id)) shownInFull.delete(body.id); else shownInFull.add(body.id);
+        limitRows(body, limit);
+      } });
+    box.after(toggle);
+  }
+  toggle.textContent = full ? `Show the first ${limit} rows only` : `Show all ${rows.length} rows`;
+  toggle.setAttribute("aria-expanded", String(full));
 }
 
 function eta(seconds) {
@@ -220,48 +222,65 @@ function number(value) {
   return Math.abs(value) >= 1e4 || (Math.abs(value) < 1e-2 && value !== 0) ? value.toExponential(3) : value.toFixed(3);
 }
 
-// Server-Sent Events over fetch (EventSource cannot send the token). Reconnects with Last-Event-ID after a drop.
-async function followEvents(studyId, onEvent) {
-  let lastId = null;
-  for (;;) {
+// A study's progress over Server-Sent Events, with the browser's EventSource. It sends no bearer header, so each
+// stream is opened with a ticket (POST .../event-ticket: single-use, a minute, this study only; none on a server
+// without tokens). EventSource resumes a dropped stream itself (Last-Event-ID, the server's retry:); a resumption
+// it cannot make (its ticket is used up) is opened again with a new ticket. One stream per page.
+let following = null;
+
+function followEvents(studyId, onEvent) {
+  following?.close();
+  let source = null;
+  let closed = false;
+  const stop = () => {
+    closed = true;
+    source?.close();
+  };
+  following = { close: stop };
+  const handler = (kind) => (event) => {
+    if (kind === "end") stop();
+    Promise.resolve(onEvent(kind, JSON.parse(event.data))).catch((error) => say(error.message, true));
+  };
+  async function open() {
+    if (closed) return;
+    let url;
     try {
-      const headers = lastId ? { "Last-Event-ID": lastId } : {};
-      const response = await api(`/studies/${studyId}/events`, { headers });
-      if (!response.ok) throw new ApiError(`events: ${response.status}`);
-      const reader = response.body.getReader();
-      const decoder = new TextDecoder();
-      let buffer = "";
-      for (;;) {
-        const { value, done } = await reader.read();
-        if (done) break;
-        buffer += decoder.decode(value, { stream: true });
-        let split;
-        while ((split = buffer.search(/\r?\n\r?\n/)) >= 0) {
-          const block = buffer.slice(0, split);
-          buffer = buffer.slice(split).replace(/^\r?\n\r?\n/, "");
-          let kind = "message", data = "", id = null;
-          for (const line of block.split(/\r?\n/)) {
-            if (line.startsWith("event:")) kind = line.slice(6).trim();
-            else if (line.startsWith("data:")) data += line.slice(5).trim();
-            else if (line.startsWith("id:")) id = line.slice(3).trim();
-          }
-          if (id) lastId = id;
-          if (data) Promise.resolve(onEvent(kind, JSON.parse(data))).catch((error) => say(error.message, true));
-          if (kind === "end") return;
-        }
-      }
+      url = (await getJson(`/studies/${studyId}/event-ticket`, { method: "POST" })).url;
     } catch (error) {
-      if (error instanceof ApiError && error.message.includes("token")) return;
+      if (error instanceof ApiError) {  // no token, a revoked one, or the study is gone: nothing to follow
+        say(error.message, true);
+        return;
+      }
+      say("connection lost, reconnecting…");  // the server is unreachable: try again
+      setTimeout(open, 2000);
+      return;
     }
-    say("connection lost, reconnecting…");
-    await new Promise((resolve) => setTimeout(resolve, 1000));
+    if (closed) return;
+    source = new EventSource(url);
+    source.addEventListener("progress", handler("progress"));
+    source.addEventListener("end", handler("end"));
+    source.addEventListener("open", () => {
+      if (document.getElementById("message")?.textContent.startsWith("connection lost")) say("");
+    });
+    source.addEventListener("error", () => {
+      if (closed) return;
+      say("connection lost, reconnecting…");
+      if (source.readyState === EventSource.CLOSED) setTimeout(open, 1000);  // refused: a new ticket
+    });
   }
+  open();
+  return following;
 }
 
 // ---------------------------------------------------------------- studies list
 async function studiesPage() {
   const form = document.getElementById("filters");
   const params = new URLSearchParams(location.search);
+  const known = await states();
+  if (form.state.options.length === 1) {
+    form.state.append(...known.study.all.map((state) => el("option", { value: state }, state)));
+  }
+  const finished = known.study.finished;
   form.state.value = params.get("state") || "";
   form.name.value = params.get("name") || "";
   const query = new URLSearchParams({ limit: "20" });
@@ -275,7 +294,7 @@ async function studiesPage() {
     el("td", { class: `state ${s.state}` }, s.state),
     el("td", {}, progressCell(s)),
     el("td", { class: "wide" }, when(s.started_at)),
-    el("td", {}, TERMINAL.includes(s.state) ? "–" : eta(s.eta_seconds)))));
+    el("td", {}, finished.includes(s.state) ? "–" : eta(s.eta_seconds)))));
   if (!body.items.length) rows.append(el("tr", {}, el("td", { colspan: "6" }, "No studies.")));
   const next = document.getElementById("next");
   next.hidden = !body.next_cursor;
@@ -285,7 +304,7 @@ async function studiesPage() {
     next.href = `?${nextParams}`;
   }
   say(`${body.items.length} studies shown, newest first.`);
-  if (body.items.some((s) => !TERMINAL.includes(s.state))) setTimeout(() => studiesPage().catch(() => {}), 3000);
+  if (body.items.some((s) => !finished.includes(s.state))) setTimeout(() => studiesPage().catch(() => {}), 3000);
 }
 
 // ---------------------------------------------------------------- the worker fleet (admin tokens only)
@@ -328,15 +347,11 @@ const sortState = { key: "amplification", descending: true };
 const DEFECT_AXIS = "unsupported_sleepers";
 const MAX_CASES_SHOWN = 2000;
 
-function speedText(speed) {
-  return `${Number(speed.toPrecision(6))} m/s`;
-}
-
 // Throughput over the study's real elapsed time: first start to its finish (or to now while it runs).
-function throughputText(s) {
+function throughputText(s, finished) {
   if (!s.started_at) return "";
   const computed = s.counts.succeeded + s.counts.failed;
-  const end = s.finished_at && TERMINAL.includes(s.state) ? new Date(s.finished_at) : new Date();
+  const end = s.finished_at && finished.includes(s.state) ? new Date(s.finished_at) : new Date();
   const minutes = (end - new Date(s.started_at)) / 60000;
   if (!computed || minutes <= 0) return "";
   const reused = s.counts.reused ? ` (${s.counts.reused} reused results not counted)` : "";
@@ -347,6 +362,9 @@ function throughputText(s) {
 async function studyPage(studyId) {
   const metricSelect = document.getElementById("metric");
   let summary = await getJson(`/studies/${studyId}`);
+  const finished = (await states()).study.finished;
+  const units = summary.axis_units || {};
+  useStudyUnits(summary);
   const definition = summary.definition || {};
   const hasBaselines = definition.baseline !== "none";
   const hasDefects = Boolean((definition.axes || {})[DEFECT_AXIS] || (definition.base || {})[DEFECT_AXIS]?.length);
@@ -362,9 +380,9 @@ async function studyPage(studyId) {
     document.getElementById("progress").replaceChildren(progressCell(s));
     document.getElementById("times").replaceChildren(
       "started ", when(s.started_at), " · finished ", when(s.finished_at),
-      ` · ETA ${TERMINAL.includes(s.state) ? "–" : eta(s.eta_seconds)}`);
-    document.getElementById("throughput").textContent = throughputText(s);
-    document.getElementById("cancel").disabled = TERMINAL.includes(s.state);
+      ` · ETA ${finished.includes(s.state) ? "–" : eta(s.eta_seconds)}`);
+    document.getElementById("throughput").textContent = throughputText(s, finished);
+    document.getElementById("cancel").disabled = finished.includes(s.state);
     document.getElementById("retry").disabled = !(s.counts.failed || s.counts.cancelled);
   }
 
@@ -390,13 +408,14 @@ async function studyPage(studyId) {
       rows.push(el("tr", {},
         el("td", {}, el("a", { href: `/cases/${c.id}` }, c.id.slice(0, 8))),
         el("td", { class: "num" }, speedText(c.speed)), el("td", {}, c.defect),
-        el("td", {}, await paramsText(c.params, ["train.speed", DEFECT_AXIS])),
+        el("td", {}, paramsText(units, c.params, ["train.speed", DEFECT_AXIS])),
         el("td", { class: `state ${c.state}` }, c.state + progress),
         el("td", { class: "num" }, c.wall_time === null ? "–" : `${c.wall_time.toFixed(2)} s`),
         el("td", {}, warn(c.warnings))));
     }
     document.getElementById("cases").replaceChildren(...rows);
     if (!items.length) document.getElementById("cases").append(el("tr", {}, el("td", { colspan: "7" }, "No cases.")));
+    limitRows(document.getElementById("cases"), 25);
     document.getElementById("cases-note").textContent = more
       ? `The first ${items.length} of ${summary.total} cases (GET /api/v1/studies/${studyId}/cases pages through all).`
       : `${items.length} cases, in study order (baselines first).`;
@@ -450,8 +469,9 @@ async function studyPage(studyId) {
     const body = document.getElementById("worst");
     const warn = warningRegistry(document.getElementById("worst-warnings"));
     const rows = [];
+    const found = await metricSpecs(answer.quantities.map((r) => r.metric));
     for (const r of answer.quantities) {
-      const rowSpec = await metricSpec(r.metric);
+      const rowSpec = found.get(r.metric);
       const unit = rowSpec ? ` (${rowSpec.display_unit})` : "";
       rows.push(el("tr", { class: r.metric === answer.governing?.metric ? "governing" : "" },
         el("td", {}, `${r.quantity}${unit}`),
@@ -460,7 +480,7 @@ async function studyPage(studyId) {
           el("button", { type: "button", class: "link", title: "show this metric's table and figures",
             onclick: () => pickMetric(r.metric) }, r.metric)),
         el("td", {}, el("a", { href: `/cases/${r.case_id}` }, `${r.defect} at ${speedText(r.speed)}`),
-          " ", await paramsText(r.params, ["train.speed", DEFECT_AXIS]).then((t) => (t === "–" ? "" : `(${t})`))),
+          " ", ((t) => (t === "–" ? "" : `(${t})`))(paramsText(units, r.params, ["train.speed", DEFECT_AXIS]))),
         el("td", { class: "num" }, withUnit(rowSpec, r.peak)),
         el("td", { class: "num" }, withUnit(rowSpec, r.baseline_peak)),
         el("td", {}, warn(r.warnings))));
@@ -504,6 +524,7 @@ async function studyPage(studyId) {
     if (!rows.length) {
       body.append(el("tr", {}, el("td", { colspan: "7", class: "empty" }, noFactorsReason(emptyReason))));
     }
+    limitRows(body, 20);
     for (const header of document.querySelectorAll("th[data-key]")) {
       const active = header.dataset.key === key;
       header.setAttribute("aria-sort", active ? (sortState.descending ? "descending" : "ascending") : "none");
@@ -528,7 +549,7 @@ async function studyPage(studyId) {
     document.querySelector("th[data-key='baseline_peak'] button").textContent = `Baseline peak${unit}`;
     const body = await getJson(`/studies/${studyId}/amplification?metric=${encodeURIComponent(metric)}`);
     paramCells = new Map();
-    for (const r of body.items) paramCells.set(r.case_id, await paramsText(r.params, ["train.speed", DEFECT_AXIS]));
+    for (const r of body.items) paramCells.set(r.case_id, paramsText(units, r.params, ["train.speed", DEFECT_AXIS]));
     rows = body.items;
     emptyReason = body.reason || null;
     renderTable();
@@ -549,7 +570,9 @@ async function studyPage(studyId) {
   }
 
   const accel = (value) => (value === null || value === undefined ? "–" : `${value.toFixed(3)} m/s²`);
-  const kmh = (speed) => `${(speed * 3.6).toFixed(1)} km/h (${speed.toFixed(2)} m/s)`;
+  // A speed in the study's unit first, the other one in brackets: "250.0 km/h (69.44 m/s)", "69.44 m/s (250.0 km/h)".
+  const bothSpeeds = (speed) => (speedShown.unit === "km/h"
+    ? `${(speed * 3.6).toFixed(1)} km/h (${speed.toFixed(2)} m/s)` : `${speed.toFixed(2)} m/s (${(speed * 3.6).toFixed(1)} km/h)`);
 
   async function renderEn1991() {
     if (!hasHslm) return;
@@ -563,40 +586,7 @@ async function studyPage(studyId) {
       return;
     }
     const parts = body.warnings.map((w) => el("p", { class: "warning" }, el("span", { class: "warn" }, "⚠"), " ", w));
-    for (const v of body.variants) {
-      const where = Object.keys(v.params).length ? await paramsText(v.params) : "";
-      const trains = v.trains.map((t) => t.train);
-      const bySpeed = new Map(v.trains.map((t) => [t.train, new Map(t.points.map((p) => [p.speed.toFixed(9), p]))]));
-      const g = v.governing;
-      parts.push(
-        el("h3", {}, `${where ? where + ": " : ""}limit ${v.limit} m/s² (${v.deck_type}) — `,
-          el("span", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL")),
-        el("p", { class: "governing" }, `governing: ${g.train} at ${kmh(g.speed)}: ${accel(g.acceleration)} = ` +
-          `${g.utilisation.toFixed(2)} × the limit` +
-          [["max_dynamic_factor", "deflection"], ["max_dynamic_factor_moment", "moment/stress"]]
-            .filter(([key]) => v[key])
-            .map(([key, what]) => ` · max φ'_dyn (${what}) ${v[key].value.toFixed(3)} (-) (${v[key].train} at ` +
-              `${kmh(v[key].speed)})`).join("")),
-        el("div", { class: "scroll" }, el("table", { class: "en1991" },
-          el("caption", { class: "muted" }, "Largest EN-filtered deck acceleration over the spans, per train and " +
-            "over all trains (envelope), speed by speed"),
-          el("thead", {}, el("tr", {}, el("th", { scope: "col", class: "num" }, "Speed"),
-            ...trains.map((t) => el("th", { scope: "col", class: "num" }, `${t} (m/s²)`)),
-            el("th", { scope: "col", class: "num" }, "Envelope (m/s²)"), el("th", { scope: "col" }, "Governing train"),
-            el("th", { scope: "col" }, "Check"))),
-          el("tbody", {}, ...v.envelope.map((p) => el("tr", {},
-            el("td", { class: "num" }, kmh(p.speed)),
-            ...trains.map((t) => el("td", { class: "num" }, accel(bySpeed.get(t).get(p.speed.toFixed(9))?.acceleration))),
-            el("td", { class: "num" }, accel(p.acceleration)), el("td", {}, p.train),
-            el("td", { class: p.acceleration <= v.limit ? "state succeeded" : "state failed" },
-              p.acceleration <= v.limit ? "pass" : "FAIL")))),
-          el("tfoot", {}, el("tr", {}, el("th", { scope: "row" }, "max over speeds"),
-            ...v.trains.map((t) => el("td", { class: `num state ${t.ok ? "succeeded" : "failed"}` },
-              `${accel(t.max_acceleration)} ${t.ok ? "pass" : "FAIL"}`)),
-            el("td", { class: "num" }, accel(g.acceleration)), el("td", {}, g.train),
-            el("td", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL"))))));
-    }
-    // The same summary drawn: envelope against speed with the limit line, and φ'_dyn against speed.
+    // The figures first: a study of many speeds has long tables (one row per speed), shown below them.
     const figures = el("div", { class: "figures" });
     for (const [kind, caption] of [
       ["en1991_envelope", "Deck acceleration against speed per train, envelope over all trains, limit of the deck type"],
@@ -607,7 +597,43 @@ async function studyPage(studyId) {
         .catch((error) => say(error.message, true));
     }
     parts.push(figures);
+    const tables = [];
+    for (const [index, v] of body.variants.entries()) {
+      const where = Object.keys(v.params).length ? paramsText(units, v.params) : "";
+      const trains = v.trains.map((t) => t.train);
+      const bySpeed = new Map(v.trains.map((t) => [t.train, new Map(t.points.map((p) => [p.speed.toFixed(9), p]))]));
+      const g = v.governing;
+      parts.push(
+        el("h3", {}, `${where ? where + ": " : ""}limit ${v.limit} m/s² (${v.deck_type}) — `,
+          el("span", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL")),
+        el("p", { class: "governing" }, `governing: ${g.train} at ${bothSpeeds(g.speed)}: ${accel(g.acceleration)} = ` +
+          `${g.utilisation.toFixed(2)} × the limit` +
+          [["max_dynamic_factor", "deflection"], ["max_dynamic_factor_moment", "moment/stress"]]
+            .filter(([key]) => v[key])
+            .map(([key, what]) => ` · max φ'_dyn (${what}) ${v[key].value.toFixed(3)} (-) (${v[key].train} at ` +
+              `${bothSpeeds(v[key].speed)})`).join("")),
+        el("div", { class: "scroll" }, el("table", { class: "en1991" },
+          el("caption", { class: "muted" }, "Largest EN-filtered deck acceleration over the spans, per train and " +
+            "over all trains (envelope), speed by speed"),
+          el("thead", {}, el("tr", {}, el("th", { scope: "col", class: "num" }, "Speed"),
+            ...trains.map((t) => el("th", { scope: "col", class: "num" }, `${t} (m/s²)`)),
+            el("th", { scope: "col", class: "num" }, "Envelope (m/s²)"), el("th", { scope: "col" }, "Governing train"),
+            el("th", { scope: "col" }, "Check"))),
+          el("tbody", { id: `en1991-speeds-${index}` }, ...v.envelope.map((p) => el("tr", {},
+            el("td", { class: "num" }, bothSpeeds(p.speed)),
+            ...trains.map((t) => el("td", { class: "num" }, accel(bySpeed.get(t).get(p.speed.toFixed(9))?.acceleration))),
+            el("td", { class: "num" }, accel(p.acceleration)), el("td", {}, p.train),
+            el("td", { class: p.acceleration <= v.limit ? "state succeeded" : "state failed" },
+              p.acceleration <= v.limit ? "pass" : "FAIL")))),
+          el("tfoot", {}, el("tr", {}, el("th", { scope: "row" }, "max over speeds"),
+            ...v.trains.map((t) => el("td", { class: `num state ${t.ok ? "succeeded" : "failed"}` },
+              `${accel(t.max_acceleration)} ${t.ok ? "pass" : "FAIL"}`)),
+            el("td", { class: "num" }, accel(g.acceleration)), el("td", {}, g.train),
+            el("td", { class: v.ok ? "state succeeded" : "state failed" }, v.ok ? "pass" : "FAIL"))))));
+      tables.push(`en1991-speeds-${index}`);
+    }
     box.replaceChildren(...parts);
+    for (const id of tables) limitRows(document.getElementById(id), 15);
   }
 
   for (const header of document.querySelectorAll("th[data-key] button")) {
@@ -637,7 +663,7 @@ async function studyPage(studyId) {
   document.getElementById("retry").addEventListener("click", guarded(async () => {
     const body = await getJson(`/studies/${studyId}/retry`, { method: "POST" });
     say(`${body.requeued} case(s) queued again`);
-    followEvents(studyId, onEvent);
+    followEvents(studyId, onEvent);  // the same stream if it is still open, else a new one
   }));
   metricSelect.addEventListener("change", guarded(async () => {
     pickedByUser = true;
@@ -683,37 +709,37 @@ async function studyPage(studyId) {
 // ---------------------------------------------------------------- one case
 async function casePage(caseId) {
   const c = await getJson(`/cases/${caseId}`);
+  const [study, known] = await Promise.all([getJson(`/studies/${c.study_id}`), states()]);
+  useStudyUnits(study);
+  const units = study.axis_units || {};
   document.getElementById("name").textContent = `${c.defect} at ${speedText(c.speed)}`;
   document.getElementById("study").href = `/studies/${c.study_id}`;
   const state = document.getElementById("state");
   state.textContent = c.state + (c.error ? ` — ${c.error}` : "");
   state.className = `state ${c.state}`;
-  const params = [];
-  for (const [path, label] of Object.entries(c.params)) {
-    params.push(el("tr", {}, el("th", { scope: "row" }, path), el("td", {}, await paramText(path, label))));
-  }
+  const params = Object.entries(c.params).map(([path, label]) =>
+    el("tr", {}, el("th", { scope: "row" }, path), el("td", {}, paramText(units, path, label))));
   document.getElementById("params").replaceChildren(...params);
   document.getElementById("model").textContent = JSON.stringify(c.model, null, 2);
   document.getElementById("timing").replaceChildren(
     "started ", when(c.started_at), " · finished ", when(c.finished_at),
     ` · solver ${c.wall_time ? c.wall_time.toFixed(2) + " s" : "–"}`);
   const warn = warningRegistry(document.getElementById("case-warnings"));
-  const warned = (name) => (c.warnings || []).filter((w) => !w.metrics.length ||
-    w.metrics.some((pattern) => new RegExp(`^${pattern.replace(/[.+?^$()|[\]\\]/g, "\\$&").replace(/\*/g, ".*")
-      .replace(/\{\w+\}/g, "[^_]+")}$`).test(name)));
-  const peaks = [];
-  for (const [name, value] of Object.entries(c.peaks).sort()) {
-    const spec = await metricSpec(name);
-    peaks.push(el("tr", {}, el("td", {}, name), el("td", {}, spec ? spec.quantity : ""),
-      el("td", { class: "num" }, withUnit(spec, value)), el("td", {}, warn(warned(name)))));
-  }
+  const names = Object.keys(c.peaks).sort();
+  const found = await metricSpecs(names);
+  const peaks = names.map((name) => {
+    const spec = found.get(name);
+    const concerning = (c.peak_warnings?.[name] || []).map((i) => c.warnings[i]);  // the server's rule (GET /cases/{id})
+    return el("tr", {}, el("td", {}, name), el("td", {}, spec ? spec.quantity : ""),
+      el("td", { class: "num" }, withUnit(spec, c.peaks[name])), el("td", {}, warn(concerning)));
+  });
   document.getElementById("peaks").replaceChildren(...peaks);
   if (!peaks.length) {
     document.getElementById("peaks").append(el("tr", {}, el("td", { colspan: "4", class: "empty" },
-      TERMINAL.includes(c.state) || c.state === "reused" ? "No peaks stored for this case." : "No peaks yet: the case has not finished.")));
+      known.case.finished.includes(c.state) ? "No peaks stored for this case." : "No peaks yet: the case has not finished.")));
   }
+  limitRows(document.getElementById("peaks"), 40);
   // The stored channels are the study's `channels` when the model keeps series: no need to download the series.
-  const study = await getJson(`/studies/${c.study_id}`);
   const keeps = c.model?.output?.keep_series !== false;
   const channels = keeps && c.result_case_id ? (study.definition?.channels || []) : [];
   const figures = document.getElementById("histories");
