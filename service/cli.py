@@ -25,6 +25,7 @@ from rich.table import Table
 from . import csvsafe
 from .backends import Backend, LocalBackend, NotFound, ServerBackend, ServerError, as_time
 from .config import SettingsError, safe_url, settings_problem
+from .states import CASE_RETRIED, CASE_STATES, STUDY_FINISHED, UNFINISHED
 from .yamlload import load_yaml
 
 
@@ -79,7 +80,6 @@ SUMMARY_METRICS = [
     "wheel_rail_force_vertical_left_A",
     "wheel_rail_force_vertical_left_B",
 ]
-FINISHED = ("succeeded", "failed", "cancelled")
 # Exit codes of the commands that run cases: 1 some case failed, 2 an error (nothing run), 3 the study was cancelled,
 # 130 / 143 interrupted (Ctrl-C / SIGTERM).
 EXIT_FAILED, EXIT_CANCELLED = 1, 3
@@ -572,7 +572,7 @@ def _follow(settings, study_id: str, label: str, tick=None) -> dict:
             with session_scope(settings.database_url) as session:
                 s = study_summary(session, session.get(Study, study_id))
             bar.update(task, completed=s["progress"], counts=counts_text(s["counts"]))
-            if s["state"] in FINISHED:
+            if s["state"] in STUDY_FINISHED:
                 return s
             time.sleep(0.5)
 
@@ -676,7 +676,7 @@ def run(
         previous = previous and (previous.id, previous.state, previous.finished_at)
     me = claimant()  # this process: the owner of the study's cases while it runs
     resumed_cancelled = bool(resume and previous and previous[1] == "cancelled")
-    if previous and previous[1] in FINISHED and not resumed_cancelled:
+    if previous and previous[1] in STUDY_FINISHED and not resumed_cancelled:
         study_id = previous[0]
         console.print(f"study [bold]{definition.name}[/] ({study_id}) already ran: {previous[1]} "
                       f"{moment(previous[2])}; showing it (--new runs it again as a new study"
@@ -930,7 +930,7 @@ def status(study_id: Annotated[str | None, typer.Argument(help="Study id or its 
                 print(json.dumps(s, indent=2, default=str))
                 return
             console.print(_status_line(s), highlight=False, soft_wrap=True)
-            if not watch or s["state"] in FINISHED:
+            if not watch or s["state"] in STUDY_FINISHED:
                 return
             time.sleep(2)
 
@@ -941,7 +941,6 @@ def cases(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
           as_csv: CsvOpt = False, as_json: JsonOpt = False, out: OutOpt = None,
           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
     """The cases of a study with their states, parameters and times. Example: ttbi cases ID --state failed"""
-    from .db.models import CASE_STATES
     from .filters import FilterError, check_states
 
     try:  # a typo is an error listing the states, not "0 cases"
@@ -1109,7 +1108,7 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
             return
         settings = _embedded_settings(database, workers)
         study_id = store.resolve(study_id)
-        todo = Counter(c["state"] for c in store.cases(study_id, "failed,cancelled,queued,running"))
+        todo = Counter(c["state"] for c in store.cases(study_id, ",".join((*CASE_RETRIED, *UNFINISHED))))
     if not todo:
         console.print("no failed or cancelled cases to retry")
         return

@@ -19,8 +19,8 @@ from sqlalchemy.orm import Session, aliased
 from solver.metrics import DECK_ACCELERATION_LIMIT
 
 from .db.models import Case, Peak, Study
+from .states import CASE_WITH_RESULT
 
-RESULT_STATES = ("succeeded", "reused")
 DECK_PREFIX = "bridge_deck_acceleration_en_span"
 FACTOR_PREFIX = "bridge_dynamic_factor_span"
 MOMENT_FACTOR_PREFIX = "bridge_moment_dynamic_factor_span"
@@ -55,7 +55,7 @@ def en1991_summary(session: Session, study: Study) -> dict[str, Any]:
                           "needs HSLM-A trains (e.g. examples/en1991_hslm.yaml)")
     if any(r.model.get("bridge") is None for r in hslm):
         raise En1991Error(f"study {study.id}: the EN 1991-2 summary needs a bridge (bridge is null in some cases)")
-    finished = [r for r in hslm if r.state in RESULT_STATES and r.result_case_id is not None]
+    finished = [r for r in hslm if r.state in CASE_WITH_RESULT and r.result_case_id is not None]
     warnings: list[str] = []
     other = len(rows) - len(hslm)
     if other:

@@ -187,6 +187,7 @@ class StoreCollector:
 
         from .db.models import Case, Study
         from .db.session import session_scope
+        from .states import CASE_STATES, STUDY_STATES
 
         up = GaugeMetricFamily("ttbi_store_up", "1 if the SQL store answered this scrape, else 0")
         try:
@@ -201,9 +202,9 @@ class StoreCollector:
             up.add_metric([], 1)
             yield up
             yield self._by_state("ttbi_cases", "Cases in the store by state",
-                                 ("queued", "running", "succeeded", "failed", "cancelled"), cases)
+                                 CASE_STATES, cases)
             yield self._by_state("ttbi_studies", "Studies in the store by state",
-                                 ("queued", "running", "succeeded", "failed", "cancelled"), studies)
+                                 STUDY_STATES, studies)
         executor = getattr(self.app.state, "executor", None)
         backlog = executor.backlog() if executor is not None else None
         if backlog is not None:  # unknown (broker unreachable): no sample rather than a wrong one

@@ -28,6 +28,7 @@ from .db.models import Case, Peak, Series, Study, utcnow
 from .db.queries import encode_series, refresh_study_state
 from .db.session import session_scope
 from .observability import DELIVERIES, FAILED, count, observe_case
+from .states import UNFINISHED
 
 log = logging.getLogger("ttbi.runner")
 
@@ -121,7 +122,6 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
     me = claimant()
     mine = owned_by(local_run)
     with session_scope(url) as session:
-        allowed = ("queued", "running")
         stale = utcnow() - timedelta(seconds=stale_after)
         claimable = or_(Case.state == "queued", and_(Case.state == "running", Case.heartbeat_at < stale))
         start = {"state": "running", "deliveries": Case.deliveries + 1, "started_at": utcnow(),
@@ -146,7 +146,7 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
             session.refresh(case)
         if not claimed:
             fresh = case.heartbeat_at is not None and _aware(case.heartbeat_at) >= stale and not orphaned
-            if case.state in allowed and case.deliveries >= max_deliveries and not (case.state == "running" and fresh):
+            if case.state in UNFINISHED and case.deliveries >= max_deliveries and not (case.state == "running" and fresh):
                 # Started too often without a result (a poison case that kills its worker): give up.
                 case.state, case.finished_at = "failed", utcnow()
                 case.error = f"gave up after {case.deliveries} deliveries without a result (worker lost each time)"

@@ -26,6 +26,7 @@ from .executor import Executor
 from .lease import StoreLease
 from .observability import LOST_MESSAGES, REAPED, count, request_id
 from .runner import claimant_alive, claimant_gone
+from .states import CASE_RETRIED, UNFINISHED
 from .study import StudyDefinition, expand
 
 log = logging.getLogger("ttbi.studies")
@@ -142,7 +143,7 @@ def _take_over(session: Session, study_id: str, local_run: str | None, stale_aft
                         f"finish, or stop it (Ctrl-C there, or 'ttbi cancel {short}') and try again")
     if study.local_run is None and local_run is not None:
         active = session.execute(select(func.count()).where(Case.study_id == study_id,
-                                                            Case.state.in_(("queued", "running")))).scalar_one()
+                                                            Case.state.in_(UNFINISHED))).scalar_one()
         if active:
             raise StudyBusy(f"study {short} is run by the server ({active} case(s) queued or running): follow it "
                             f"with 'ttbi status {short} --server URL'; to run it here instead, cancel it ('ttbi cancel "
@@ -183,13 +184,10 @@ def requeue_study(settings: Settings, study_id: str, executor: Executor | None, 
     return len(ids)
 
 
-RETRIED = ("failed", "cancelled")
-
-
 def retry_study(settings: Settings, study_id: str, executor: Executor | None, local_run: str | None = None) -> int:
     """Queue the failed and cancelled cases of a study again (for `local_run`, or the server if None); returns how
     many cases were handed over. Raises StudyBusy while another owner runs the study."""
-    return requeue_study(settings, study_id, executor, RETRIED, local_run)
+    return requeue_study(settings, study_id, executor, CASE_RETRIED, local_run)
 
 
 class LocalLease:
@@ -271,7 +269,7 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         if held_count is not None and scan_for_lost:
             with session_scope(settings.database_url, factory) as session:
                 sent = dict(session.execute(
-                    select(Case.state, func.count()).where(Case.state.in_(("queued", "running")),
+                    select(Case.state, func.count()).where(Case.state.in_(UNFINISHED),
                                                            Case.queued_at.is_not(None), mine)
                     .group_by(Case.state)).all())
             # A running case holds its delivered message: fewer messages than queued and running cases means some
@@ -467,7 +465,7 @@ def unfinished_study(settings: Settings, definition: StudyDefinition) -> str | N
     with session_scope(settings.database_url) as session:
         candidates = session.execute(
             select(Study.id, Study.definition).where(Study.name == definition.name,
-                                                     Study.state.in_(("queued", "running")))
+                                                     Study.state.in_(UNFINISHED))
             .order_by(Study.created_at.desc())
         ).all()
     return next((sid for sid, stored in candidates if stored == wanted), None)

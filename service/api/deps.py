@@ -18,12 +18,13 @@ from solver.registry import name_pattern
 
 from ..auth import Principal, authenticate
 from ..config import Settings
-from ..db.models import CASE_STATES, STUDY_STATES, Case, Study
+from ..db.models import Case, Study
 from ..db.queries import case_filters, visible_case, visible_study
 from ..db.session import session_factory, session_scope
 from ..executor import Executor
 from ..filters import check_case_filters, check_known, split
 from ..ids import case_id_of, study_id_of
+from ..states import CASE_STATES, STUDY_STATES
 
 
 def get_settings(request: Request) -> Settings:

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Generic, TypeVar
 
 from pydantic import AfterValidator, BaseModel, Field
 
-from ..db.models import CaseState, StudyState
+from ..states import CaseState, StudyState
 
 
 def _utc(moment: datetime) -> datetime:

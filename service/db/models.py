@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import uuid
 from datetime import UTC, datetime
-from enum import StrEnum
 
 from sqlalchemy import (
     JSON,
@@ -21,28 +20,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from ..states import CASE_STATES
 
-class CaseState(StrEnum):
-    """Where a case is: waiting, computing, finished (succeeded, failed, cancelled) or reusing an earlier result."""
-
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
-    reused = "reused"
-
-
-class StudyState(StrEnum):
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
-
-
-CASE_STATES = tuple(state.value for state in CaseState)
-STUDY_STATES = tuple(state.value for state in StudyState)
 # The store refuses any other state (a typo in an UPDATE would otherwise strand a case forever).
 CASE_STATE_CHECK = "state IN (" + ", ".join(f"'{state}'" for state in CASE_STATES) + ")"
 

@@ -15,10 +15,10 @@ from sqlalchemy.orm import Session, aliased
 
 from solver.registry import is_void_metric
 
+from ..states import CASE_FINISHED, CASE_STATES, UNFINISHED, CaseState
 from ..study import DEFECT_AXIS, MAX_LABEL, MAX_SEED, CaseSpec, StudyDefinition, StudyError, spec_key
-from .models import CASE_STATES, Case, CaseState, Peak, Series, Study, new_id, utcnow
+from .models import Case, Peak, Series, Study, new_id, utcnow
 
-TERMINAL = ("succeeded", "failed", "cancelled", "reused")
 RUNNING_PROGRESS_CAP = 0.99
 
 
@@ -105,7 +105,7 @@ def refresh_study_state(session: Session, study_id: str) -> Study:
                             .execution_options(populate_existing=True)).scalar_one()
     c = counts(session, study_id)
     total = sum(c.values())
-    done = sum(c[s] for s in TERMINAL)
+    done = sum(c[s] for s in CASE_FINISHED)
     if c["running"] and study.started_at is None:
         study.started_at = utcnow()
     if total and done == total:
@@ -138,7 +138,7 @@ def _summary_columns() -> list:
 
 def _summary(study: Study, c: dict[str, int], running_progress: float) -> dict[str, Any]:
     total = sum(c.values())
-    done = sum(c[s] for s in TERMINAL)
+    done = sum(c[s] for s in CASE_FINISHED)
     progress = (done + running_progress) / total if total else 1.0
     eta = None
     if study.started_at is not None and study.finished_at is None and 0 < progress < 1:
@@ -583,14 +583,14 @@ def amplification_unavailable(session: Session, study_id: str, metric: str) -> s
     computed = [d for d in paired if d[1] is not None]
     if not computed:
         states = [d[0] for d in paired]
-        if any(state in ("queued", "running") for state in states):
+        if any(state in UNFINISHED for state in states):
             return (f"none of the {len(paired)} defect cases has a result yet ({_state_counts(states)}); a factor "
                     "appears when a defect case and its intact baseline have both finished")
         return f"none of the {len(paired)} defect cases has a result ({_state_counts(states)})"
     both = [d for d in computed if d[4] is not None]
     if not both:
         states = list({d[2]: d[3] for d in computed}.values())
-        pending = any(state in ("queued", "running") for state in states)
+        pending = any(state in UNFINISHED for state in states)
         return (f"{len(computed)} defect cases have a result, but none of their intact baselines does"
                 + (" yet" if pending else "") + f" (baselines: {_state_counts(states)})")
     results = sorted({d[1] for d in both})
