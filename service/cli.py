@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import math
 import os
@@ -22,9 +21,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from . import csvsafe
 from .backends import Backend, LocalBackend, NotFound, ServerBackend, ServerError, as_time
 from .config import SettingsError, safe_url, settings_problem
+from .exports import amplification_csv, axes_of, cases_csv, peaks_csv, si_unit
 from .states import CASE_RETRIED, CASE_STATES, STUDY_FINISHED, UNFINISHED
 from .yamlload import load_yaml
 
@@ -125,17 +124,6 @@ def quantity(metric: str) -> str:
     """Readable name of a metric with its display unit: 'Wheel–rail vertical force, left wheels at A (kN)'."""
     name, unit, _ = metric_label(metric)
     return f"{name} ({unit})"
-
-
-def si_header(metric: str) -> str:
-    """CSV column of a metric: its name and SI unit, e.g. 'rail_acceleration_vertical_left_A [m/s²]'."""
-    from solver.registry import UnknownMetricError, describe
-
-    try:
-        unit = describe(metric).unit
-    except UnknownMetricError:
-        unit = "-"
-    return f"{metric} [{unit}]"
 
 
 def duration(seconds: float | None) -> str:
@@ -415,18 +403,6 @@ def _emit(text: str, out: Path | None) -> None:
     err.print(f"wrote {out}", highlight=False)
 
 
-def _csv(header: list[str], rows: list[list[Any]]) -> str:
-    buffer = io.StringIO()
-    writer = csvsafe.writer(buffer, lineterminator="\n")  # no cell a spreadsheet runs as a formula
-    writer.writerow(header)
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
-def _axes_of(rows: list[dict]) -> list[str]:
-    return sorted({k for r in rows for k in r["params"]})
-
-
 def _axis_title(axis: str) -> str:
     return {"train.speed": "speed (m/s)", "unsupported_sleepers": "defect"}.get(axis, axis)
 
@@ -455,7 +431,7 @@ def print_amplification(rows: list[dict], metric: str, title: str | None = None,
                       + (reason or "no defect case and its intact baseline have both finished"), highlight=False,
                       soft_wrap=True)
         return
-    axes = _axes_of(rows)
+    axes = axes_of(rows)
     marks = WarningMarks()
     table = Table(*(_axis_title(a) for a in axes), "peak", "intact peak", "amplification (-)", "warnings",
                   title=title or f"Amplification of {quantity(metric)} [{metric}]", title_justify="left")
@@ -466,16 +442,6 @@ def print_amplification(rows: list[dict], metric: str, title: str | None = None,
                       "- (intact peak 0)" if amp is None else f"{amp:.3f}", marks(r.get("warnings")))
     console.print(table)
     marks.print()
-
-
-def amplification_csv(rows: list[dict], metric: str) -> str:
-    axes = _axes_of(rows)
-    unit = si_header(metric).rsplit(" ", 1)[1]
-    return _csv(["case_id", "baseline_case_id", *axes, "metric", f"peak {unit}", f"baseline_peak {unit}",
-                 "amplification [-]", "warnings"],
-                [[r["case_id"], r["baseline_case_id"], *(r["params"].get(a, "") for a in axes), metric, r["peak"],
-                  r["baseline_peak"], r["amplification"], "; ".join(w.get("message", "") for w in r.get("warnings")
-                                                                    or [])] for r in rows])
 
 
 def _short(label: str) -> str:
@@ -950,15 +916,12 @@ def cases(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
     _output_file(out)
     with backend(server, database, token) as store:
         items = store.cases(study_id, state)
-    axes = _axes_of(items)
+    axes = axes_of(items)
     if as_json:
         _emit(json.dumps(items, indent=2, default=str) + "\n", out)
         return
     if as_csv:
-        _emit(_csv(["case_id", "state", *axes, "speed [m/s]", "defect", "is_baseline", "baseline_case_id",
-                    "wall_time [s]", "error"],
-                   [[c["id"], c["state"], *(c["params"].get(a, "") for a in axes), c["speed"], c["defect"],
-                     c["is_baseline"], c["baseline_case_id"], c["wall_time"], c["error"]] for c in items]), out)
+        _emit(cases_csv(items), out)
         return
     table = Table("case", "state", *(_axis_title(a) for a in axes), "wall time", "error",
                   title=f"{len(items)} cases" + (f" ({state})" if state else ""), title_justify="left")
@@ -1010,11 +973,11 @@ def results(study_id: Annotated[str, typer.Argument(help="Study id or its start"
 
 def _peak_table(items: list[dict], peaks: dict, metrics: list[str], as_csv: bool, as_json: bool,
                 out: Path | None) -> None:
-    axes = _axes_of(items)
+    axes = axes_of(items)
     if as_json:
         units = {}
         for m in metrics:
-            units[m] = si_header(m).rsplit(" ", 1)[1].strip("[]")
+            units[m] = si_unit(m)
         body = {"units": units, "items": [{"case_id": c["id"], "state": c["state"], "params": c["params"],
                                            "speed": c["speed"], "defect": c["defect"],
                                            "peaks": {m: peaks.get(c["id"], {}).get(m) for m in metrics}}
@@ -1022,11 +985,7 @@ def _peak_table(items: list[dict], peaks: dict, metrics: list[str], as_csv: bool
         _emit(json.dumps(body, indent=2) + "\n", out)
         return
     if as_csv:
-        _emit(_csv(["case_id", "state", *axes, "speed [m/s]", "defect", "baseline_case_id", "wall_time [s]",
-                    *(si_header(m) for m in metrics)],
-                   [[c["id"], c["state"], *(c["params"].get(a, "") for a in axes), c["speed"], c["defect"],
-                     c["baseline_case_id"], c["wall_time"], *(peaks.get(c["id"], {}).get(m) for m in metrics)]
-                    for c in items]), out)
+        _emit(peaks_csv(items, peaks, metrics), out)
         return
     table = Table("case", "state", *(_axis_title(a) for a in axes), *(quantity(m) for m in metrics),
                   title="Peaks (maximum |value| of each metric, docs/metrics.md)", title_justify="left")
@@ -1078,7 +1037,7 @@ def amplification_cmd(study_id: Annotated[str, typer.Argument(help="Study id or 
         rows = store.amplification(study_id, metric)
         reason = None if rows else store.amplification_reason(study_id, metric)
     if as_json:
-        _emit(json.dumps({"metric": metric, "unit": si_header(metric).rsplit(" ", 1)[1].strip("[]"), "items": rows,
+        _emit(json.dumps({"metric": metric, "unit": si_unit(metric), "items": rows,
                           **({"reason": reason} if reason else {})}, indent=2) + "\n", out)
     elif as_csv:
         _emit(amplification_csv(rows, metric), out)

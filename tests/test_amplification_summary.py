@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 import yaml
@@ -150,6 +151,11 @@ def test_api_cli_and_figures_follow_the_governing_quantity(three_spans, processe
     assert [h.split(" [")[0] for h in header[-len(summary["quantities"]):]] == [
         r["metric"] for r in summary["quantities"]]
     assert _ttbi("results", study_id, "--csv", "--server", base, cwd=cwd).stdout == peaks
+    # The amplification CSV of the governing metric: the same here, through the server, and from the API.
+    amplification_csv = _ttbi("amplification", study_id, "--csv", cwd=cwd).stdout
+    assert _ttbi("amplification", study_id, "--csv", "--server", base, cwd=cwd).stdout == amplification_csv
+    assert httpx.get(f"{base}/api/v1/studies/{study_id}/amplification",
+                     params={"metric": summary["metric"], "format": "csv"}).text == amplification_csv
     # The standard figures: the governing metric's speed, sleepers, heat map and history; rail acceleration and
     # wheel force at each output point; bridge acceleration at each span.
     figures = {p.name for p in (cwd / "figures" / "three-spans").iterdir()}
@@ -192,11 +198,12 @@ def test_wheel_off_the_rail_is_warned_of_in_every_table(three_spans) -> None:
     # The CLI's table marks the row and prints the message; its CSV and the API's CSV carry it in a column.
     table = _ttbi("amplification", study_id, "--metric", metric, cwd=cwd)
     assert table.returncode == 0 and "⚠" in table.stdout and warning["message"][:60] in table.stdout
-    cli_csv = list(csv.DictReader(io.StringIO(_ttbi("amplification", study_id, "--metric", metric, "--csv",
-                                                    cwd=cwd).stdout)))
+    cli_text = _ttbi("amplification", study_id, "--metric", metric, "--csv", cwd=cwd).stdout
+    cli_csv = list(csv.DictReader(io.StringIO(cli_text)))
     with TestClient(create_app(Settings(database_url=url, executor="local"), NoExecutor())) as client:
-        api_csv = list(csv.DictReader(io.StringIO(client.get(
-            f"/api/v1/studies/{study_id}/amplification", params={"metric": metric, "format": "csv"}).text)))
+        api_text = client.get(f"/api/v1/studies/{study_id}/amplification",
+                              params={"metric": metric, "format": "csv"}).text
+        api_csv = list(csv.DictReader(io.StringIO(api_text)))
         api_rows = client.get(f"/api/v1/studies/{study_id}/amplification", params={"metric": metric}).json()["items"]
     for listed in (cli_csv, api_csv):
         by_case = {r["case_id"]: r["warnings"] for r in listed}
@@ -204,6 +211,9 @@ def test_wheel_off_the_rail_is_warned_of_in_every_table(three_spans) -> None:
         assert all(("wheel left the rail" in by_case[cid]) == bool(w) for cid, w in warned.items())
     assert [w["code"] for w in next(r for r in api_rows if r["case_id"] == pier["case_id"])["warnings"]] == \
         [w["code"] for w in pier["warnings"]]
+    assert cli_text == api_text  # one exporter: the same CSV, baseline ids and warnings included
+    assert all(r["baseline_case_id"] == next(p for p in rows if p["case_id"] == r["case_id"])["baseline_case_id"]
+               for r in cli_csv)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])

@@ -82,6 +82,32 @@ def test_every_csv_escapes_formula_cells_and_keeps_numbers(client, tmp_path: Pat
     assert series == [["time"], ["0.0"], ["1.0"], ["2.0"]]
 
 
+def test_the_cli_and_the_api_write_the_same_amplification_csv(client) -> None:  # noqa: F811
+    """One exporter: `ttbi amplification --csv` and the API's format=csv give the same bytes for the same study,
+    with the baseline case and the warnings of each factor."""
+    from sqlalchemy import select, update
+
+    from service.db.models import Case
+    from service.db.session import session_scope
+
+    study_id = _store(client, "same-csv")
+    metric = "rail_acceleration_vertical_left_A"
+    warning = {"code": "coarse", "message": f"{FORMULA}, a warning with a comma", "metrics": ["rail_*"]}
+    with session_scope(client.url) as session:
+        first = session.scalars(select(Case.id).where(Case.study_id == study_id, Case.is_baseline.is_(False))
+                                .order_by(Case.position)).first()
+        session.execute(update(Case).where(Case.id == first).values(meta={"warnings": [warning]}))
+    api = client.get(f"/api/v1/studies/{study_id}/amplification", params={"metric": metric, "format": "csv"})
+    assert api.status_code == 200 and api.headers["content-type"].startswith("text/csv")
+    done = CliRunner().invoke(cli_app, ["amplification", study_id, "--csv", "--metric", metric,
+                                        "--database", client.url])
+    assert done.exit_code == 0, done.output
+    assert done.stdout_bytes == api.content
+    rows = list(csv.DictReader(io.StringIO(api.text)))
+    assert rows and all(r["baseline_case_id"] and r["baseline_case_id"] != r["case_id"] for r in rows)
+    assert [r["warnings"] for r in rows if r["case_id"] == first] == [f"'{FORMULA}, a warning with a comma"]
+
+
 def test_safe_cell_follows_the_owasp_rule() -> None:
     for text in ("=A1", "+A1", "-A1", "@A1", "\tA1", "\rA1", "-2+3+cmd|' /C calc'!A0", "=HYPERLINK(\"x\")"):
         assert safe_cell(text) == "'" + text

@@ -22,4 +22,5 @@ def test_every_state_is_finished_or_unfinished_and_the_subsets_are_states() -> N
 
 
 def test_the_store_accepts_exactly_the_case_states() -> None:
-    assert CASE_STATE_CHECK == "state IN (" + ", ".join(f"'{state}'" for state in CASE_STATES) + ")"
+    listed = CASE_STATE_CHECK.removeprefix("state IN (").removesuffix(")").split(", ")
+    assert listed == [f"'{state}'" for state in CASE_STATES]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, HTTPException, Query
@@ -10,8 +9,8 @@ from fastapi.responses import PlainTextResponse
 
 from solver.registry import UnknownMetricError, check_names, describe
 
-from ... import csvsafe
 from ...db.queries import amplification, amplification_summary, amplification_unavailable, results_page, study_models
+from ...exports import amplification_csv
 from ...study import names_of_models
 from ..deps import (
     ID_PATTERN,
@@ -53,7 +52,7 @@ def get_amplification(study_id: str, session: SessionDep, principal: PrincipalDe
             raise HTTPException(422, f"metric: {error}") from None
         reason = amplification_unavailable(session, study_id, metric)
     if format == "csv":
-        return PlainTextResponse(amplification_csv(rows), media_type="text/csv")
+        return PlainTextResponse(amplification_csv(rows, metric), media_type="text/csv")
     return Amplification(study_id=study_id, metric=metric, items=rows, reason=reason)
 
 
@@ -90,16 +89,3 @@ def list_results(session: SessionDep, principal: PrincipalDep, filters: CaseFilt
                                study, after, limit)
     return Page[ResultRow](items=items, next_cursor=result_cursor(*last) if last else None)
 
-
-def amplification_csv(rows: list[dict]) -> str:
-    axes = sorted({k for r in rows for k in r["params"]})
-    out = io.StringIO()
-    writer = csvsafe.writer(out)  # labels and warnings: no cell a spreadsheet runs as a formula
-    unit = describe(rows[0]["metric"]).unit if rows else ""
-    writer.writerow(["case_id", *axes, "metric", f"peak [{unit}]", f"baseline_peak [{unit}]", "amplification [-]",
-                     "warnings"])
-    for r in rows:
-        writer.writerow([r["case_id"], *(r["params"].get(a, "") for a in axes), r["metric"], r["peak"],
-                         r["baseline_peak"], r["amplification"],
-                         "; ".join(w.get("message", "") for w in r.get("warnings", []))])
-    return out.getvalue()
