@@ -145,7 +145,7 @@ def test_cancel_and_retry_on_the_local_store(tmp_path: Path) -> None:
 
 
 def test_number_and_duration_formats() -> None:
-    from service.cli import duration, number, with_unit
+    from service.cli.format import duration, number, with_unit
 
     assert with_unit("wheel_rail_force_vertical_left_A", 72580.0) == "72.6 kN"
     assert with_unit("rail_displacement_vertical_left_A", 7.4e-4) == "0.740 mm"
