@@ -16,7 +16,9 @@ is drawn flat at its mean on a y range widened around it, and no axis uses an ad
 drawn as a trend. The default metric and the standard figures follow the study's governing quantity
 (service.db.queries.amplification_summary).
 
-Figures are built with matplotlib's object API (no pyplot state), so they are safe in API threads.
+Figures are built with matplotlib's object API (no pyplot state), so they are safe in API threads. matplotlib is
+imported when a figure is drawn, not with this module: the API starts without it (service/plot_kinds.py holds what
+it needs at start).
 """
 
 from __future__ import annotations
@@ -25,10 +27,9 @@ import io
 import re
 from collections import defaultdict
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.colors import TwoSlopeNorm
-from matplotlib.figure import Figure
 from sqlalchemy import and_, select
 from sqlalchemy.orm import Session
 
@@ -37,22 +38,15 @@ from solver.registry import MetricFamily, UnknownMetricError, check_names, descr
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, amplification_summary, amplification_unavailable, peaks_of, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
+from .plot_kinds import EN1991_KINDS, FORMATS, KINDS, PlotError
 from .study import DEFECT_AXIS, INTACT, names_of_models
 
-EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metric, channel or axes
-KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS)
-FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 SPEED_AXIS = "train.speed"
 FLAT_MARGIN = 0.05  # a flat series' y range: its value ± 5 % (± 1 display unit around 0)
 SERIES_RESOLUTION = 2 * float(np.finfo(np.float32).eps)  # relative: stored series are float32 (db.queries)
-
-
-class PlotError(ValueError):
-    """A plot that cannot be drawn from this study; `field` names the parameter at fault."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field, self.message = field, message
 
 
 @dataclass
@@ -98,8 +92,15 @@ def _render(fig: Figure, fmt: str) -> bytes:
     return buffer.getvalue()
 
 
+def _figure(**options) -> Figure:
+    """A matplotlib Figure (matplotlib is imported here, the first time a figure is drawn)."""
+    from matplotlib.figure import Figure
+
+    return Figure(**options)
+
+
 def _new_figure() -> Figure:
-    fig = Figure(figsize=(8, 5))
+    fig = _figure(figsize=(8, 5))
     fig.subplots()
     return fig
 
@@ -326,7 +327,9 @@ def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axi
             continue
         i, j = ys.index(r["params"][y_axis]), xs.index(r["params"][x_axis])
         grid[i, j] = np.nanmax([grid[i, j], r["amplification"]])
-    fig = Figure(figsize=(1.2 * len(xs) + 3, 0.45 * len(ys) + 2))
+    from matplotlib.colors import TwoSlopeNorm
+
+    fig = _figure(figsize=(1.2 * len(xs) + 3, 0.45 * len(ys) + 2))
     ax = fig.subplots()
     finite = grid[np.isfinite(grid)]
     low = min(float(finite.min()) if finite.size else 1.0, 0.9)
@@ -439,7 +442,7 @@ def _en1991_variants(session: Session, study: Study) -> list[dict]:
 
 
 def _variant_axes(n: int) -> tuple[Figure, list]:
-    fig = Figure(figsize=(9, 5 * n))
+    fig = _figure(figsize=(9, 5 * n))
     return fig, list(fig.subplots(n, 1, squeeze=False)[:, 0])
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -180,3 +181,42 @@ def test_positions_of_the_points_relative_to_the_bridge() -> None:
     assert positions_text(model, "bridge_acceleration_vertical_span1") == "span 1 mid-span at x = 28 m"
     both = positions_text(model, "wheel_rail_force_vertical_left")
     assert both.startswith("A at x = 6 m (subgrade, 6 m before the bridge") and "B at x = 28 m" in both
+
+
+# Each snippet runs in a fresh interpreter, then reports whether matplotlib was loaded: the API and the command line
+# start without it (service/plot_kinds.py); service/plots.py loads it only to draw a figure.
+_STARTS = {
+    "the API module": "import service.api.app",
+    "the API built by its factory, with its OpenAPI document": (
+        "from service.api.app import create_app\n"
+        "from service.config import Settings\n"
+        "create_app(Settings(database_url='sqlite://', executor='local')).openapi()"
+    ),
+    "the command line and its help ('ttbi --help', 'ttbi plot --help', 'ttbi en1991 --help')": (
+        "import service.cli\n"
+        "for args in (['--help'], ['plot', '--help'], ['en1991', '--help']):\n"
+        "    try:\n"
+        "        service.cli.app(args)\n"
+        "    except SystemExit as done:\n"
+        "        assert done.code == 0, (args, done.code)"
+    ),
+    "the figure module": "import service.plots",
+}
+_LOADED = "\nimport sys\nprint('matplotlib' in sys.modules)"
+
+
+def _loads_matplotlib(code: str) -> bool:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("TTBI_", "PROMETHEUS_"))}
+    done = subprocess.run([sys.executable, "-c", code + _LOADED], capture_output=True, text=True, timeout=120, env=env)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip().splitlines()[-1] == "True"
+
+
+@pytest.mark.parametrize("start", list(_STARTS))
+def test_api_and_cli_start_without_matplotlib(start: str) -> None:
+    assert not _loads_matplotlib(_STARTS[start]), f"{start} imports matplotlib"
+
+
+def test_drawing_a_figure_loads_matplotlib() -> None:
+    # The check above sees matplotlib when it is loaded: drawing a figure does load it.
+    assert _loads_matplotlib("from service.plots import _new_figure\n_new_figure()")

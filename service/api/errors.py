@@ -16,7 +16,7 @@ from solver.model import error_message
 
 from ..filters import FilterError
 from ..ids import AmbiguousId
-from ..plots import PlotError
+from ..plot_kinds import PlotError
 from ..study import StudyError
 
 log = logging.getLogger("ttbi.api")

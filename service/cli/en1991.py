@@ -31,7 +31,8 @@ def en1991_cmd(
     from ..db.session import session_scope
     from ..en1991 import En1991Error, en1991_summary, variant_label
     from ..ids import AmbiguousId, study_id_of
-    from ..plots import EN1991_KINDS, render_en1991
+    from ..plot_kinds import EN1991_KINDS
+    from ..plots import render_en1991
 
     if plots is not None:
         check_out_dir(plots)

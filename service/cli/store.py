@@ -300,7 +300,7 @@ def plot(
     ttbi plot ID heatmap --metric bridge_acceleration_vertical_span1 -o heat.svg; ttbi plot ID history;
     ttbi plot ID en1991_envelope (HSLM-A studies: deck acceleration against speed with the limit)
     """
-    from ..plots import EN1991_KINDS
+    from ..plot_kinds import EN1991_KINDS
 
     metric_name = metric  # None: the study's default metric (the governing one, docs/study.md)
     out = out or Path(f"{kind}.png" if kind in EN1991_KINDS or not metric_name else f"{kind}-{metric_name}.png")
@@ -321,7 +321,8 @@ def plot(
             from ..db.models import Study
             from ..db.session import session_scope
             from ..ids import AmbiguousId, case_id_of
-            from ..plots import PlotError, render_plot
+            from ..plot_kinds import PlotError
+            from ..plots import render_plot
 
             with session_scope(store.url) as session:
                 study = session.get(Study, store.resolve(study_id))

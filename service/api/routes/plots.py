@@ -8,7 +8,8 @@ from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
 from ...ids import case_id_of
-from ...plots import FORMATS, KINDS, render_plot
+from ...plot_kinds import FORMATS, KINDS
+from ...plots import render_plot
 from ..deps import (
     AXIS_PATTERN,
     CHANNEL_PATTERN,
