@@ -131,7 +131,18 @@ class LocalBackend:
     def cancel(self, study_id: str) -> None:
         from .studies import cancel_study
 
-        cancel_study(self.settings, self.resolve(study_id))
+        with session_scope(self.url) as session:
+            cancel_study(session, self.settings, self._study(session, study_id).id)
+
+    def delete(self, study_id: str) -> dict[str, int]:
+        """Delete the study with this whole id (see service.studies.delete_study)."""
+        from .studies import StudyNotFound, delete_study
+
+        with session_scope(self.url) as session:
+            try:
+                return delete_study(session, study_id)
+            except StudyNotFound:
+                raise NotFound(f"no study {study_id} in {self.where} (list them with 'ttbi studies')") from None
 
 
 class ServerError(RuntimeError):

@@ -650,7 +650,7 @@ def run(
     from .db.queries import same_study
     from .db.session import session_scope
     from .runner import claimant
-    from .studies import resume_study, submit_study
+    from .studies import requeue_and_hand_over, resume_study, submit_study
     from .study import StudyError, names_of_models
 
     if new and resume:
@@ -688,7 +688,8 @@ def run(
             study_id = previous[0]
 
             def start(executor) -> None:
-                left = resume_study(settings, study_id, executor, me, cancelled=resumed_cancelled)
+                left = len(requeue_and_hand_over(settings, executor, resume_study, study_id, me,
+                                                 cancelled=resumed_cancelled))
                 console.print(f"resuming study [bold]{definition.name}[/] ({study_id}): {left} case(s) left",
                               highlight=False)
         else:
@@ -698,9 +699,11 @@ def run(
                 fail(f"{study_file}: {error}")
 
             def start(executor) -> None:
-                from .studies import queued_cases
+                from .db.queries import queued_cases
 
-                executor.submit(queued_cases(settings, study_id))
+                with session_scope(settings.database_url) as session:
+                    queued = queued_cases(session, study_id)
+                executor.submit(queued)
         console.print(f"study [bold]{definition.name}[/] ({study_id}): {len(specs)} cases on {settings.workers} "
                       "worker process(es)", highlight=False)
         s = _run_pool(settings, study_id, start, me)
@@ -1118,9 +1121,9 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
     me = claimant()
 
     def start(executor) -> None:
-        from .studies import retry_study
+        from .studies import requeue_and_hand_over, retry_study
 
-        n = retry_study(settings, study_id, executor, me)
+        n = len(requeue_and_hand_over(settings, executor, retry_study, study_id, me))
         kinds = {"failed": todo["failed"], "cancelled": todo["cancelled"]}
         kinds["unfinished"] = n - sum(kinds.values())  # a stopped run's queued and lost cases, taken over
         console.print(f"retrying {n} case(s): " + ", ".join(f"{v} {k}" for k, v in kinds.items() if v > 0))
@@ -1206,11 +1209,9 @@ def delete(study_id: Annotated[str, typer.Argument(help="Study id (the whole id:
             body = store._check(store.client.delete(f"/api/v1/studies/{study_id}", params={"confirm": "true"}),
                                 f"/studies/{study_id}")
         else:
-            from .studies import delete_study
-
             if store.resolve(study_id) != study_id:
                 fail(f"give the whole id to delete ({store.resolve(study_id)}?)")
-            body = delete_study(store.settings, study_id)
+            body = store.delete(study_id)
     console.print(f"deleted {study_id}: {body['cases']} cases; {body['results_kept_for_other_studies']} results "
                   "kept for other studies")
 

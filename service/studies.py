@@ -1,4 +1,9 @@
-"""Study operations used by the API and the CLI: submit, cancel, retry, reap."""
+"""Study operations used by the API and the CLI: submit, cancel, retry, delete, reap.
+
+Cancel, retry and delete work in the caller's session: the caller checks the study (exists, is the caller's), the
+operation locks it and changes it in the same transaction, and the caller commits; cases are handed to the executor
+only after that commit (hand_over), so that no worker can claim a case whose change may still roll back.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +11,31 @@ import logging
 import time
 from datetime import UTC, datetime, timedelta
 
-from sqlalchemy import func, select, update
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from .config import Settings
-from .db.models import Case, Study, utcnow
+from .db.models import Study, utcnow
 from .db.queries import (
+    active_count,
+    cancel_running,
+    case_states,
     create_study,
+    delete_study_rows,
+    locked_study,
     lost_queued,
+    mark_sent,
+    mark_unsent,
+    queued_cases,
     refresh_study_state,
+    renew_local_run,
+    request_cancel,
     requeue,
+    requeue_unchanged,
+    restart_cases,
+    running_claims,
+    running_rows,
+    sent_counts,
     server_cases,
     stale_running,
     unsent_queued,
@@ -31,11 +50,13 @@ from .study import StudyDefinition, expand
 log = logging.getLogger("ttbi.studies")
 
 
-def hand_over(settings: Settings, executor: Executor, case_ids: list[str], urgent: bool = False,
+def hand_over(settings: Settings, executor: Executor | None, case_ids: list[str], urgent: bool = False,
               resent: bool = False) -> bool:
-    """Give cases to the executor (`urgent`: ahead of the queued ones; `resent`: ahead of those sent since); if it
-    cannot take them (broker down), mark them unsent so the reaper sends them as soon as the broker answers again.
-    Returns whether they were handed over."""
+    """Give committed cases to the executor (`urgent`: ahead of the queued ones; `resent`: ahead of those sent
+    since); if it cannot take them (broker down), mark them unsent so the reaper sends them as soon as the broker
+    answers again. Returns whether they were handed over (nothing to do without an executor or cases)."""
+    if executor is None or not case_ids:
+        return False
     try:
         if resent:
             executor.submit(case_ids, urgent=urgent, resent=True)
@@ -46,15 +67,14 @@ def hand_over(settings: Settings, executor: Executor, case_ids: list[str], urgen
         log.warning("%d case(s) not handed to the executor (%s: %s); the reaper sends them later", len(case_ids),
                     type(error).__name__, error)
         with session_scope(settings.database_url) as session:
-            for chunk in range(0, len(case_ids), 500):
-                session.execute(update(Case).where(Case.id.in_(case_ids[chunk : chunk + 500]), Case.state == "queued")
-                                .values(queued_at=None))
+            mark_unsent(session, case_ids)
         return False
 
 
 def submit_study(settings: Settings, definition: StudyDefinition, executor: Executor | None,
                  owner: str | None = None, local_run: str | None = None) -> str:
-    """Expand, store and enqueue a study; returns its id. Raises StudyError for invalid studies.
+    """Expand, store and enqueue a study (in a transaction of its own, handed over after its commit); returns its
+    id. Raises StudyError for invalid studies.
 
     `local_run`: the local `ttbi run` that runs it (its lease starts in the same transaction, so the server never
     sees its cases unowned); None: the server runs it."""
@@ -64,37 +84,36 @@ def submit_study(settings: Settings, definition: StudyDefinition, executor: Exec
         if local_run is not None:
             study.local_run, study.local_run_heartbeat_at = local_run, utcnow()
         study_id = study.id
-        queued = list(session.execute(
-            select(Case.id).where(Case.study_id == study_id, Case.state == "queued").order_by(Case.position)
-        ).scalars())
-    if executor is not None and queued:
-        hand_over(settings, executor, queued)  # stored either way: the id is valid, the cases run later if not now
+        queued = queued_cases(session, study_id)
+    hand_over(settings, executor, queued)  # stored either way: the id is valid, the cases run later if not now
     return study_id
 
 
-def queued_cases(settings: Settings, study_id: str) -> list[str]:
-    with session_scope(settings.database_url) as session:
-        return list(session.execute(
-            select(Case.id).where(Case.study_id == study_id, Case.state == "queued").order_by(Case.position)
-        ).scalars())
-
-
-def cancel_study(settings: Settings, study_id: str) -> None:
-    """Queued cases are cancelled at once; running ones stop at their next progress check, and those whose process
-    is gone (no heartbeat for the stale-after time, or its process no longer exists on this host) at once."""
-    with session_scope(settings.database_url) as session:
-        session.execute(update(Study).where(Study.id == study_id).values(cancel_requested=True))
-        session.execute(update(Case).where(Case.study_id == study_id, Case.state == "queued")
-                        .values(state="cancelled"))
-        lost = _lost_running(session, study_id, settings.stale_after_seconds)
-        if lost:
-            session.execute(update(Case).where(Case.id.in_(lost), Case.state == "running")
-                            .values(state="cancelled", finished_at=utcnow()))
-        refresh_study_state(session, study_id)
+class StudyNotFound(LookupError):
+    """No such study for the caller (deleted meanwhile, or another owner's): nothing was changed."""
 
 
 class StudyBusy(Exception):
     """The study's cases are run by another process (a live local run, or the server): nothing was changed."""
+
+
+def _locked(session: Session, study_id: str, owner: str | None) -> Study:
+    study = locked_study(session, study_id, owner)
+    if study is None:
+        raise StudyNotFound(f"no study with id {study_id}")
+    return study
+
+
+def cancel_study(session: Session, settings: Settings, study_id: str, owner: str | None = None) -> None:
+    """Queued cases are cancelled at once; running ones stop at their next progress check, and those whose process
+    is gone (no heartbeat for the stale-after time, or its process no longer exists on this host) at once.
+
+    In the caller's transaction, on the study locked first; `owner`: only a study of this owner (None: any). Raises
+    StudyNotFound, changing nothing, when there is no such study."""
+    _locked(session, study_id, owner)
+    request_cancel(session, study_id)
+    cancel_running(session, _lost_running(session, study_id, settings.stale_after_seconds))
+    refresh_study_state(session, study_id)
 
 
 def _aware(moment: datetime) -> datetime:
@@ -120,19 +139,16 @@ def describe_local_run(local_run: str) -> str:
 def _lost_running(session: Session, study_id: str, stale_after: float) -> list[str]:
     """Running cases of the study whose process is gone: no heartbeat for `stale_after` s, or its process no longer
     exists on this host."""
-    rows = session.execute(select(Case.id, Case.claimed_by).where(Case.study_id == study_id,
-                                                                  Case.state == "running")).all()
-    stale = set(stale_running(session, stale_after, Case.study_id == study_id))
+    rows = running_claims(session, study_id)
+    stale = set(stale_running(session, stale_after, study_id=study_id)) if rows else set()
     return [case_id for case_id, claimed_by in rows if case_id in stale or claimant_gone(claimed_by)]
 
 
-def _take_over(session: Session, study_id: str, local_run: str | None, stale_after: float) -> bool:
-    """Make `local_run` (None: the server) the owner of the study, in the caller's transaction; returns whether the
-    study changed hands. Raises StudyBusy, changing nothing, while another owner runs it: a local run whose process
-    lives, or the server while it has queued or running cases of the study."""
-    study = session.execute(select(Study).where(Study.id == study_id).with_for_update()
-                            .execution_options(populate_existing=True)).scalar_one()
-    short = study_id[:8]
+def _take_over(session: Session, study: Study, local_run: str | None, stale_after: float) -> bool:
+    """Make `local_run` (None: the server) the owner of the study (locked by the caller), in the caller's
+    transaction; returns whether the study changed hands. Raises StudyBusy, changing nothing, while another owner
+    runs it: a local run whose process lives, or the server while it has queued or running cases of the study."""
+    short = study.id[:8]
     if study.local_run == local_run:
         if local_run is not None:
             study.local_run_heartbeat_at = utcnow()
@@ -141,8 +157,7 @@ def _take_over(session: Session, study_id: str, local_run: str | None, stale_aft
         raise StudyBusy(f"study {short} is being run by {describe_local_run(study.local_run)}: wait for it to "
                         f"finish, or stop it (Ctrl-C there, or 'ttbi cancel {short}') and try again")
     if study.local_run is None and local_run is not None:
-        active = session.execute(select(func.count()).where(Case.study_id == study_id,
-                                                            Case.state.in_(("queued", "running")))).scalar_one()
+        active = active_count(session, study.id)
         if active:
             raise StudyBusy(f"study {short} is run by the server ({active} case(s) queued or running): follow it "
                             f"with 'ttbi status {short} --server URL'; to run it here instead, cancel it ('ttbi cancel "
@@ -152,44 +167,48 @@ def _take_over(session: Session, study_id: str, local_run: str | None, stale_aft
     return True
 
 
-def requeue_study(settings: Settings, study_id: str, executor: Executor | None, states: tuple[str, ...],
-                  local_run: str | None = None) -> int:
-    """Take the study over for `local_run` (None: the server) and queue its cases in `states` again from scratch;
-    returns how many cases were handed to the executor.
+def requeue_study(session: Session, settings: Settings, study_id: str, states: tuple[str, ...],
+                  local_run: str | None = None, owner: str | None = None) -> list[str]:
+    """Take the study over for `local_run` (None: the server) and queue its cases in `states` again from scratch,
+    in the caller's transaction (the study locked first; `owner`: only a study of this owner). Returns the cases to
+    hand to the executor once the caller has committed (hand_over).
 
     A study that changed hands also brings the previous owner's unfinished cases: queued ones, and running ones
-    whose process is gone. Raises StudyBusy while another owner runs the study."""
+    whose process is gone. Raises StudyBusy while another owner runs the study, StudyNotFound when there is no such
+    study; either changes nothing."""
+    study = _locked(session, study_id, owner)
+    changed = _take_over(session, study, local_run, settings.stale_after_seconds)
+    if changed:
+        requeue(session, _lost_running(session, study_id, settings.stale_after_seconds))
+    rows = case_states(session, study_id)
+    again = [case_id for case_id, state in rows if state in states]
+    # The previous owner's queued cases are in no queue of the new one; the current owner's are.
+    ids = [case_id for case_id, state in rows if state in states or (changed and state == "queued")]
+    if again:
+        restart_cases(session, study_id, again, request_id.get())  # this request's id, from now on
+    mark_sent(session, ids)
+    refresh_study_state(session, study_id)
+    return ids
+
+
+def requeue_and_hand_over(settings: Settings, executor: Executor | None, operation, *args, **kwargs) -> list[str]:
+    """Run a requeueing operation (retry_study, resume_study) in a transaction of its own and hand its cases to the
+    executor once it is committed; returns them. For callers that hold no session (the CLI's local runs)."""
     with session_scope(settings.database_url) as session:
-        changed = _take_over(session, study_id, local_run, settings.stale_after_seconds)
-        if changed:
-            requeue(session, _lost_running(session, study_id, settings.stale_after_seconds))
-        rows = session.execute(select(Case.id, Case.state).where(Case.study_id == study_id)
-                               .order_by(Case.position)).all()
-        again = [case_id for case_id, state in rows if state in states]
-        # The previous owner's queued cases are in no queue of the new one; the current owner's are.
-        ids = [case_id for case_id, state in rows if state in states or (changed and state == "queued")]
-        if again:
-            retried = {"request_id": request_id.get()} if request_id.get() else {}  # this request's, from now on
-            session.execute(update(Case).where(Case.id.in_(again))
-                            .values(state="queued", deliveries=0, error=None, progress=0.0, finished_at=None,
-                                    heartbeat_at=None, **retried))
-            session.execute(update(Study).where(Study.id == study_id)
-                            .values(cancel_requested=False, finished_at=None))
-        if ids:
-            session.execute(update(Case).where(Case.id.in_(ids)).values(queued_at=utcnow()))
-        refresh_study_state(session, study_id)
-    if executor is not None and ids:
-        hand_over(settings, executor, ids)
-    return len(ids)
+        ids = operation(session, settings, *args, **kwargs)
+    hand_over(settings, executor, ids)
+    return ids
 
 
 RETRIED = ("failed", "cancelled")
 
 
-def retry_study(settings: Settings, study_id: str, executor: Executor | None, local_run: str | None = None) -> int:
-    """Queue the failed and cancelled cases of a study again (for `local_run`, or the server if None); returns how
-    many cases were handed over. Raises StudyBusy while another owner runs the study."""
-    return requeue_study(settings, study_id, executor, RETRIED, local_run)
+def retry_study(session: Session, settings: Settings, study_id: str, local_run: str | None = None,
+                owner: str | None = None) -> list[str]:
+    """Queue the failed and cancelled cases of a study again (for `local_run`, or the server if None), in the
+    caller's transaction; returns the cases to hand over after its commit. Raises StudyBusy while another owner runs
+    the study."""
+    return requeue_study(session, settings, study_id, RETRIED, local_run, owner)
 
 
 class LocalLease:
@@ -206,16 +225,12 @@ class LocalLease:
         ones while the pool holds nothing (a pool process died and took the queue with it). Returns the cases handed
         to the pool again; raises StudyBusy if the study has been taken over (this run must stop)."""
         with session_scope(self.settings.database_url) as session:
-            held = session.execute(update(Study).where(Study.id == self.study_id, Study.local_run == self.local_run)
-                                   .values(local_run_heartbeat_at=utcnow())).rowcount
-            if not held:
+            if not renew_local_run(session, self.study_id, self.local_run):
                 raise StudyBusy(f"study {self.study_id[:8]} was taken over by another process; this run stops")
             lost = _lost_running(session, self.study_id, self.settings.stale_after_seconds)
             requeue(session, lost)
             if executor.backlog() == 0:
-                lost += [i for i in session.execute(select(Case.id).where(
-                    Case.study_id == self.study_id, Case.state == "queued").order_by(Case.position)).scalars()
-                    if i not in lost]
+                lost += [i for i in queued_cases(session, self.study_id) if i not in lost]
             if lost:
                 refresh_study_state(session, self.study_id)
         if lost:
@@ -227,9 +242,8 @@ class LocalLease:
         """The run stops (its pool's processes are stopped): its running cases go back to queued for the next run,
         and the lease is released at once."""
         with session_scope(self.settings.database_url) as session:
-            held = session.execute(update(Study).where(Study.id == self.study_id, Study.local_run == self.local_run)
-                                   .values(local_run_heartbeat_at=None)).rowcount
-            if held:  # never another owner's cases (this run may have been refused the study)
+            # Never another owner's cases (this run may have been refused the study).
+            if renew_local_run(session, self.study_id, self.local_run, release=True):
                 requeue(session, _lost_running(session, self.study_id, self.settings.stale_after_seconds))
                 refresh_study_state(session, self.study_id)
 
@@ -270,10 +284,7 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         held_count = executor.held_count()
         if held_count is not None and scan_for_lost:
             with session_scope(settings.database_url, factory) as session:
-                sent = dict(session.execute(
-                    select(Case.state, func.count()).where(Case.state.in_(("queued", "running")),
-                                                           Case.queued_at.is_not(None), mine)
-                    .group_by(Case.state)).all())
+                sent = sent_counts(session, mine)
             # A running case holds its delivered message: fewer messages than queued and running cases means some
             # queued case has none. Duplicates could hide that, so `force_scan` lists the broker anyway.
             if sent.get("queued", 0) and (force_scan or held_count < sent.get("queued", 0) + sent.get("running", 0)):
@@ -283,8 +294,8 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         if lease is not None and not lease.renew(session):
             return []
         gone = _reaped_running(session, settings.stale_after_seconds, judge_stale, mine)
-        stale = [case_id for case_id, _ in gone]
-        for study_id in {session.get(Case, i).study_id for i in stale}:
+        stale = [case_id for case_id, _, _ in gone]
+        for study_id in {study_id for _, _, study_id in gone}:
             refresh_study_state(session, study_id)
         unsent: list[str] = []
         lost: list[str] = []
@@ -294,7 +305,7 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
             lost = lost_queued(session, settings.lost_message_after_seconds, mine, exclude=held | set(unsent))
         elif backlog == 0:
             lost = lost_queued(session, settings.lost_message_after_seconds, mine, exclude=set(unsent))
-    for case_id, why in gone:
+    for _, why, _ in gone:
         count(REAPED, reason=why)
     if unsent:
         count(LOST_MESSAGES, len(unsent), reason="unsent")
@@ -303,27 +314,21 @@ def reap(settings: Settings, executor: Executor | None, judge_stale: bool = True
         count(LOST_MESSAGES, len(lost), reason="lost")
         log.warning("%d queued case(s) whose message the broker no longer holds: sent again in their order, ahead "
                     "of cases sent since", len(lost))
-    if executor is not None and stale:
-        hand_over(settings, executor, stale, urgent=True)  # their worker died mid-case: next, not last
-    if executor is not None and lost:
-        hand_over(settings, executor, lost, resent=True)
-    if executor is not None and unsent:
-        hand_over(settings, executor, unsent)
+    hand_over(settings, executor, stale, urgent=True)  # their worker died mid-case: next, not last
+    hand_over(settings, executor, lost, resent=True)
+    hand_over(settings, executor, unsent)
     return stale + lost + unsent
 
 
-def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *where) -> list[tuple[str, str]]:
-    """Re-queue running cases, and return them with the reason: a heartbeat older than `stale_after` s (if
+def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *where) -> list[tuple[str, str, str]]:
+    """Re-queue running cases, and return them with the reason and their study: a heartbeat older than `stale_after` s (if
     `judge_stale`), or a process known to be gone (it ran on this host: exact, whatever the heartbeat says). Each
     only under the claim and heartbeat judged: a case claimed again meanwhile (its message redelivered) or that
     just beat is left running. One log line per case."""
     now = utcnow()
     cutoff = now - timedelta(seconds=stale_after)
-    rows = session.execute(select(Case.id, Case.study_id, Case.claimed_by, Case.heartbeat_at, Case.worker,
-                                  Case.request_id, Case.deliveries)
-                           .where(Case.state == "running", *where)).all()
-    out: list[tuple[str, str]] = []
-    for case_id, study_id, claimed_by, heartbeat_at, worker, request, deliveries in rows:
+    out: list[tuple[str, str, str]] = []
+    for case_id, study_id, claimed_by, heartbeat_at, worker, request, deliveries in running_rows(session, *where):
         silent = heartbeat_at is None or _aware(heartbeat_at) < cutoff
         if judge_stale and silent:
             reason = "stale_heartbeat"
@@ -331,16 +336,13 @@ def _reaped_running(session: Session, stale_after: float, judge_stale: bool, *wh
             reason = "process_gone"
         else:
             continue
-        same_claim = Case.claimed_by.is_(None) if claimed_by is None else Case.claimed_by == claimed_by
-        same_beat = Case.heartbeat_at.is_(None) if heartbeat_at is None else Case.heartbeat_at == heartbeat_at
-        if not session.execute(update(Case).where(Case.id == case_id, Case.state == "running", same_claim, same_beat)
-                               .values(state="queued", progress=0.0, queued_at=utcnow())).rowcount:
+        if not requeue_unchanged(session, case_id, claimed_by, heartbeat_at):
             continue
         age = (now - _aware(heartbeat_at)).total_seconds() if heartbeat_at is not None else float("nan")
         log.warning("case %s of study %s re-queued (%s): claimed by %s%s, heartbeat %.1f s old, delivery %d",
                     case_id, study_id[:8], reason, claimed_by, f" on worker {worker}" if worker else "", age,
                     deliveries, extra={"case_id": case_id, "request_id": request})
-        out.append((case_id, reason))
+        out.append((case_id, reason, study_id))
     return out
 
 
@@ -425,56 +427,20 @@ class Reaper:
                         self.settings.reaper_lease_seconds)
 
 
-def delete_study(settings: Settings, study_id: str) -> dict[str, int]:
-    """Delete a study, its cases, peaks and time histories in one transaction.
+def delete_study(session: Session, study_id: str, owner: str | None = None) -> dict[str, int]:
+    """Delete a study, its cases, peaks and time histories, in the caller's transaction (the study locked first;
+    `owner`: only a study of this owner). Raises StudyNotFound, changing nothing, when there is no such study.
 
     Results that other studies reuse are kept: they move to one of the reusing cases, which then owns them.
     Running cases of the deleted study find no row when they finish and store nothing.
     """
-    from sqlalchemy import delete, func
-
-    from .db.models import Peak, Series
-
-    with session_scope(settings.database_url) as session:
-        own = select(Case.id).where(Case.study_id == study_id)
-        heirs = session.execute(
-            select(Case.result_case_id, func.min(Case.id))
-            .where(Case.result_case_id.in_(own), Case.study_id != study_id)
-            .group_by(Case.result_case_id)
-        ).all()
-        for source, heir in heirs:
-            source_case = session.get(Case, source)
-            session.execute(update(Peak).where(Peak.case_id == source).values(case_id=heir))
-            session.execute(update(Series).where(Series.case_id == source).values(case_id=heir))
-            session.execute(update(Case).where(Case.result_case_id == source, Case.study_id != study_id)
-                            .values(result_case_id=heir))
-            session.execute(update(Case).where(Case.id == heir)
-                            .values(meta=source_case.meta, wall_time=source_case.wall_time))
-        own_ids = list(session.execute(own).scalars())
-        counts = {"cases": len(own_ids), "results_kept_for_other_studies": len(heirs)}
-        for chunk in range(0, len(own_ids), 500):
-            ids = own_ids[chunk : chunk + 500]
-            session.execute(delete(Series).where(Series.case_id.in_(ids)))
-            session.execute(delete(Peak).where(Peak.case_id.in_(ids)))
-            session.execute(delete(Case).where(Case.id.in_(ids)))
-        session.execute(delete(Study).where(Study.id == study_id))
-    return counts
+    _locked(session, study_id, owner)
+    return delete_study_rows(session, study_id)
 
 
-def unfinished_study(settings: Settings, definition: StudyDefinition) -> str | None:
-    """The newest study with exactly this definition that has not finished (an interrupted `ttbi run`)."""
-    wanted = definition.model_dump(mode="json")
-    with session_scope(settings.database_url) as session:
-        candidates = session.execute(
-            select(Study.id, Study.definition).where(Study.name == definition.name,
-                                                     Study.state.in_(("queued", "running")))
-            .order_by(Study.created_at.desc())
-        ).all()
-    return next((sid for sid, stored in candidates if stored == wanted), None)
-
-
-def resume_study(settings: Settings, study_id: str, executor: Executor, local_run: str,
-                 cancelled: bool = False) -> int:
+def resume_study(session: Session, settings: Settings, study_id: str, local_run: str,
+                 cancelled: bool = False) -> list[str]:
     """Carry on a study in this local run: its unfinished cases (those of a stopped run), and its cancelled ones if
-    `cancelled`; returns how many were handed to the executor. Raises StudyBusy while another owner runs it."""
-    return requeue_study(settings, study_id, executor, ("cancelled",) if cancelled else (), local_run)
+    `cancelled`, in the caller's transaction; returns the cases to hand to the executor after its commit. Raises
+    StudyBusy while another owner runs it."""
+    return requeue_study(session, settings, study_id, ("cancelled",) if cancelled else (), local_run)

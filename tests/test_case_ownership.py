@@ -29,6 +29,7 @@ from service.studies import (
     StudyBusy,
     cancel_study,
     reap,
+    requeue_and_hand_over,
     resume_study,
     retry_study,
     submit_study,
@@ -38,6 +39,11 @@ from service.study import StudyDefinition
 from .conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cancel(settings: Settings, study_id: str) -> None:
+    with session_scope(settings.database_url) as session:
+        cancel_study(session, settings, study_id)
 TTBI = [sys.executable, "-m", "service.cli"]
 # Cases of about a second each (a finer step than the tests' usual 1 ms): long enough to stop a run between them.
 STUDY = {
@@ -218,7 +224,7 @@ def test_retry_runs_the_failed_and_cancelled_cases_here(tmp_path: Path) -> None:
     migrations.upgrade(url)
     settings = Settings(database_url=url, executor="local")
     study_id = submit_study(settings, StudyDefinition.model_validate(SMALL), None)  # the server's, never sent
-    cancel_study(settings, study_id)
+    _cancel(settings, study_id)
     with session_scope(url) as session:
         first = session.execute(select(Case.id).where(Case.study_id == study_id).order_by(Case.position)).scalar()
         session.execute(update(Case).where(Case.id == first).values(state="failed", error="boom"))
@@ -321,7 +327,7 @@ def test_a_study_is_taken_over_only_from_an_owner_that_stopped(store, live_proce
     executor = RecordingExecutor()
     for taker in (None, claimant()):  # the server, another local run
         with pytest.raises(StudyBusy, match=rf"being run by a local 'ttbi run' \(process {proc.pid} on "):
-            retry_study(store, study_id, executor, taker)
+            requeue_and_hand_over(store, executor, retry_study, study_id, taker)
     with TestClient(create_app(store, executor)) as client:
         answer = client.post(f"/api/v1/studies/{study_id}/retry")
         assert answer.status_code == 409 and f"process {proc.pid}" in answer.json()["detail"], answer.text
@@ -330,13 +336,14 @@ def test_a_study_is_taken_over_only_from_an_owner_that_stopped(store, live_proce
     proc.kill()
     proc.wait()
     # The owner is gone: the server takes the study with its unfinished cases (the stale running one re-queued).
-    assert retry_study(store, study_id, executor, None) == 4 and sorted(executor.submitted) == sorted(ids)
+    retried = requeue_and_hand_over(store, executor, retry_study, study_id, None)
+    assert len(retried) == 4 and sorted(executor.submitted) == sorted(ids)
     with session_scope(store.database_url) as session:
         assert session.get(Study, study_id).local_run is None
         assert {session.get(Case, i).state for i in ids} == {"queued"}
     # Now the server's, with queued cases: a local run is refused, naming the way out.
     with pytest.raises(StudyBusy, match=r"run by the server \(4 case\(s\) queued or running\).*ttbi cancel"):
-        resume_study(store, study_id, executor, claimant(), cancelled=True)
+        requeue_and_hand_over(store, executor, resume_study, study_id, claimant(), cancelled=True)
 
 
 def test_a_killed_runs_study_resumes_at_once_and_its_live_orphans_finish_their_case(store, live_process) -> None:
@@ -352,7 +359,8 @@ def test_a_killed_runs_study_resumes_at_once_and_its_live_orphans_finish_their_c
         session.execute(update(Case).where(Case.id == ids[1]).values(state="running", heartbeat_at=utcnow(),
                                                                      claimed_by=killed))
     executor = RecordingExecutor()
-    assert resume_study(store, study_id, executor, claimant()) == 3 and executor.submitted == ids[1:]
+    resumed = requeue_and_hand_over(store, executor, resume_study, study_id, claimant())
+    assert len(resumed) == 3 and executor.submitted == ids[1:]
     with session_scope(store.database_url) as session:
         assert session.get(Case, ids[0]).state == "running" and session.get(Study, study_id).local_run == claimant()
 
@@ -360,14 +368,14 @@ def test_a_killed_runs_study_resumes_at_once_and_its_live_orphans_finish_their_c
 def test_a_local_run_on_another_host_is_judged_by_its_lease(store) -> None:
     elsewhere = "other-host/pid:[1]|4242|99"  # its process cannot be looked at from here
     study_id = submit_study(store, StudyDefinition.model_validate(SMALL), None, local_run=elsewhere)
-    cancel_study(store, study_id)
+    _cancel(store, study_id)
     with pytest.raises(StudyBusy, match=r"process 4242 on other-host"):
-        retry_study(store, study_id, RecordingExecutor(), None)
+        requeue_and_hand_over(store, RecordingExecutor(), retry_study, study_id, None)
     with session_scope(store.database_url) as session:  # no renewal for longer than the stale-after time
         session.execute(update(Study).where(Study.id == study_id)
                         .values(local_run_heartbeat_at=utcnow() - timedelta(seconds=3)))
     executor = RecordingExecutor()
-    assert retry_study(store, study_id, executor, None) == 4 == len(executor.submitted)
+    assert len(requeue_and_hand_over(store, executor, retry_study, study_id, None)) == 4 == len(executor.submitted)
 
 
 def test_a_local_lease_is_renewed_fenced_and_released(store) -> None:
@@ -404,7 +412,7 @@ def test_cancel_stops_a_running_case_whose_process_is_gone_at_once(store) -> Non
         case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
         session.execute(update(Case).where(Case.id == case_id).values(
             state="running", heartbeat_at=utcnow(), claimed_by=f"{_host()}|{gone.stdout.strip()}|1"))
-    cancel_study(store, study_id)
+    _cancel(store, study_id)
     with session_scope(store.database_url) as session:
         assert session.get(Case, case_id).state == "cancelled" and session.get(Study, study_id).state == "cancelled"
 

@@ -153,7 +153,8 @@ def test_running_case_stops_at_next_check_after_cancel(sqlite_url) -> None:
             if session.get(Case, case_id).state == "running":
                 break
         time.sleep(0.02)
-    cancel_study(settings, study_id)
+    with session_scope(sqlite_url) as session:
+        cancel_study(session, settings, study_id)
     thread.join(timeout=60)
     assert outcome["state"] == "cancelled"
 

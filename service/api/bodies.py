@@ -1,4 +1,5 @@
-"""Bounded parsing of request bodies: no YAML alias expansion, capped nesting depth and node count.
+"""Bounded parsing of request bodies: no YAML alias expansion, capped nesting depth and node count; the study
+body of a request as a dependency (StudyBodyDep).
 
 A study is a small tree; anything deeper or larger than these caps is refused before it reaches pydantic, the
 study expansion or the store (a 500-byte YAML alias bomb would otherwise expand to gigabytes, and deep JSON
@@ -8,12 +9,17 @@ overflows the recursion of deepcopy and validation).
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Annotated, Any
 
 import yaml
+from fastapi import Depends
+from pydantic import ValidationError
 from starlette.requests import Request
 
+from ..study import StudyDefinition
 from ..yamlload import NumberSafeLoader
+from .deps import SettingsDep
+from .errors import ProblemError, field_errors
 
 MAX_DEPTH = 32  # levels of nested mappings and lists; a study needs about 6
 MAX_NODES = 200_000  # scalars, lists and mappings in one body; a 1 MB body of numbers has about 150 000
@@ -98,3 +104,33 @@ async def read_body(request: Request, limit: int) -> bytes | None:
             return None
         chunks.append(chunk)
     return b"".join(chunks)
+
+
+YAML_TYPES = ("application/yaml", "application/x-yaml", "text/yaml")
+
+
+async def study_body(request: Request, settings: SettingsDep) -> StudyDefinition:
+    """The request's StudyDefinition, as JSON or as YAML (content type application/yaml), bounded as above and
+    validated strictly (the documented types, no coercion); a refused body is answered as a problem: 413 over
+    TTBI_MAX_REQUEST_BYTES, 415 neither JSON nor YAML, 400 malformed, 422 refused or an invalid study."""
+    raw = await read_body(request, settings.max_request_bytes)
+    if raw is None:
+        raise ProblemError(413, "Request too large", f"the limit is {settings.max_request_bytes} bytes")
+    content_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+    if content_type not in ("application/json", *YAML_TYPES) and not content_type.endswith("+json"):
+        raise ProblemError(415, "Unsupported media type", f"'{content_type}' is not accepted; send application/json "
+                           "or application/yaml")
+    try:
+        data = parse_body(raw, content_type)
+    except BodyError as error:
+        title = "Malformed body" if error.status == 400 else "Body refused"
+        raise ProblemError(error.status, title, str(error), errors=[{"field": "body", "message": str(error)}]) from None
+    try:
+        return StudyDefinition.model_validate(data, strict=True)
+    except ValidationError as error:
+        errors = field_errors(error.errors())
+        raise ProblemError(422, "Invalid study", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
+                           errors=errors) from None
+
+
+StudyBodyDep = Annotated[StudyDefinition, Depends(study_body)]

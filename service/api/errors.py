@@ -32,6 +32,14 @@ def problem(status: int, title: str, detail: str, headers: dict[str, str] | None
                         status_code=status, media_type=PROBLEM, headers=headers)
 
 
+class ProblemError(Exception):
+    """An error answer raised where no response can be returned (a dependency): answered as problem(...)."""
+
+    def __init__(self, status: int, title: str, detail: str, **extra: Any):
+        super().__init__(detail)
+        self.status, self.title, self.detail, self.extra = status, title, detail, extra
+
+
 REQUEST_PARTS = ("body", "query", "path", "header", "cookie")
 
 
@@ -64,6 +72,10 @@ def install(app: FastAPI) -> None:
         errors = field_errors(list(exc.errors()), request=True)
         return problem(422, "Invalid request", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
                        errors=errors)
+
+    @app.exception_handler(ProblemError)
+    async def _problem(_: Request, exc: ProblemError):
+        return problem(exc.status, exc.title, exc.detail, **exc.extra)
 
     @app.exception_handler(StudyError)
     async def _study(_: Request, exc: StudyError):

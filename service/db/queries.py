@@ -9,7 +9,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Float, and_, cast, func, select, text, update
+from sqlalchemy import Float, and_, cast, delete, func, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
 
@@ -642,8 +642,11 @@ def server_cases():
     return Case.study_id.in_(select(Study.id).where(Study.local_run.is_(None)))
 
 
-def stale_running(session: Session, older_than: float, *where) -> list[str]:
+def stale_running(session: Session, older_than: float, *where, study_id: str | None = None) -> list[str]:
+    """Running cases whose heartbeat is older than `older_than` s (only the study's, with `study_id`)."""
     cutoff = utcnow() - timedelta(seconds=older_than)
+    if study_id is not None:
+        where = (*where, Case.study_id == study_id)
     return list(session.execute(
         select(Case.id).where(Case.state == "running", Case.heartbeat_at < cutoff, *where)
     ).scalars())
@@ -681,6 +684,134 @@ def lost_queued(session: Session, older_than: float, *where, exclude: set[str] =
     for chunk in range(0, len(ids), 500):
         session.execute(update(Case).where(Case.id.in_(ids[chunk : chunk + 500])).values(queued_at=utcnow()))
     return ids
+
+
+def mark_unsent(session: Session, case_ids: list[str]) -> None:
+    """Queued cases the executor did not take (the broker is down): the reaper sends them once it answers."""
+    for chunk in range(0, len(case_ids), 500):
+        session.execute(update(Case).where(Case.id.in_(case_ids[chunk : chunk + 500]), Case.state == "queued")
+                        .values(queued_at=None))
+
+
+def mark_sent(session: Session, case_ids: list[str]) -> None:
+    for chunk in range(0, len(case_ids), 500):
+        session.execute(update(Case).where(Case.id.in_(case_ids[chunk : chunk + 500])).values(queued_at=utcnow()))
+
+
+def queued_cases(session: Session, study_id: str) -> list[str]:
+    """The queued cases of a study, in their order."""
+    return list(session.execute(
+        select(Case.id).where(Case.study_id == study_id, Case.state == "queued").order_by(Case.position)
+    ).scalars())
+
+
+def locked_study(session: Session, study_id: str, owner: str | None = None) -> Study | None:
+    """The study, its row locked until the end of the transaction (SELECT ... FOR UPDATE, read afresh), if it exists
+    and the caller may change it (`owner` None: any study); None otherwise. A change made after it in the same
+    transaction cannot be overtaken by a concurrent delete or change of hands."""
+    study = session.execute(select(Study).where(Study.id == study_id).with_for_update()
+                            .execution_options(populate_existing=True)).scalar_one_or_none()
+    if study is None or (owner is not None and study.owner != owner):
+        return None
+    return study
+
+
+def running_claims(session: Session, study_id: str) -> list[tuple[str, str | None]]:
+    """(case id, claimed_by) of the study's running cases."""
+    return [tuple(row) for row in session.execute(
+        select(Case.id, Case.claimed_by).where(Case.study_id == study_id, Case.state == "running")).all()]
+
+
+def active_count(session: Session, study_id: str) -> int:
+    """How many of the study's cases are queued or running."""
+    return session.execute(select(func.count()).where(Case.study_id == study_id,
+                                                      Case.state.in_(("queued", "running")))).scalar_one()
+
+
+def request_cancel(session: Session, study_id: str) -> None:
+    """Mark the study cancelled (its running cases stop at their next progress check) and cancel its queued cases."""
+    session.execute(update(Study).where(Study.id == study_id).values(cancel_requested=True))
+    session.execute(update(Case).where(Case.study_id == study_id, Case.state == "queued").values(state="cancelled"))
+
+
+def cancel_running(session: Session, case_ids: list[str]) -> None:
+    if case_ids:
+        session.execute(update(Case).where(Case.id.in_(case_ids), Case.state == "running")
+                        .values(state="cancelled", finished_at=utcnow()))
+
+
+def case_states(session: Session, study_id: str) -> list[tuple[str, str]]:
+    """(case id, state) of the study's cases, in their order."""
+    return [tuple(row) for row in session.execute(select(Case.id, Case.state).where(Case.study_id == study_id)
+                                                  .order_by(Case.position)).all()]
+
+
+def restart_cases(session: Session, study_id: str, case_ids: list[str], request_id: str | None) -> None:
+    """Queue the cases again from scratch (with the id of the request that does it, if any) and reopen the study."""
+    retried = {"request_id": request_id} if request_id else {}
+    session.execute(update(Case).where(Case.id.in_(case_ids))
+                    .values(state="queued", deliveries=0, error=None, progress=0.0, finished_at=None,
+                            heartbeat_at=None, **retried))
+    session.execute(update(Study).where(Study.id == study_id).values(cancel_requested=False, finished_at=None))
+
+
+def renew_local_run(session: Session, study_id: str, local_run: str, release: bool = False) -> bool:
+    """Renew (or, with `release`, release) a local run's lease on its study; False if the run no longer holds it."""
+    return bool(session.execute(update(Study).where(Study.id == study_id, Study.local_run == local_run)
+                                .values(local_run_heartbeat_at=None if release else utcnow())).rowcount)
+
+
+def sent_counts(session: Session, *where) -> dict[str, int]:
+    """Queued and running cases handed to the executor, by state."""
+    return dict(session.execute(
+        select(Case.state, func.count()).where(Case.state.in_(("queued", "running")), Case.queued_at.is_not(None),
+                                               *where).group_by(Case.state)).all())
+
+
+def running_rows(session: Session, *where) -> list:
+    """Running cases with what judges whether their process is gone: (id, study_id, claimed_by, heartbeat_at,
+    worker, request_id, deliveries)."""
+    return session.execute(select(Case.id, Case.study_id, Case.claimed_by, Case.heartbeat_at, Case.worker,
+                                  Case.request_id, Case.deliveries).where(Case.state == "running", *where)).all()
+
+
+def requeue_unchanged(session: Session, case_id: str, claimed_by: str | None, heartbeat_at: datetime | None) -> bool:
+    """Re-queue a running case only under the claim and heartbeat judged (a case claimed again meanwhile, or that
+    just beat, stays running); returns whether it was re-queued."""
+    same_claim = Case.claimed_by.is_(None) if claimed_by is None else Case.claimed_by == claimed_by
+    same_beat = Case.heartbeat_at.is_(None) if heartbeat_at is None else Case.heartbeat_at == heartbeat_at
+    return bool(session.execute(update(Case).where(Case.id == case_id, Case.state == "running", same_claim, same_beat)
+                                .values(state="queued", progress=0.0, queued_at=utcnow())).rowcount)
+
+
+def delete_study_rows(session: Session, study_id: str) -> dict[str, int]:
+    """Delete a study, its cases, peaks and time histories, in the caller's transaction.
+
+    Results that other studies reuse are kept: they move to one of the reusing cases, which then owns them.
+    """
+    own = select(Case.id).where(Case.study_id == study_id)
+    heirs = session.execute(
+        select(Case.result_case_id, func.min(Case.id))
+        .where(Case.result_case_id.in_(own), Case.study_id != study_id)
+        .group_by(Case.result_case_id)
+    ).all()
+    for source, heir in heirs:
+        source_case = session.get(Case, source)
+        session.execute(update(Peak).where(Peak.case_id == source).values(case_id=heir))
+        session.execute(update(Series).where(Series.case_id == source).values(case_id=heir))
+        session.execute(update(Case).where(Case.result_case_id == source, Case.study_id != study_id)
+                        .values(result_case_id=heir))
+        session.execute(update(Case).where(Case.id == heir)
+                        .values(meta=source_case.meta, wall_time=source_case.wall_time))
+    own_ids = list(session.execute(own).scalars())
+    counted = {"cases": len(own_ids), "results_kept_for_other_studies": len(heirs)}
+    for chunk in range(0, len(own_ids), 500):
+        ids = own_ids[chunk : chunk + 500]
+        session.execute(delete(Series).where(Series.case_id.in_(ids)))
+        session.execute(delete(Peak).where(Peak.case_id.in_(ids)))
+        session.execute(delete(Case).where(Case.id.in_(ids)))
+    session.execute(delete(Study).where(Study.id == study_id))
+    return counted
 
 
 # Read helpers of the CLI's local store (service/backends.py); the API answers the same questions over HTTP.

@@ -6,14 +6,12 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response
-from pydantic import ValidationError
+from fastapi import APIRouter, HTTPException, Query, Response
 
 from ...db.queries import study_page, study_summary
 from ...en1991 import En1991Error, en1991_summary
-from ...studies import StudyBusy, cancel_study, delete_study, retry_study, submit_study
-from ...study import StudyDefinition
-from ..bodies import BodyError, parse_body, read_body
+from ...studies import StudyBusy, StudyNotFound, cancel_study, delete_study, hand_over, retry_study, submit_study
+from ..bodies import StudyBodyDep
 from ..deps import (
     NO_NUL_PATTERN,
     STUDY_CURSOR_PATTERN,
@@ -32,7 +30,7 @@ from ..deps import (
     study_cursor,
     study_or_404,
 )
-from ..errors import field_errors, problem
+from ..errors import problem
 from ..schemas import (
     CancelRequested,
     Deleted,
@@ -48,7 +46,6 @@ from . import API_PREFIX
 
 router = APIRouter(prefix=API_PREFIX, tags=["studies"])
 STUDY_REF = {"$ref": "#/components/schemas/StudyDefinition"}
-YAML_TYPES = ("application/yaml", "application/x-yaml", "text/yaml")
 
 CREATE_DOC = {
     "requestBody": {
@@ -65,27 +62,9 @@ CREATE_DOC = {
              responses={400: {"model": Problem, "description": "The body is not JSON or YAML"},
                         413: {"model": Problem, "description": "The body exceeds TTBI_MAX_REQUEST_BYTES"},
                         415: {"model": Problem, "description": "Neither JSON nor YAML"}})
-async def create_study(request: Request, response: Response, settings: SettingsDep, executor: ExecutorDep,
-                       principal: PrincipalDep):
+async def create_study(response: Response, settings: SettingsDep, executor: ExecutorDep, principal: PrincipalDep,
+                       definition: StudyBodyDep):
     """Submit a study: it is expanded into cases, stored and queued; answers 202 with its id and Location."""
-    raw = await read_body(request, settings.max_request_bytes)
-    if raw is None:
-        return problem(413, "Request too large", f"the limit is {settings.max_request_bytes} bytes")
-    content_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
-    if content_type not in ("application/json", *YAML_TYPES) and not content_type.endswith("+json"):
-        return problem(415, "Unsupported media type", f"'{content_type}' is not accepted; send application/json "
-                       "or application/yaml")
-    try:
-        data = parse_body(raw, content_type)
-    except BodyError as error:
-        title = "Malformed body" if error.status == 400 else "Body refused"
-        return problem(error.status, title, str(error), errors=[{"field": "body", "message": str(error)}])
-    try:
-        definition = StudyDefinition.model_validate(data, strict=True)  # the documented types, no coercion
-    except ValidationError as error:
-        errors = field_errors(error.errors())
-        return problem(422, "Invalid study", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
-                       errors=errors)
     # Stored and answered 202 even when the broker is down: the reaper hands the cases over once it is back, so a
     # client never retries a study that exists already.
     study_id = await asyncio.to_thread(submit_study, settings, definition, executor,
@@ -143,8 +122,12 @@ def delete(study_id: str, session: SessionDep, settings: SettingsDep, principal:
                             "undone")
     if not confirm:
         raise HTTPException(400, "deleting a study cannot be undone: repeat the request with confirm=true")
-    session.close()
-    return Deleted(id=study_id, deleted=True, **delete_study(settings, study_id))
+    try:
+        counted = delete_study(session, study_id, owner_filter(principal))  # the check above, in one transaction
+    except StudyNotFound:
+        raise HTTPException(404, f"no study with id {study_id}") from None
+    session.commit()
+    return Deleted(id=study_id, deleted=True, **counted)
 
 
 @router.post("/studies/{study_id}/cancel", status_code=202, operation_id="cancel_study",
@@ -152,8 +135,11 @@ def delete(study_id: str, session: SessionDep, settings: SettingsDep, principal:
 def cancel(study_id: str, session: SessionDep, settings: SettingsDep, principal: PrincipalDep) -> CancelRequested:
     """Queued cases are cancelled at once; running ones stop at their next progress check."""
     study_id = study_or_404(session, study_id, principal).id
-    session.close()
-    cancel_study(settings, study_id)
+    try:
+        cancel_study(session, settings, study_id, owner_filter(principal))  # the check above, in one transaction
+    except StudyNotFound:
+        raise HTTPException(404, f"no study with id {study_id}") from None
+    session.commit()
     return CancelRequested(id=study_id, cancel_requested=True)
 
 
@@ -164,8 +150,12 @@ def retry(study_id: str, session: SessionDep, settings: SettingsDep, executor: E
     """Queue the failed and cancelled cases of the study again. A study of a local `ttbi run` that has stopped is
     taken over by the server with its unfinished cases; while that run lives the answer is 409."""
     study_id = study_or_404(session, study_id, principal).id
-    session.close()
     try:
-        return Requeued(id=study_id, requeued=retry_study(settings, study_id, executor))
+        ids = retry_study(session, settings, study_id, owner=owner_filter(principal))  # in the check's transaction
+    except StudyNotFound:
+        raise HTTPException(404, f"no study with id {study_id}") from None
     except StudyBusy as busy:
         raise HTTPException(409, str(busy)) from None
+    session.commit()
+    hand_over(settings, executor, ids)  # only once committed: a worker never claims a case before it is queued
+    return Requeued(id=study_id, requeued=len(ids))
