@@ -70,7 +70,7 @@ def test_many_followers_of_one_study_cost_one_poll_per_interval(monkeypatch) -> 
     returns a new summary, the sixth a finished one), not once per follower."""
     import asyncio
 
-    from service.api.routes import events
+    from service.api import event_feed
     from service.config import Settings
 
     reads: list[int] = []
@@ -81,11 +81,11 @@ def test_many_followers_of_one_study_cost_one_poll_per_interval(monkeypatch) -> 
         state = "succeeded" if seq == 6 else "running"
         return {"seq": seq, "state": state, "owner": None, "progress": b"p%d" % seq, "end": b"e%d" % seq}
 
-    monkeypatch.setattr(events, "_summary_for", fake_summary)
-    monkeypatch.setattr(events, "POLL_SECONDS", 0.01)
+    monkeypatch.setattr(event_feed, "_summary_for", fake_summary)
+    monkeypatch.setattr(event_feed, "POLL_SECONDS", 0.01)
 
     async def scenario() -> tuple[list[list[int]], int]:
-        watchers = events.StudyWatchers(Settings(database_url="sqlite://"))
+        watchers = event_feed.StudyWatchers(Settings(database_url="sqlite://"))
         watching: list[int] = []
 
         async def follower() -> list[int]:

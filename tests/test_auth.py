@@ -129,11 +129,11 @@ def test_serve_on_a_public_address_requires_tokens(tmp_path) -> None:
 def test_revoking_a_token_ends_its_open_streams_within_one_heartbeat(secured, monkeypatch) -> None:
     import threading
 
-    from service.api.routes import events
+    from service.api import event_feed
     from service.auth import revoke_token
 
     heartbeat = 1.0
-    monkeypatch.setattr(events, "HEARTBEAT_SECONDS", heartbeat)
+    monkeypatch.setattr(event_feed, "HEARTBEAT_SECONDS", heartbeat)
     studies = {who: secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, who)).json()["id"]
                for who in ("alice", "bob")}
     ended: dict[str, float] = {}

@@ -21,6 +21,7 @@ from ..observability import configure_logging, install_observability
 from ..studies import Reaper
 from . import errors
 from .deps import ID_PATTERN, WHOLE_ID_PATTERN
+from .event_feed import StudyWatchers
 from .routes import cases, dashboard, events, health, metrics, plots, results, studies, tokens, workers
 from .routes.dashboard import WEB
 from .schemas import Problem
@@ -35,7 +36,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         app.state.executor = executor if executor is not None else make_executor(settings)
-        app.state.watchers = events.StudyWatchers(settings)
+        app.state.watchers = StudyWatchers(settings)
         reaper = Reaper(settings, app.state.executor)
         task = asyncio.create_task(_reap_forever(reaper, settings.reaper_interval_seconds))
         yield
