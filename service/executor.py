@@ -24,8 +24,16 @@ QUEUE = "ttbi"
 # whose process died go to 0, so that they run again on the next free worker instead of behind every queued case;
 # queued cases whose message was lost go to 3: ahead of studies submitted since, in their own order.
 NORMAL_PRIORITY, RESENT_PRIORITY, URGENT_PRIORITY = 6, 3, 0
-# kombu's Redis transport keeps delivered, unacknowledged messages (a running case's, with acks_late) in this hash.
+# kombu's Redis transport keeps a queue's messages in one list per priority step (its transport option
+# priority_steps, default [0, 3, 6, 9]): the queue's name for step 0, the name, `sep` and the step for the others;
+# delivered, unacknowledged messages (a running case's, with acks_late) in the hash `unacked_key`. kombu has no
+# public API that lists the messages of a queue without consuming them, so the listing below reads these keys
+# (tests/test_api_faults.py pins the names against where kombu puts real messages); counting waiting messages goes
+# through kombu's public queue_declare.
+REDIS_PRIORITY_STEPS = (0, 3, 6, 9)
+REDIS_SEP = "\x06\x16"
 UNACKED_KEY = "unacked"
+BROKER_TIMEOUT_SECONDS = 2.0  # a reaper tick never waits longer on a broker that does not answer
 
 log = logging.getLogger("ttbi.executor")
 
@@ -83,7 +91,8 @@ class LocalExecutor:
         # corrupt it); each pool process then loads it before its first case.
         warm_up()
         # 'spawn' keeps worker processes free of the parent's threads and DB connections.
-        return ProcessPoolExecutor(self.settings.workers, mp_context=multiprocessing.get_context("spawn"),
+        self._context = _RecordingContext(multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(self.settings.workers, mp_context=self._context,
                                    initializer=case_process_init, initargs=(self.settings.case_niceness,))
 
     def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
@@ -126,14 +135,14 @@ class LocalExecutor:
         if not pending:
             self.pool.shutdown(wait=True)
             return
-        workers = dict(getattr(self.pool, "_processes", None) or {})
+        workers = list(self._context.processes)
         self.pool.shutdown(wait=False, cancel_futures=True)
         # ProcessPoolExecutor has no public terminate before Python 3.14: without this, workers of a stopped API
         # linger as orphans.
-        for process in workers.values():
+        for process in workers:
             if process.is_alive():
                 process.terminate()
-        for process in workers.values():
+        for process in workers:
             # Reaped, so that the store can tell their claims are gone (a zombie still has its pid and start time).
             process.join(timeout=5)
 
@@ -149,6 +158,8 @@ class CeleryExecutor:
         self.settings = settings
         self.broker_url = settings.broker_url
         self._redis = None
+        self._connection = None
+        self._broker_lock = threading.Lock()
 
     def submit(self, case_ids: list[str], urgent: bool = False, resent: bool = False) -> None:
         from .observability import REQUEST_ID_TASK_HEADER, request_id
@@ -187,15 +198,36 @@ class CeleryExecutor:
 
     @staticmethod
     def _queue_keys() -> list[str]:
-        return [QUEUE] + [f"{QUEUE}\x06\x16{p}" for p in range(1, 10)]  # kombu: one list per priority step
+        """The Redis lists of the queue, one per priority step (see REDIS_PRIORITY_STEPS)."""
+        return [f"{QUEUE}{REDIS_SEP}{p}" if p else QUEUE for p in REDIS_PRIORITY_STEPS]
+
+    def _broker(self):
+        from kombu import Connection
+
+        if self._connection is None:  # one connection for every reaper tick, no retries: a tick tries again
+            self._connection = Connection(self.broker_url, connect_timeout=BROKER_TIMEOUT_SECONDS, transport_options={
+                "max_retries": 0, "socket_timeout": BROKER_TIMEOUT_SECONDS,
+                "socket_connect_timeout": BROKER_TIMEOUT_SECONDS})
+        return self._connection
 
     def backlog(self) -> int | None:
-        """Messages in the Redis lists of the queue (kombu keeps one list per priority step)."""
-        import redis
+        """Messages waiting in the queue, at every priority: the message count of a passive queue_declare."""
+        with self._broker_lock:  # the reaper's thread and the metrics' at once: a kombu connection is not shared
+            return self._queued()
 
+    def _queued(self) -> int | None:
+        import redis
+        from kombu.exceptions import ChannelError, KombuError
+
+        connection = self._broker()
         try:
-            return int(sum(self._client().llen(k) for k in self._queue_keys()))
-        except redis.RedisError:
+            return int(connection.default_channel.queue_declare(queue=QUEUE, passive=True).message_count)
+        except ChannelError:
+            return 0  # kombu's Redis transport: no list of the queue exists, so no message waits
+        except (KombuError, redis.RedisError, OSError):
+            with contextlib.suppress(Exception):
+                connection.release()
+            self._connection = None  # a new connection at the next call
             return None  # broker unreachable: do not guess
 
     def held_count(self) -> int | None:
@@ -231,7 +263,26 @@ class CeleryExecutor:
         return ids
 
     def close(self) -> None:
+        if self._connection is not None:
+            self._connection.release()
         self.app.close()
+
+
+class _RecordingContext:
+    """A multiprocessing context that records the processes started through it: the pool's workers (a
+    ProcessPoolExecutor launches its workers with its mp_context), so that close() can stop them."""
+
+    def __init__(self, context):
+        self._context = context
+        self.processes: list = []
+
+    def Process(self, *args, **kwargs):  # noqa: N802 - the name of the multiprocessing context API
+        process = self._context.Process(*args, **kwargs)
+        self.processes.append(process)
+        return process
+
+    def __getattr__(self, name: str):
+        return getattr(self._context, name)
 
 
 def _case_ids_of(raw: bytes, delivered: bool) -> list[str]:
@@ -251,12 +302,6 @@ def _case_ids_of(raw: bytes, delivered: bool) -> list[str]:
     except (ValueError, KeyError, IndexError, TypeError, AttributeError):
         log.warning("a message in the broker could not be read; ignored")
         return []
-
-
-class _Unused:
-
-    def close(self) -> None:
-        self.app.close()
 
 
 def make_executor(settings: Settings) -> Executor:

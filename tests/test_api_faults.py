@@ -317,6 +317,63 @@ def test_the_broker_lists_the_cases_of_its_messages(redis_url, sqlite_url) -> No
         executor.close()
 
 
+def test_the_broker_keys_read_are_where_kombu_keeps_the_messages(redis_url, sqlite_url) -> None:
+    """kombu has no public API that lists a queue's messages without consuming them, so the listing reads kombu's
+    Redis keys by name: this fails as soon as kombu keeps real messages (sent at every priority, one delivered and
+    not acknowledged) anywhere else, and the count of waiting ones agrees with kombu's own (queue_declare)."""
+    import redis
+    from kombu import Connection
+
+    from service.executor import QUEUE, UNACKED_KEY, CeleryExecutor
+
+    migrations.upgrade(sqlite_url)
+    executor = CeleryExecutor(Settings(database_url=sqlite_url, broker_url=redis_url, executor="celery"))
+    client = redis.Redis.from_url(redis_url)
+    try:
+        assert executor.backlog() == 0 == executor.held_count()
+        executor.submit(["a" * 32])
+        executor.submit(["b" * 32], urgent=True)
+        executor.submit(["c" * 32], resent=True)
+        executor.app.send_task("ttbi.run_case", args=["d" * 32], queue=QUEUE, priority=9)
+        lists = {key for key in client.scan_iter() if client.type(key) == b"list"}
+        assert lists == {key.encode("latin-1") for key in executor._queue_keys()}  # one list per priority step
+        assert all(client.llen(key) == 1 for key in lists)
+        assert executor.backlog() == 4 == executor.held_count()
+        with Connection(redis_url) as connection:  # a worker's delivery: kombu keeps it until it is acknowledged
+            delivered = connection.default_channel.basic_get(queue=QUEUE, no_ack=False)
+            assert delivered is not None and client.hlen(UNACKED_KEY) == 1
+            assert executor.backlog() == 3 and executor.held_count() == 4
+            assert executor.held_case_ids() == {"a" * 32, "b" * 32, "c" * 32, "d" * 32}
+    finally:
+        executor.close()
+
+
+def test_a_stopped_local_pool_stops_its_busy_processes(sqlite_url) -> None:
+    """close() stops the processes of a pool still running work (without ProcessPoolExecutor's internals: the
+    processes are those the pool launched through its mp_context)."""
+    import multiprocessing
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from service.executor import LocalExecutor, _RecordingContext
+
+    class SleepingPool(LocalExecutor):
+        def _new_pool(self) -> ProcessPoolExecutor:  # no kernel warm-up: only the processes matter here
+            self._context = _RecordingContext(multiprocessing.get_context("spawn"))
+            return ProcessPoolExecutor(self.settings.workers, mp_context=self._context)
+
+    executor = SleepingPool(Settings(database_url=sqlite_url, executor="local", workers=2))
+    for _ in range(3):
+        executor.futures[executor.pool.submit(time.sleep, 120)] = "x" * 32
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and sum(p.is_alive() for p in executor._context.processes) < 2:
+        time.sleep(0.05)
+    processes = list(executor._context.processes)
+    assert len(processes) == 2 and all(p.is_alive() for p in processes)
+    executor.close()
+    assert not any(p.is_alive() for p in processes)
+
+
 class ListingBroker(NoExecutor):
     """A broker that holds messages for the given cases and lists them."""
 
