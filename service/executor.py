@@ -174,17 +174,13 @@ class CeleryExecutor:
             self.app.send_task(TASK_NAME, args=[case_id], queue=QUEUE, headers=headers, priority=priority)
 
     def _stored_request_ids(self, case_ids: list[str]) -> dict[str, str | None]:
-        from sqlalchemy import select
-
-        from .db.models import Case
+        from .db.queries import request_ids
         from .db.session import session_scope
 
         found: dict[str, str | None] = {}
         try:
             with session_scope(self.settings.database_url) as session:
-                for chunk in range(0, len(case_ids), 500):
-                    found.update(session.execute(select(Case.id, Case.request_id)
-                                                 .where(Case.id.in_(case_ids[chunk : chunk + 500]))).all())
+                found = request_ids(session, case_ids)
         except Exception as error:  # the messages matter more than their log context
             log.warning("request ids of %d case(s) not read (%s); sent without", len(case_ids), type(error).__name__)
         return found

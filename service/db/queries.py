@@ -698,6 +698,15 @@ def mark_sent(session: Session, case_ids: list[str]) -> None:
         session.execute(update(Case).where(Case.id.in_(case_ids[chunk : chunk + 500])).values(queued_at=utcnow()))
 
 
+def request_ids(session: Session, case_ids: list[str]) -> dict[str, str | None]:
+    """case id -> the id of the request that submitted (or last retried) it."""
+    found: dict[str, str | None] = {}
+    for chunk in range(0, len(case_ids), 500):
+        found.update(session.execute(select(Case.id, Case.request_id)
+                                     .where(Case.id.in_(case_ids[chunk : chunk + 500]))).all())
+    return found
+
+
 def queued_cases(session: Session, study_id: str) -> list[str]:
     """The queued cases of a study, in their order."""
     return list(session.execute(
