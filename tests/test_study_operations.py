@@ -101,24 +101,28 @@ def test_the_operations_change_nothing_until_the_callers_commit(sqlite_url) -> N
     assert _snapshot(sqlite_url, study_id)[1][0][1] == "queued"
 
 
-def test_a_concurrent_delete_cannot_slip_between_the_check_and_the_change(postgres_url) -> None:
-    """PostgreSQL: the operation locks the study it was given before it changes anything, so a concurrent delete
-    waits for the caller's commit; a delete committed between the check and the operation makes it change nothing
-    (StudyNotFound, answered 404), never half a change."""
-    migrations.upgrade(postgres_url)
-    settings = Settings(database_url=postgres_url, executor="local")
+@pytest.mark.parametrize("kind", ["sqlite", "postgres"])
+def test_a_concurrent_delete_cannot_slip_between_the_check_and_the_change(kind, request) -> None:
+    """The operation locks the study it was given before it changes anything, so a concurrent delete waits for the
+    caller's commit; a delete committed between the check and the operation makes it change nothing (StudyNotFound,
+    answered 404), never half a change."""
+    url = request.getfixturevalue(f"{kind}_url")
+    migrations.upgrade(url)
+    settings = Settings(database_url=url, executor="local")
     study_id = submit_study(settings, StudyDefinition.model_validate(SMALL_STUDY), None)
-    factory = session_factory(postgres_url)
+    factory = session_factory(url)
     caller, other = factory(), factory()
     try:
         assert caller.get(Study, study_id) is not None  # the check
         cancel_study(caller, settings, study_id)  # the change, in the same transaction: the study is locked
-        other.execute(text("SET LOCAL lock_timeout = '300ms'"))
-        with pytest.raises(OperationalError, match="lock timeout"):
+        other.execute(text("PRAGMA busy_timeout = 300" if kind == "sqlite" else "SET LOCAL lock_timeout = '300ms'"))
+        with pytest.raises(OperationalError, match="lock timeout|database is locked"):
             delete_study(other, study_id)  # waits for the caller's transaction, which has not ended
         other.rollback()
+        if kind == "sqlite":
+            other.execute(text("PRAGMA busy_timeout = 30000"))
         caller.commit()
-        with session_scope(postgres_url) as session:
+        with session_scope(url) as session:
             assert session.get(Study, study_id).state == "cancelled"
         # A delete that commits after the check: the operation finds no study and changes nothing.
         assert caller.get(Study, study_id) is not None  # the check
@@ -130,4 +134,4 @@ def test_a_concurrent_delete_cannot_slip_between_the_check_and_the_change(postgr
     finally:
         caller.close()
         other.close()
-    assert _snapshot(postgres_url, study_id) == (None, [])
+    assert _snapshot(url, study_id) == (None, [])

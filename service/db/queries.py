@@ -715,14 +715,20 @@ def queued_cases(session: Session, study_id: str) -> list[str]:
 
 
 def locked_study(session: Session, study_id: str, owner: str | None = None) -> Study | None:
-    """The study, its row locked until the end of the transaction (SELECT ... FOR UPDATE, read afresh), if it exists
-    and the caller may change it (`owner` None: any study); None otherwise. A change made after it in the same
-    transaction cannot be overtaken by a concurrent delete or change of hands."""
-    study = session.execute(select(Study).where(Study.id == study_id).with_for_update()
-                            .execution_options(populate_existing=True)).scalar_one_or_none()
-    if study is None or (owner is not None and study.owner != owner):
+    """The study, locked until the end of the transaction and read afresh, if it exists and the caller may change it
+    (`owner` None: any study); None otherwise, nothing locked. A change made after it in the same transaction cannot
+    be overtaken by a concurrent delete or change of hands.
+
+    The lock is a write that changes nothing: on PostgreSQL the row's lock (as SELECT ... FOR UPDATE takes), on
+    SQLite the database's write lock, which its driver takes only at a transaction's first write (a SELECT there
+    runs outside the transaction and locks nothing)."""
+    mine = [Study.owner == owner] if owner is not None else []
+    locked = session.execute(update(Study).where(Study.id == study_id, *mine).values(event_seq=Study.event_seq)
+                             .execution_options(synchronize_session=False)).rowcount
+    if not locked:
         return None
-    return study
+    return session.execute(select(Study).where(Study.id == study_id)
+                           .execution_options(populate_existing=True)).scalar_one()
 
 
 def running_claims(session: Session, study_id: str) -> list[tuple[str, str | None]]:
