@@ -187,7 +187,7 @@ def run(
     from ..db.queries import same_study
     from ..db.session import session_scope
     from ..runner import claimant
-    from ..studies import resume_study, submit_study
+    from ..studies import requeue_and_hand_over, resume_study, submit_study
     from ..study import StudyError, names_of_models
 
     if new and resume:
@@ -225,7 +225,8 @@ def run(
             study_id = previous[0]
 
             def start(executor) -> None:
-                left = resume_study(settings, study_id, executor, me, cancelled=resumed_cancelled)
+                left = len(requeue_and_hand_over(settings, executor, resume_study, study_id, me,
+                                                 cancelled=resumed_cancelled))
                 console.print(f"resuming study [bold]{definition.name}[/] ({study_id}): {left} case(s) left",
                               highlight=False)
         else:
@@ -235,9 +236,11 @@ def run(
                 fail(f"{study_file}: {error}")
 
             def start(executor) -> None:
-                from ..studies import queued_cases
+                from ..db.queries import queued_cases
 
-                executor.submit(queued_cases(settings, study_id))
+                with session_scope(settings.database_url) as session:
+                    queued = queued_cases(session, study_id)
+                executor.submit(queued)
         console.print(f"study [bold]{definition.name}[/] ({study_id}): {len(specs)} cases on {settings.workers} "
                       "worker process(es)", highlight=False)
         s = run_pool(settings, study_id, start, me)

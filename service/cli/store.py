@@ -264,9 +264,9 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
     me = claimant()
 
     def start(executor) -> None:
-        from ..studies import retry_study
+        from ..studies import requeue_and_hand_over, retry_study
 
-        n = retry_study(settings, study_id, executor, me)
+        n = len(requeue_and_hand_over(settings, executor, retry_study, study_id, me))
         kinds = {"failed": todo["failed"], "cancelled": todo["cancelled"]}
         kinds["unfinished"] = n - sum(kinds.values())  # a stopped run's queued and lost cases, taken over
         console.print(f"retrying {n} case(s): " + ", ".join(f"{v} {k}" for k, v in kinds.items() if v > 0))
@@ -351,10 +351,8 @@ def delete(study_id: Annotated[str, typer.Argument(help="Study id (the whole id:
             body = store._check(store.client.delete(f"/api/v1/studies/{study_id}", params={"confirm": "true"}),
                                 f"/studies/{study_id}")
         else:
-            from ..studies import delete_study
-
             if store.resolve(study_id) != study_id:
                 fail(f"give the whole id to delete ({store.resolve(study_id)}?)")
-            body = delete_study(store.settings, study_id)
+            body = store.delete(study_id)
     console.print(f"deleted {study_id}: {body['cases']} cases; {body['results_kept_for_other_studies']} results "
                   "kept for other studies")
