@@ -16,7 +16,7 @@ from solver.model import error_message
 
 from ..filters import FilterError
 from ..ids import AmbiguousId
-from ..plots import PlotError
+from ..plot_kinds import PlotError
 from ..study import StudyError
 
 log = logging.getLogger("ttbi.api")
@@ -30,6 +30,14 @@ RETRY_AFTER_SECONDS = 2  # a lost database connection is usually back by then (p
 def problem(status: int, title: str, detail: str, headers: dict[str, str] | None = None, **extra: Any) -> JSONResponse:
     return JSONResponse({"type": "about:blank", "title": title, "status": status, "detail": detail, **extra},
                         status_code=status, media_type=PROBLEM, headers=headers)
+
+
+class ProblemError(Exception):
+    """An error answer raised where no response can be returned (a dependency): answered as problem(...)."""
+
+    def __init__(self, status: int, title: str, detail: str, **extra: Any):
+        super().__init__(detail)
+        self.status, self.title, self.detail, self.extra = status, title, detail, extra
 
 
 REQUEST_PARTS = ("body", "query", "path", "header", "cookie")
@@ -64,6 +72,10 @@ def install(app: FastAPI) -> None:
         errors = field_errors(list(exc.errors()), request=True)
         return problem(422, "Invalid request", "; ".join(f"{e['field']}: {e['message']}" for e in errors),
                        errors=errors)
+
+    @app.exception_handler(ProblemError)
+    async def _problem(_: Request, exc: ProblemError):
+        return problem(exc.status, exc.title, exc.detail, **exc.extra)
 
     @app.exception_handler(StudyError)
     async def _study(_: Request, exc: StudyError):

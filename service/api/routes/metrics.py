@@ -13,8 +13,7 @@ from fastapi import APIRouter, HTTPException, Query
 from solver.model import Model
 from solver.registry import UnknownMetricError, catalogue, describe
 
-from ...db.models import CASE_STATES, STUDY_STATES
-from ...db.queries import TERMINAL
+from ...states import CASE_FINISHED, CASE_STATES, STUDY_FINISHED, STUDY_STATES
 from ..deps import METRICS_PATTERN, PrincipalDep, declared
 from ..schemas import MetricInfo, States
 from . import API_PREFIX
@@ -49,8 +48,8 @@ async def list_states(principal: PrincipalDep) -> States:
     """The states of studies and of cases, and which of them are finished (a study or case in one of those changes
     only by a retry)."""
     return States.model_validate({
-        "study": {"all": list(STUDY_STATES), "finished": [s for s in STUDY_STATES if s in TERMINAL]},
-        "case": {"all": list(CASE_STATES), "finished": [s for s in CASE_STATES if s in TERMINAL]},
+        "study": {"all": list(STUDY_STATES), "finished": list(STUDY_FINISHED)},
+        "case": {"all": list(CASE_STATES), "finished": list(CASE_FINISHED)},
     })
 
 
