@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import socket
 import sys
@@ -29,7 +30,9 @@ from .study_schema import study_definition_schema
 log = logging.getLogger("ttbi.api")
 
 
-def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, executor: Executor | None = None, *,
+               freeze_startup_objects: bool = False) -> FastAPI:
+    """The app; with `freeze_startup_objects` (server processes: see _freeze_startup_objects) once it has started."""
     settings = settings or get_settings()
 
     @asynccontextmanager
@@ -38,6 +41,9 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         app.state.watchers = events.StudyWatchers(settings)
         reaper = Reaper(settings, app.state.executor)
         task = asyncio.create_task(_reap_forever(reaper, settings.reaper_interval_seconds))
+        if freeze_startup_objects:
+            frozen = _freeze_startup_objects()  # once, before the first request
+            log.debug("%d objects of the imports and the app exempted from garbage collection", frozen)
         yield
         task.cancel()
         await app.state.watchers.close()
@@ -62,6 +68,20 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
                    workers.router, metrics.router):
         app.include_router(router)
     return app
+
+
+def _freeze_startup_objects() -> int:
+    """Move every object that exists now (the imported modules, the app, its routes and models: about 200 000 on
+    CPython 3.11) to the garbage collector's permanent generation, and return how many.
+
+    A full (generation 2) collection scans every tracked object while it holds the GIL: about 0.1 s of CPU here, in
+    which the event loop answers nothing, /healthz included; under load (event streams and pollers) one came every
+    10 to 15 s, and on a busy host each took 1 to 3 s of wall time. These objects live as long as the process, so
+    scanning them finds nothing; once frozen, a full collection scans only what was made since. Server processes
+    only: a process that makes apps over and over (the tests) would freeze each one's garbage."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 class DeclaredLengthLimit:
@@ -154,4 +174,4 @@ def app_from_env() -> FastAPI:
     # The event loop shares the GIL with the threads running sync routes: it waits for the GIL at each wake-up, up to
     # one switch interval per busy thread. 1 ms instead of 5 ms keeps /healthz and event streams prompt under load.
     sys.setswitchinterval(0.001)
-    return create_app(settings)
+    return create_app(settings, freeze_startup_objects=True)
