@@ -174,6 +174,80 @@ def test_constraints_pin_every_dependency_exactly() -> None:
     assert ci.index("PIP_CONSTRAINT") < ci.index(".venv/bin/pip install -q -e '.[dev]'")
 
 
+def _normal(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _lock() -> dict[str, tuple[str, list[str]]]:
+    """docs/deploy/requirements.lock: normalised name -> (version, sha256 hashes)."""
+    entries, current = [], ""
+    for line in (ROOT / "docs/deploy/requirements.lock").read_text().splitlines():
+        if line.lstrip().startswith("#") or not line.strip():
+            continue
+        current += " " + line.strip().removesuffix("\\")
+        if not line.rstrip().endswith("\\"):  # the last line of the entry
+            entries.append(current.split())
+            current = ""
+    assert not current and entries
+    pins = {}
+    for requirement, *options in entries:
+        name, _, version = requirement.partition("==")
+        assert version and not set("<>~!;[@") & set(requirement), f"not an exact pin: {requirement}"
+        assert all(o.startswith("--hash=sha256:") for o in options), (requirement, options)
+        pins[_normal(name)] = (version, [o.removeprefix("--hash=sha256:") for o in options])
+    return pins
+
+
+def test_the_lock_pins_every_runtime_dependency_with_hashes_at_the_constraints_versions() -> None:
+    from importlib.metadata import requires
+
+    from packaging.requirements import Requirement
+
+    lock = _lock()
+    constraints = {}
+    for line in (ROOT / "docs/deploy/constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            constraints[_normal(name)] = version
+    for name, (version, hashes) in lock.items():
+        assert hashes and all(re.fullmatch(r"[0-9a-f]{64}", h) for h in hashes), f"{name}: no sha256 hash"
+        assert constraints.get(name) == version, (
+            f"{name}=={version} in docs/deploy/requirements.lock but {constraints.get(name)} in constraints.txt: "
+            "regenerate the lock (see its header)")
+    # Complete: pyproject's runtime dependencies and, from the installed metadata (CI installs the constraints'
+    # versions), everything they need on this Python, with the extras asked for.
+    import tomllib
+
+    wanted = [Requirement(r) for r in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]]
+    seen: set[tuple[str, frozenset[str]]] = set()
+    while wanted:
+        requirement = wanted.pop()
+        name = _normal(requirement.name)
+        if (name, frozenset(requirement.extras)) in seen:
+            continue
+        seen.add((name, frozenset(requirement.extras)))
+        assert name in lock, f"{name} (needed by the image) is missing from docs/deploy/requirements.lock"
+        for text in requires(name) or []:
+            needed = Requirement(text)
+            if needed.marker is None or any(needed.marker.evaluate({"extra": extra})
+                                            for extra in (requirement.extras or {""})):
+                wanted.append(needed)
+
+
+def test_the_image_installs_the_hash_pinned_lock_with_nothing_else() -> None:
+    lines = [line.strip() for line in DOCKERFILE.splitlines() if line.strip() and not line.startswith("#")]
+    copy_lock = lines.index("COPY docs/deploy/requirements.lock /tmp/requirements.lock")
+    install = next(i for i, line in enumerate(lines) if "-r /tmp/requirements.lock" in line)
+    assert {"--require-hashes", "--no-deps", "-c /tmp/constraints.txt"} <= set(re.findall(
+        r"--require-hashes|--no-deps|-c /tmp/constraints.txt", lines[install]))
+    assert copy_lock < install < lines.index("COPY service service")
+    # Every pip install in the image is hash-checked, or the package itself without its dependencies.
+    for line in lines:
+        if "pip install" in line:
+            assert "--require-hashes" in line or line.endswith("pip install --no-deps --no-build-isolation . "
+                                                               "&& rm -rf /app/build /app/*.egg-info"), line
+
+
 def test_every_service_has_log_rotation_and_a_memory_limit() -> None:
     for name, service in SERVICES.items():
         logging = service["logging"]
@@ -203,8 +277,8 @@ def test_worker_metrics_listen_on_the_compose_network_only_where_set() -> None:
 
 
 @pytest.mark.parametrize("path", ["pyproject.toml", "README.md", "docs/deploy/constraints.txt",
-                                  "docs/deploy/build-requirements.txt", "solver", "service",
-                                  "worker", "migrations"])
+                                  "docs/deploy/requirements.lock", "docs/deploy/build-requirements.txt", "solver",
+                                  "service", "worker", "migrations"])
 def test_what_the_image_copies_is_not_docker_ignored(path: str) -> None:
     assert (ROOT / path).exists()
     patterns = [p.strip() for p in (ROOT / ".dockerignore").read_text().splitlines()

@@ -14,18 +14,19 @@ ENV PYTHONUNBUFFERED=1 \
     NUMBA_CACHE_DIR=/var/cache/ttbi/numba \
     MPLCONFIGDIR=/home/ttbi/.cache/matplotlib
 
-# Dependency layer first: rebuilt only when pyproject.toml or the pinned versions change, not on a code change.
-# Runtime dependencies only (no [dev]), at exactly the versions CI tested (docs/deploy/constraints.txt).
+# First the build backend, at a hashed pin (an isolated build would fetch whatever setuptools is newest).
+COPY docs/deploy/build-requirements.txt /tmp/build-requirements.txt
+RUN pip install --require-hashes --no-deps -r /tmp/build-requirements.txt
+
+# Then the dependency layer: rebuilt only when pyproject.toml or the pins change, not on a code change. Runtime
+# dependencies only (no [dev]), at exactly the versions CI tested (docs/deploy/constraints.txt), from the lock that
+# lists each of them with its files' hashes (docs/deploy/requirements.lock): pip refuses any file whose hash is not
+# there, and --no-deps installs nothing that the lock does not list.
 WORKDIR /app
 COPY pyproject.toml ./
 COPY docs/deploy/constraints.txt /tmp/constraints.txt
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
-        > /tmp/requirements.txt \
- && pip install -r /tmp/requirements.txt -c /tmp/constraints.txt
-
-# The build backend at a hashed pin (an isolated build would fetch whatever setuptools is newest).
-COPY docs/deploy/build-requirements.txt /tmp/build-requirements.txt
-RUN pip install --require-hashes --no-deps -r /tmp/build-requirements.txt
+COPY docs/deploy/requirements.lock /tmp/requirements.lock
+RUN pip install --require-hashes --no-deps -r /tmp/requirements.lock -c /tmp/constraints.txt
 
 # The source, then the package itself without touching the dependencies.
 COPY README.md ./
