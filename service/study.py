@@ -17,6 +17,9 @@ from solver.fingerprint import solver_fingerprint
 from solver.model import error_message, whole_number
 from solver.registry import UnknownMetricError, check_names, metric_names, series_names
 
+from . import sampling as sampled
+from .sampling import SAMPLE_LABEL, SamplingField
+
 DEFECT_AXIS = "unsupported_sleepers"
 INTACT = "intact"
 MAX_LABEL = 100  # characters of an axis label (the store indexes the defect label)
@@ -27,7 +30,8 @@ MAX_RANGE_VALUES = 100_000  # a range longer than this is a typo (the case limit
 
 
 class StudyDefinition(BaseModel):
-    """A base model plus parameter axes; every combination of axis values is one case."""
+    """A base model plus parameter axes; every combination of axis values is one case (times the samples of
+    `sampling`, when given)."""
 
     # Strict as the model is: the documented types, nothing coerced ("force": "yes" or a seed "1" is refused).
     model_config = ConfigDict(extra="forbid", strict=True)
@@ -49,6 +53,11 @@ class StudyDefinition(BaseModel):
     baseline: Literal["auto", "none"] = Field(
         "auto", description="'auto': each defect case is compared with the case that has no unsupported sleepers "
         "and the same values on every other axis (added when missing)")
+    sampling: SamplingField | None = Field(
+        None, description="Sampled fields: numeric model fields given a distribution, drawn `samples` times by a "
+        "seeded design (Latin hypercube, Sobol', Halton, Monte Carlo; or the Saltelli or Morris design of a "
+        "sensitivity analysis); each sample is one case at every grid point, with its own intact baseline "
+        "(docs/study.md, 'Sampled fields')")
     channels: list[str] = Field(default_factory=list, description="Time-history channels to keep (metric names)")
     force: bool = Field(False, description="Recompute cases even if an identical case already succeeded")
 
@@ -234,28 +243,43 @@ def axis_size(path: str, values: list | dict) -> int:
 
 def case_count(definition: StudyDefinition) -> tuple[int, dict[str, int]]:
     """(cases before added baselines, values per axis) by arithmetic: the product of the axis sizes for a grid,
-    their common length for a zip. Raises StudyError for a zip of unequal lengths."""
+    their common length for a zip, times the rows of the sampling design (as 'sampling'). Raises StudyError for a
+    zip of unequal lengths or an invalid sampling section."""
     sizes = {path: axis_size(path, values) for path, values in definition.axes.items()}
     if definition.seeds:
         sizes["irregularity.seed"] = len(definition.seeds)
+    rows = 1
+    if definition.sampling is not None:
+        sampled.check(definition.sampling, list(definition.axes), definition.seeds)
+        rows = sampled.row_count(definition.sampling)
     if not sizes:
-        return 1, sizes
-    if definition.mode == "zip":
+        count = 1
+    elif definition.mode == "zip":
         lengths = set(sizes.values())
         if len(lengths) > 1:
             raise StudyError("axes", "mode 'zip' needs axes of equal length, got "
                              + ", ".join(f"{path}: {n}" for path, n in sizes.items()))
-        return lengths.pop(), sizes
-    return math.prod(sizes.values()), sizes
+        count = lengths.pop()
+    else:
+        count = math.prod(sizes.values())
+    if definition.sampling is not None:
+        sizes["sampling"] = rows
+    return count * rows, sizes
 
 
 def check_case_count(definition: StudyDefinition, max_cases: int) -> int:
-    """The study's case count, refused (StudyError naming 'axes' and the limit) when over `max_cases`."""
+    """The study's case count, refused (StudyError naming 'axes', or 'sampling.samples' for a sampled study, and
+    the limit) when over `max_cases`."""
     count, sizes = case_count(definition)
     if count > max_cases:
         joint = " × " if definition.mode == "grid" else ", zipped with "
-        shape = joint.join(f"{path}: {n} values" for path, n in sizes.items())
-        raise StudyError("axes", f"the {definition.mode} has {count} cases; the limit is {max_cases} cases per "
+        shape = joint.join(f"{path}: {n} values" for path, n in sizes.items() if path != "sampling")
+        if definition.sampling is None:
+            raise StudyError("axes", f"the {definition.mode} has {count} cases; the limit is {max_cases} cases per "
+                             f"study ({shape})")
+        rows = sampled.describe_rows(definition.sampling)
+        shape = f"{shape} × sampling: {rows}" if shape else f"sampling: {rows}"
+        raise StudyError("sampling.samples", f"the study has {count} cases; the limit is {max_cases} cases per "
                          f"study ({shape})")
     return count
 
@@ -303,14 +327,19 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
         combos = list(zip(*axes.values(), strict=True)) if axes else [()]
     else:
         combos = list(itertools.product(*axes.values())) if axes else [()]
+    # Each row of the sampling design is one case at every grid point; its index and values are labels of the case,
+    # so that its baseline (the same labels with no defect) is its twin: the same sample, no unsupported sleepers.
+    rows = sampled.draw(definition.sampling) if definition.sampling is not None else None
 
     specs: dict[str, CaseSpec] = {}
+    assigned: dict[str, dict[str, Any]] = {}  # key -> the values set on the base, for a baseline to be made of
     order: list[str] = []
 
     def add(labels: dict[str, str], values: dict[str, Any], added: bool) -> None:
         key = _labels_key(labels)
         if key in specs:
             return
+        assigned[key] = values
         resolved = resolve(definition.base, values)
         steps = Model.model_validate(resolved).step_count()
         if steps > max_steps:
@@ -336,17 +365,18 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
         # Normalise the label of an intact scenario so that baselines are found by their labels.
         if DEFECT_AXIS in values and not values[DEFECT_AXIS]:
             labels[DEFECT_AXIS] = INTACT
-        add(labels, values, added=False)
+        for case_labels, case_values in _with_samples(labels, values, rows):
+            add(case_labels, case_values, added=False)
     for key in list(order):
         spec = specs[key]
         if spec.baseline_key is not None and spec.baseline_key not in specs:
-            labels = json.loads(spec.baseline_key)
-            values = {name: value for name, (label, value) in
-                      ((n, next(item for item in axes[n] if item[0] == labels[n])) for n in names if n != DEFECT_AXIS)}
+            values = {name: value for name, value in assigned[key].items() if name != DEFECT_AXIS}
             values[DEFECT_AXIS] = []
-            add(labels, values, added=True)
+            add(json.loads(spec.baseline_key), values, added=True)
     if len(order) > max_cases:
-        raise StudyError("axes", f"the study has {len(order)} cases (with baselines); the limit is {max_cases}")
+        raise StudyError("sampling.samples" if rows is not None else "axes",
+                         f"the study has {len(order)} cases (with baselines); the limit is {max_cases}")
+    _check_sampled_seed(definition, [specs[k] for k in order])
     _record_defect_seats(specs)
     if definition.channels:
         _, valid = names_of_models(specs[k].model for k in order)
@@ -356,6 +386,26 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
             hint = "" if valid else " (the cases keep no time histories: output.keep_series is false)"
             raise StudyError("channels", str(error) + hint) from None
     return sorted((specs[k] for k in order), key=lambda s: not s.is_baseline)
+
+
+def _with_samples(labels: dict[str, str], values: dict[str, Any], rows: list[dict[str, Any]] | None):
+    """(labels, values) of the cases of one grid point: itself, or one per row of the sampling design, labelled with
+    the row's index and its values (SI; the same labels in a twin baseline)."""
+    if rows is None:
+        yield labels, values
+        return
+    for index, row in enumerate(rows):
+        yield {**labels, SAMPLE_LABEL: str(index), **{path: label_of(v) for path, v in row.items()}}, {**values, **row}
+
+
+def _check_sampled_seed(definition: StudyDefinition, specs: list[CaseSpec]) -> None:
+    """A sampled irregularity.seed must change something: refused when no case samples a spectrum."""
+    if definition.sampling is None or "irregularity.seed" not in definition.sampling.distributions:
+        return
+    if all(spec.model["irregularity"]["kind"] in ("none", "profile") for spec in specs):
+        raise StudyError("sampling.distributions.irregularity.seed", "the seed changes nothing: irregularity.kind is "
+                         "'none' or 'profile' in every case; set base.irregularity.kind to a spectrum (german_low, "
+                         "german_high or fra)")
 
 
 def _record_defect_seats(specs: dict[str, CaseSpec]) -> None:
