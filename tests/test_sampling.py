@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import typing
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -452,4 +453,19 @@ def test_the_schema_of_a_study_embeds_sampling_whole() -> None:
     assert "$defs" not in schema and "$ref" not in json.dumps(schema["properties"]["sampling"])
     assert set(typing.get_args(typing.get_args(sampling_module.Normal.model_fields["unit"].annotation)[0])) == set(
         SPEED_UNITS
+    )
+
+
+def test_the_documented_sampled_study_is_valid_and_has_the_count_it_states() -> None:
+    from service.yamlload import load_yaml
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "study.md").read_text()
+    section = text[text.index("## Sampled fields") :]
+    block = section[section.index("```yaml\n") + len("```yaml\n") : section.index("```\n", section.index("```yaml"))]
+    definition = StudyDefinition.model_validate(load_yaml(block))
+    assert case_count(definition) == (640, {"train.speed": 5, "unsupported_sleepers": 2, "sampling": 64})
+    assert "5 speeds × 2 scenarios × 64 samples = 640 cases" in section
+    specs = expand(definition, max_cases=640, max_steps=10**9)
+    assert len({s.seed for s in specs}) == 64 and all(
+        s.params.keys() >= definition.sampling.distributions.keys() for s in specs
     )
