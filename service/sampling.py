@@ -28,7 +28,6 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, field_validator, model_validator
 from pydantic_core import PydanticCustomError
-from scipy import stats
 
 SAMPLE_LABEL = "sample"  # the params key of a sampled case's row index (its twin baseline has the same one)
 MAX_SAMPLES = 1_000_000  # a typo guard: the case limit per study is far lower and is checked by arithmetic first
@@ -271,12 +270,16 @@ def _where(path: str) -> str:
 
 def _frozen(distribution: Normal | LogNormal | Uniform | TruncatedNormal, factor: float):
     """The scipy distribution in SI units (`factor`: from the given unit to SI)."""
+    from scipy import stats  # here: scipy.stats takes a second to import, and most studies sample nothing
+
     d = distribution
     if isinstance(d, Normal):
         return stats.norm(loc=d.mean * factor, scale=d.std * factor)
     if isinstance(d, LogNormal):
-        variance_ratio = 1.0 + (d.std / d.mean) ** 2  # of the value: sigma_ln² = ln(1 + cov²)
-        return stats.lognorm(s=math.sqrt(math.log(variance_ratio)), scale=d.mean * factor / math.sqrt(variance_ratio))
+        # Of the value: sigma_ln² = ln(1 + cov²), median = mean·exp(−sigma_ln²/2); written so that no cov overflows.
+        cov = d.std / d.mean
+        sigma2 = math.log1p(cov * cov) if cov < 1e150 else 2.0 * math.log(cov)
+        return stats.lognorm(s=math.sqrt(sigma2), scale=d.mean * factor * math.exp(-sigma2 / 2.0))
     if isinstance(d, Uniform):
         return stats.uniform(loc=d.low * factor, scale=(d.high - d.low) * factor)
     low = -math.inf if d.low is None else (d.low - d.mean) / d.std
@@ -323,10 +326,12 @@ def _check_support(path: str, distribution: Any, field: NumericField, factor: fl
     """Refuse a distribution that puts more than TAIL_PROBABILITY outside what the field allows."""
     from .study import StudyError
 
-    frozen = _frozen(distribution, factor)
-    below = float(frozen.cdf(field.low)) if field.low is not None else 0.0
-    above = float(frozen.sf(field.high)) if field.high is not None else 0.0
-    if not math.isfinite(float(frozen.ppf(0.5))):
+    with np.errstate(all="ignore"):
+        frozen = _frozen(distribution, factor)
+        below = float(frozen.cdf(field.low)) if field.low is not None else 0.0
+        above = float(frozen.sf(field.high)) if field.high is not None else 0.0
+        ends = frozen.ppf([TAIL_PROBABILITY, 0.5, 1.0 - TAIL_PROBABILITY])
+    if not (np.all(np.isfinite(ends)) and math.isfinite(below) and math.isfinite(above)):
         raise StudyError(_where(path), "the distribution's parameters give no finite values (check their magnitudes)")
     if below <= TAIL_PROBABILITY and above <= TAIL_PROBABILITY:
         return

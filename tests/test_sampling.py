@@ -469,3 +469,18 @@ def test_the_documented_sampled_study_is_valid_and_has_the_count_it_states() -> 
     assert len({s.seed for s in specs}) == 64 and all(
         s.params.keys() >= definition.sampling.distributions.keys() for s in specs
     )
+
+
+@pytest.mark.parametrize(
+    "distribution",
+    [
+        {"distribution": "lognormal", "mean": 30, "std": 1e300},
+        {"distribution": "lognormal", "mean": 1e-300, "std": 1},
+        {"distribution": "uniform", "low": -1e308, "high": 1e308},
+        {"distribution": "truncated_normal", "mean": 5e-324, "std": 5e-324, "low": -1e308, "high": 1e308},
+    ],
+)
+def test_parameters_beyond_floating_point_are_refused_as_input(distribution: dict) -> None:
+    with pytest.raises(StudyError) as refused:
+        case_count(_study({"samples": 2, "distributions": {"train.speed": distribution}}))
+    assert refused.value.field == "sampling.distributions.train.speed"
