@@ -35,7 +35,7 @@ MAX_DISTRIBUTIONS = 100
 MAX_SAMPLING_SEED = 2**32 - 1
 # Draws are kept this far inside (0, 1) before the inverse distribution function (an unbounded distribution has no
 # finite value at 0 or 1), and a distribution is refused when more than this probability lies outside the values
-# its field allows: then every drawn value is allowed, and whether a study is valid does not depend on its draws.
+# its field allows: then every drawn value is within its field's bounds, whatever the draw.
 TAIL_PROBABILITY = 1e-12
 DESIGNS = ("latin_hypercube", "sobol", "halton", "monte_carlo")
 INTEGER_NOTE = (
@@ -192,6 +192,12 @@ class NumericField:
     low_inclusive: bool
     high_inclusive: bool
 
+    def admits(self, value: float) -> bool:
+        """Whether the field takes this value (its bounds, inclusive or not)."""
+        above_low = self.low is None or value > self.low or (value == self.low and self.low_inclusive)
+        below_high = self.high is None or value < self.high or (value == self.high and self.high_inclusive)
+        return bool(above_low and below_high)
+
     def allowed(self, unit: str = "") -> str:
         parts = ([f"{'≥' if self.low_inclusive else '>'} {_shown(self.low)}"] if self.low is not None else []) + (
             [f"{'≤' if self.high_inclusive else '<'} {_shown(self.high)}"] if self.high is not None else []
@@ -310,11 +316,7 @@ def _check_integer(path: str, distribution: Any, field: NumericField) -> None:
         value = getattr(distribution, name)
         if not float(value).is_integer():
             raise StudyError(_where(path), f"{path} is an integer field: '{name}' must be a whole number, got {value:g}")
-    low_ok = field.low is None or distribution.low > field.low or (distribution.low == field.low and field.low_inclusive)
-    high_ok = (
-        field.high is None or distribution.high < field.high or (distribution.high == field.high and field.high_inclusive)
-    )
-    if not (low_ok and high_ok):
+    if not (field.admits(distribution.low) and field.admits(distribution.high)):
         raise StudyError(
             _where(path),
             f"uniform on {_shown(distribution.low)}..{_shown(distribution.high)} is outside what the model allows: "
@@ -333,7 +335,9 @@ def _check_support(path: str, distribution: Any, field: NumericField, factor: fl
         ends = frozen.ppf([TAIL_PROBABILITY, 0.5, 1.0 - TAIL_PROBABILITY])
     if not (np.all(np.isfinite(ends)) and math.isfinite(below) and math.isfinite(above)):
         raise StudyError(_where(path), "the distribution's parameters give no finite values (check their magnitudes)")
-    if below <= TAIL_PROBABILITY and above <= TAIL_PROBABILITY:
+    # Draws lie between the ends (the inverse distribution function is monotone), so allowed ends allow every draw;
+    # the ends also catch values that round to a bound (a lognormal whose tiny values underflow to 0).
+    if below <= TAIL_PROBABILITY and above <= TAIL_PROBABILITY and field.admits(ends[0]) and field.admits(ends[2]):
         return
     unit = " m/s" if path.rsplit(".", 1)[-1] == "speed" else ""
     parameters = {k: v for k, v in distribution.model_dump(exclude={"distribution", "unit"}).items() if v is not None}
@@ -343,10 +347,13 @@ def _check_support(path: str, distribution: Any, field: NumericField, factor: fl
     elif distribution.unit:
         given += f" {distribution.unit}"
     share = below + above
+    if share > TAIL_PROBABILITY:
+        problem = f"puts {share:.3g} of its probability outside what the model allows"
+    else:  # inside in exact arithmetic, not in floating point
+        problem = f"draws values from {ends[0]:.6g} to {ends[2]:.6g}, which leave what the model allows"
     raise StudyError(
         _where(path),
-        f"a {distribution.distribution} distribution with {given} puts "
-        f"{share:.3g} of its probability outside what the model allows ({field.allowed(unit)}; at most "
+        f"a {distribution.distribution} distribution with {given} {problem} ({field.allowed(unit)}; at most "
         f"{TAIL_PROBABILITY:g} may lie outside); use a truncated_normal with low/high within that range, "
         "a lognormal for a positive field, or a uniform within it",
     )
