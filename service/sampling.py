@@ -37,7 +37,6 @@ MAX_SAMPLING_SEED = 2**32 - 1
 # finite value at 0 or 1), and a distribution is refused when more than this probability lies outside the values
 # its field allows: then every drawn value is within its field's bounds, whatever the draw.
 TAIL_PROBABILITY = 1e-12
-DESIGNS = ("latin_hypercube", "sobol", "halton", "monte_carlo")
 INTEGER_NOTE = (
     "an integer field takes {distribution: uniform, low: L, high: H} with whole numbers L ≤ H, drawn as "
     "the integers L..H, each equally likely"
