@@ -230,10 +230,10 @@ def _head(lines) -> list[str]:
 def test_revoking_a_token_ends_the_streams_its_tickets_opened(secured, monkeypatch) -> None:
     import threading
 
-    from service.api.routes import events
+    from service.api import event_feed
     from service.auth import revoke_token
 
-    monkeypatch.setattr(events, "HEARTBEAT_SECONDS", 1.0)
+    monkeypatch.setattr(event_feed, "HEARTBEAT_SECONDS", 1.0)
     study_id = secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, "alice")).json()["id"]
     unused = _ticket(secured, study_id, "alice")
     opened = _ticket(secured, study_id, "alice")

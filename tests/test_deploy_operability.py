@@ -261,7 +261,7 @@ def test_database_roles_owner_migrates_application_only_uses_rows(tmp_path) -> N
         token = _ttbi({"TTBI_DATABASE_URL": app_url}, "token", "create", "--name", "alice")
         assert token.returncode == 0, token.stderr
         refused = _ttbi({"TTBI_DATABASE_URL": app_url}, "db", "downgrade", "base")
-        assert "must be owner of table" in one_line_error(refused)  # the application role cannot drop the tables
+        assert "must be owner of" in one_line_error(refused)  # the application role cannot drop tables or indexes
         with admin.connect() as connection:
             supers = dict(connection.execute(text("SELECT rolname, rolsuper OR rolcreaterole OR rolcreatedb FROM "
                                                   "pg_roles WHERE rolname IN (:o, :a)"), {"o": owner, "a": app}).all())
