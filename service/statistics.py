@@ -2,29 +2,41 @@
 
 Per metric and grid point (service/sampling.py: `grid_point`), `grid_statistics` gives what docs/study.md,
 'Sampled fields', describes: the mean, the standard deviation, percentiles and the characteristic value, each with a
-bootstrap confidence interval (scipy.stats.bootstrap); the probability of exceeding thresholds with a binomial
-interval (scipy.stats.binomtest); and, for a study drawn for it, first-order and total Sobol' indices
-(SALib.analyze.sobol) or Morris screening (SALib.analyze.morris) with their intervals. Each estimate says how many
-samples it rests on. The intervals assume independent samples; for the stratified and low-discrepancy designs
+confidence interval; the probability of exceeding thresholds with a binomial interval (scipy.stats.binomtest); and,
+for a study drawn for it, first-order and total Sobol' indices (SALib.analyze.sobol) or Morris screening
+(SALib.analyze.morris) with their intervals. Each estimate says how many samples it rests on.
+
+Intervals: a percentile's is distribution-free, from the order statistics of the values (exact for any number of
+samples, and without an end where the samples cannot bound it); the mean's, the standard deviation's and the
+characteristic value's are BCa bootstrap intervals (scipy.stats.bootstrap) while a call has at most
+BOOTSTRAP_MAX_VALUES values to describe, and large-sample intervals beyond (`large_sample_intervals`: the t interval
+of the mean, the delta method for the others), which cost microseconds where the bootstrap of 10 000 values costs a
+quarter of a second. The intervals assume independent samples; for the stratified and low-discrepancy designs
 (Latin hypercube, Sobol', Halton) the true uncertainty is smaller, so their intervals are conservative.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import stats
 
-from .sampling import Sampling, grid_point, row_count, sample_index, unit_design
+from .sampling import SAMPLE_LABEL, Sampling, grid_point, row_count, sample_index, unit_design
 
 CONFIDENCE = 0.95
 PERCENTILES = (5.0, 50.0, 95.0)
 RESAMPLES = 2000  # bootstrap resamples: the interval ends move by about 1 % of its width between seeds
+# The bootstrap of the mean, std and characteristic value costs about 25 µs per value (2000 resamples) and 0.5 ms per
+# grid point: a call bootstraps when its grid points hold at most this many values (each counting at least
+# BOOTSTRAP_MIN_COST), about 50 ms; beyond, every grid point of the call gets the large-sample intervals.
+BOOTSTRAP_MAX_VALUES = 2000
+BOOTSTRAP_MIN_COST = 20
+INTERVALS = ("bootstrap", "large_sample")
+BOOTSTRAP_METHOD, LARGE_SAMPLE_METHOD = "BCa", "large-sample"
 CHARACTERISTIC_FRACTILE = 0.95  # an upper characteristic value: a peak is unfavourable when large
 BINOMIAL_METHODS = {"wilson": "wilson", "clopper_pearson": "exact"}  # our name -> scipy.stats.binomtest's
 # Thresholds of the standards, by metric (deck acceleration: per deck type, EN 1990 A2.4.4.2.1).
@@ -50,10 +62,12 @@ class Summary:
     confidence: float
     mean: Estimate
     std: Estimate
-    percentiles: dict[str, Estimate]  # '5', '50', '95', ... -> the percentile (numpy's linear interpolation)
+    # '5', '50', '95', ... -> the percentile (numpy's linear interpolation), its interval from order statistics
+    percentiles: dict[str, Estimate]
     characteristic: Estimate  # EN 1990 Annex D (D7.2, V_X unknown) at `characteristic_fractile`
     characteristic_fractile: float
-    interval_method: str  # the bootstrap's ('BCa', or 'percentile' where BCa has no answer)
+    # Of the mean, std and characteristic value: 'BCa' (or 'BCa (percentile where BCa has none)'), 'large-sample'
+    interval_method: str
 
 
 @dataclass(frozen=True)
@@ -144,9 +158,12 @@ def summarize(
     resamples: int = RESAMPLES,
     seed: int = 0,
     fractile: float = CHARACTERISTIC_FRACTILE,
+    intervals: str = "bootstrap",
 ) -> Summary:
-    """Mean, standard deviation (n − 1), percentiles and the characteristic value of the values, each with a BCa
-    bootstrap interval at `confidence` (`resamples` resamples, seeded: the same values give the same intervals)."""
+    """Mean, standard deviation (n − 1), percentiles and the characteristic value of the values, with intervals at
+    `confidence`: each percentile's from order statistics (`percentile_intervals`); the others' by a BCa bootstrap
+    (`resamples` resamples, seeded: the same values give the same intervals) or, with intervals="large_sample",
+    by `large_sample_intervals`."""
     array = _finite(values)
     _check_confidence(confidence)
     if array.size == 0:
@@ -154,6 +171,8 @@ def summarize(
     for q in percentiles:
         if not 0.0 <= q <= 100.0:
             raise ValueError(f"percentiles are between 0 and 100, got {q!r}")
+    if intervals not in INTERVALS:
+        raise ValueError(f"intervals {intervals!r} is not allowed; allowed: {', '.join(INTERVALS)}")
     qs = [float(q) for q in percentiles]
     n = array.size
     k_n = characteristic_factor(n, fractile) if n >= 2 else math.nan
@@ -161,17 +180,17 @@ def summarize(
     def statistic(x: np.ndarray, axis: int = -1) -> np.ndarray:
         mean = np.mean(x, axis=axis)
         std = np.std(x, axis=axis, ddof=1) if x.shape[axis] > 1 else np.full_like(mean, math.nan)
-        shown = np.percentile(x, qs, axis=axis) if qs else np.empty((0, *mean.shape))
-        return np.concatenate([mean[None], std[None], shown, (mean + k_n * std)[None]], axis=0)
+        return np.stack([mean, std, mean + k_n * std])
 
     point = statistic(array)
     low = high = np.full(point.shape, math.nan)
-    method = "BCa"
+    method = BOOTSTRAP_METHOD if intervals == "bootstrap" else LARGE_SAMPLE_METHOD
     if n >= 2 and np.ptp(array) == 0.0:
         low, high = point.copy(), point.copy()  # every resample is the same: the interval is the value
-    elif n >= 2:
+    elif n >= 2 and intervals == "bootstrap":
         low, high, method = _bootstrap(array, statistic, confidence, resamples, seed)
-    names = [f"{q:g}" for q in qs]
+    elif n >= 2:
+        low, high = large_sample_intervals(array, fractile, confidence)
 
     def estimate(i: int) -> Estimate:
         if not math.isfinite(point[i]):
@@ -179,16 +198,74 @@ def summarize(
         ends = (float(low[i]), float(high[i]))
         return Estimate(float(point[i]), *(ends if all(math.isfinite(e) for e in ends) else (None, None)))
 
+    shown = np.percentile(array, qs) if qs else np.empty(0)
+    ends = percentile_intervals(array, qs, confidence)
     return Summary(
         samples=n,
         confidence=confidence,
         mean=estimate(0),
         std=estimate(1),
-        percentiles={name: estimate(2 + i) for i, name in enumerate(names)},
-        characteristic=estimate(2 + len(qs)),
+        percentiles={f"{q:g}": Estimate(float(v), *e) for q, v, e in zip(qs, shown, ends, strict=True)},
+        characteristic=estimate(2),
         characteristic_fractile=fractile,
         interval_method=method,
     )
+
+
+def percentile_intervals(
+    values: Sequence[float] | np.ndarray, percentiles: Sequence[float], confidence: float = CONFIDENCE
+) -> list[tuple[float | None, float | None]]:
+    """Distribution-free intervals of the population's percentiles from the sorted values x_(1) ≤ ... ≤ x_(n):
+    [x_(l), x_(u)] with P(x_(l) ≤ ξ_p ≤ x_(u)) = P(l ≤ B ≤ u − 1) ≥ `confidence` for B ~ Binomial(n, p), each end
+    holding α/2 (any continuous distribution). An end the samples cannot give at that confidence is None (e.g. the
+    upper end of the 95th percentile of fewer than 72 samples at 95 %: the largest value is not far enough out)."""
+    array = np.sort(_finite(values))
+    n = array.size
+    if not percentiles:
+        return []
+    p = np.clip(np.asarray(percentiles, dtype=float) / 100.0, 0.0, 1.0)
+    alpha = 1.0 - confidence
+    cdf = stats.binom.cdf(np.arange(n + 1)[None, :], n, p[:, None])  # P(B ≤ k), k = 0..n
+    # l − 1 = the largest k with P(B ≤ k) ≤ α/2 (none: no lower end); u − 1 = the smallest k with P(B ≤ k) ≥ 1 − α/2.
+    below = np.count_nonzero(cdf <= alpha / 2, axis=1)  # = l, 1-based
+    above = np.count_nonzero(cdf < 1.0 - alpha / 2, axis=1)  # = u − 1
+    return [
+        (float(array[lo - 1]) if lo >= 1 else None, float(array[up]) if up < n else None)
+        for lo, up in zip(below, above, strict=True)
+    ]
+
+
+def large_sample_intervals(
+    values: Sequence[float] | np.ndarray, fractile: float = CHARACTERISTIC_FRACTILE, confidence: float = CONFIDENCE
+) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the mean, the standard deviation and the characteristic value m + k_n·s from the moments of
+    the values, for many samples (no distribution assumed): the mean's t interval m ± t·s/√n; the standard
+    deviation's by the delta method on log s, with Var(s²) = (m4 − s⁴·(n − 3)/(n − 1))/n (m4 the fourth central
+    moment), so that it stays positive; the characteristic value's ± z·SE with
+    Var(m + k·s) = s²/n + k²·Var(s) + 2k·Cov(m, s), Var(s) = Var(s²)/(4s²), Cov(m, s) = m3/(2·s·n)."""
+    array = _finite(values)
+    n = array.size
+    if n < 2:
+        raise ValueError(f"large-sample intervals need at least 2 samples, got {n}")
+    k_n = characteristic_factor(n, fractile)
+    mean = float(array.mean())
+    deviations = array - mean
+    s = float(np.sqrt(np.dot(deviations, deviations) / (n - 1)))
+    m3 = float(np.mean(deviations**3))
+    m4 = float(np.mean(deviations**4))
+    t = float(stats.t.ppf(0.5 + confidence / 2, n - 1))
+    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    se_mean = s / math.sqrt(n)
+    if s == 0.0:
+        return np.array([mean, 0.0, mean]), np.array([mean, 0.0, mean])
+    var_s = max(m4 - s**4 * (n - 3) / (n - 1), 0.0) / n / (4.0 * s * s)
+    cov = m3 / (2.0 * s * n)
+    se_char = math.sqrt(max(se_mean**2 + k_n**2 * var_s + 2.0 * k_n * cov, 0.0))
+    spread = math.exp(z * math.sqrt(var_s) / s)
+    characteristic = mean + k_n * s
+    low = np.array([mean - t * se_mean, s / spread, characteristic - z * se_char])
+    high = np.array([mean + t * se_mean, s * spread, characteristic + z * se_char])
+    return low, high
 
 
 def _bootstrap(array: np.ndarray, statistic, confidence: float, resamples: int, seed: int):
@@ -391,59 +468,79 @@ def sample_rows(sampling: Sampling) -> np.ndarray:
     return rows if sampling.analysis == "none" else rows[:0]
 
 
+def interval_kind(sizes: Iterable[int]) -> str:
+    """How a call with grid points of these sample counts gets the intervals of the mean, std and characteristic
+    value: 'bootstrap' when they hold at most BOOTSTRAP_MAX_VALUES values (each counting at least
+    BOOTSTRAP_MIN_COST), else 'large_sample'. The same for every grid point of the call."""
+    cost = sum(max(n, BOOTSTRAP_MIN_COST) for n in sizes if n >= 2)
+    return "bootstrap" if cost <= BOOTSTRAP_MAX_VALUES else "large_sample"
+
+
 def grid_statistics(
     sampling: Sampling,
     cases: Iterable[tuple[dict[str, str], float | None]],
-    thresholds: Sequence[tuple[float, str]] = (),
+    thresholds: Sequence[tuple[float, str]] | Callable[[dict[str, str]], Sequence[tuple[float, str]]] = (),
     percentiles: Sequence[float] = PERCENTILES,
     confidence: float = CONFIDENCE,
     resamples: int = RESAMPLES,
     seed: int = 0,
     binomial: str = "wilson",
     fractile: float = CHARACTERISTIC_FRACTILE,
+    describe: bool = True,
+    analyse: bool = True,
+    intervals: str | None = None,
 ) -> list[GridPointStatistics]:
     """The statistics of one metric (a peak, or an amplification factor) of a sampled study, per grid point.
 
     `cases`: (params of the case, its value or None) for the study's sampled cases (for amplification: the defect
     cases, each with its factor). Grouped by the params other than the sample (`grid_point`), each group's values
-    are placed at their design rows, and the summary, the exceedance of each threshold and the analysis the design
-    was drawn for are computed from them.
+    are placed at their design rows, and the summary and the exceedance of each threshold (`describe`; `thresholds`
+    may be a function of the grid point) and the analysis the design was drawn for (`analyse`) are computed from
+    them. `intervals` ('bootstrap' or
+    'large_sample') chooses how the mean, std and characteristic value get theirs; None: `interval_kind` of the
+    grid points' sample counts.
     """
-    groups: dict[str, tuple[dict[str, str], dict[int, float]]] = {}
+    groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
     rows = row_count(sampling)
+    sampled = set(sampling.distributions)
     for params, value in cases:
         index = sample_index(params)
         if index is None or not 0 <= index < rows:
             raise ValueError(f"case {params} is not a sample of this design (rows 0..{rows - 1})")
-        point = grid_point(params, sampling)
-        key = json.dumps(point, sort_keys=True)
-        values = groups.setdefault(key, (point, {}))[1]
+        key = tuple(sorted((k, v) for k, v in params.items() if k != SAMPLE_LABEL and k not in sampled))
+        if key not in groups:
+            groups[key] = (grid_point(params, sampling), {})
         if value is not None and math.isfinite(value):
-            values[index] = float(value)
+            groups[key][1][index] = float(value)
     described = sample_rows(sampling)
-    unit = unit_design(sampling) if sampling.analysis == "morris" else None
-    out = []
+    unit = unit_design(sampling) if analyse and sampling.analysis == "morris" else None
+    columns = []
     for point, values in groups.values():
         column = np.full(rows, math.nan)
         column[list(values)] = list(values.values())
-        stat = GridPointStatistics(grid_point=point, design_rows=rows, missing=rows - len(values), summary=None)
         chosen = column[described]
-        chosen = chosen[np.isfinite(chosen)]
-        if sampling.analysis == "morris":
+        columns.append((point, values, column, chosen[np.isfinite(chosen)]))
+    if intervals is None:
+        intervals = interval_kind(chosen.size for _, _, _, chosen in columns)
+    out = []
+    for point, values, column, chosen in columns:
+        stat = GridPointStatistics(grid_point=point, design_rows=rows, missing=rows - len(values), summary=None)
+        if describe and sampling.analysis == "morris":
             stat.notes.append(
                 "a Morris design's rows lie on its level grid, not samples of the distributions: it gives the screening only"
             )
-        elif chosen.size == 0:
+        elif describe and chosen.size == 0:
             stat.notes.append("no sample has a value yet")
-        else:
-            stat.summary = summarize(chosen, percentiles, confidence, resamples, seed, fractile)
-            stat.exceedances = [exceedance(chosen, t, source, confidence, binomial) for t, source in thresholds]
+        elif describe:
+            stat.summary = summarize(chosen, percentiles, confidence, resamples, seed, fractile, intervals)
+            limits = thresholds(point) if callable(thresholds) else thresholds
+            stat.exceedances = [exceedance(chosen, t, source, confidence, binomial) for t, source in limits]
         try:
-            if sampling.analysis == "sobol":
+            if analyse and sampling.analysis == "sobol":
                 stat.sensitivity = sobol_indices(
                     list(sampling.distributions), column, sampling.second_order, confidence, resamples, seed
                 )
-            elif sampling.analysis == "morris":
+            elif analyse and sampling.analysis == "morris":
                 stat.sensitivity = morris_screening(
                     list(sampling.distributions), unit, column, sampling.levels_used, confidence, resamples, seed
                 )

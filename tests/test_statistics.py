@@ -13,11 +13,15 @@ from scipy import stats
 
 from service.sampling import SAMPLE_LABEL, Sampling, unit_design
 from service.statistics import (
+    BOOTSTRAP_MAX_VALUES,
     MorrisScreening,
     SobolIndices,
     characteristic_factor,
     exceedance,
     grid_statistics,
+    interval_kind,
+    large_sample_intervals,
+    percentile_intervals,
     sobol_indices,
     standard_thresholds,
     summarize,
@@ -232,6 +236,73 @@ def test_bootstrap_intervals_cover_the_mean_and_median_as_often_as_they_say() ->
         assert 0.88 <= count / trials <= 0.99, (name, count)
 
 
+def test_percentile_intervals_are_the_order_statistics_of_scipys_quantile_test() -> None:
+    """The distribution-free interval of a percentile: [x_(l), x_(u)] as scipy.stats.quantile_test gives it, with no
+    end where the samples cannot bound the percentile at that confidence (the 95th percentile of fewer than 72)."""
+    rng = np.random.default_rng(7)
+    for n in (5, 20, 71, 72, 500):
+        x = rng.normal(size=n)
+        found = percentile_intervals(x, (5, 50, 95))
+        for (low, high), p in zip(found, (0.05, 0.5, 0.95), strict=True):
+            expected = stats.quantile_test(x, q=0, p=p).confidence_interval(0.95)
+            for end, reference in ((low, expected.low), (high, expected.high)):
+                assert (end is None and math.isnan(reference)) or end == reference, (n, p)
+        assert (found[2][1] is None) == (n < 72), n
+    single = summarize([2.5], percentiles=(50,))
+    assert (single.percentiles["50"].value, single.percentiles["50"].low, single.percentiles["50"].high) == (2.5, None, None)
+
+
+@pytest.mark.parametrize("distribution", ["normal", "lognormal"])
+def test_large_sample_intervals_cover_as_often_as_they_say(distribution: str) -> None:
+    rng = np.random.default_rng(11)
+    trials, n = 400, 300
+    sigma = 0.5  # of the lognormal's logarithm
+    if distribution == "normal":
+        mean, std = 10.0, 2.0
+    else:
+        mean = math.exp(sigma**2 / 2)
+        std = mean * math.sqrt(math.expm1(sigma**2))
+    characteristic = mean + characteristic_factor(n) * std
+    covered = np.zeros(3)
+    for _ in range(trials):
+        x = rng.normal(mean, std, n) if distribution == "normal" else rng.lognormal(0.0, sigma, n)
+        low, high = large_sample_intervals(x)
+        covered += (low <= [mean, std, characteristic]) & ([mean, std, characteristic] <= high)
+    # The standard deviation of a skewed response is covered a little less often (the BCa bootstrap's does too:
+    # about 0.9 for this lognormal at n = 300).
+    for name, count in zip(("mean", "std", "characteristic"), covered, strict=True):
+        assert 0.88 <= count / trials <= 0.99, (distribution, name, count)
+
+
+def test_many_values_get_large_sample_intervals_and_few_the_bootstrap() -> None:
+    """Every grid point of a call gets the same kind of interval: the bootstrap while the call has at most
+    BOOTSTRAP_MAX_VALUES values, the large-sample intervals beyond; both near each other for a normal response."""
+    n = 1200
+    definition = StudyDefinition.model_validate(
+        {
+            "name": "kinds",
+            "axes": {SPEED: [20, 40]},
+            "sampling": {"samples": n, "distributions": {MASS: {"distribution": "normal", "mean": MEAN, "std": STD}}},
+        }
+    )
+    specs = expand(definition, max_cases=2 * n, max_steps=10**9)
+    cases = [(s.params, _linear_peak(s.model)) for s in specs]
+    assert interval_kind([n, n]) == "large_sample" and interval_kind([n]) == "bootstrap"
+    assert interval_kind([1] * 10_000) == "bootstrap"  # a single value has no interval to compute
+    assert interval_kind([2] * (BOOTSTRAP_MAX_VALUES // 20 + 1)) == "large_sample"  # each grid point costs 20 at least
+    both = grid_statistics(definition.sampling, cases)
+    assert {p.summary.interval_method for p in both} == {"large-sample"}
+    (alone,) = grid_statistics(definition.sampling, [c for c in cases if c[0][SPEED] == "40"])
+    assert alone.summary.interval_method == "BCa"
+    large = next(p for p in both if p.grid_point[SPEED] == "40").summary
+    assert large.mean.value == pytest.approx(alone.summary.mean.value, rel=1e-12)
+    for name in ("mean", "std", "characteristic"):
+        a, b = getattr(large, name), getattr(alone.summary, name)
+        width = b.high - b.low
+        assert abs(a.low - b.low) < 0.1 * width and abs(a.high - b.high) < 0.1 * width, name
+    assert large.percentiles == alone.summary.percentiles  # order statistics either way
+
+
 def test_binomial_intervals_have_their_coverage() -> None:
     """Coverage computed exactly from the binomial distribution: Clopper–Pearson never covers less than 95 %, the
     Wilson interval 95 % on average over p."""
@@ -289,6 +360,8 @@ def test_the_standards_thresholds_by_metric() -> None:
         (lambda: summarize([1.0, 2.0], confidence=1.0), "confidence must be between 0 and 1"),
         (lambda: summarize([1.0, math.nan]), "every value must be a finite number"),
         (lambda: summarize([]), "no values"),
+        (lambda: summarize([1.0, 2.0], intervals="jackknife"), "allowed: bootstrap, large_sample"),
+        (lambda: large_sample_intervals([1.0]), "at least 2 samples"),
         (lambda: exceedance([1.0], 0.5, method="normal"), "allowed: wilson, clopper_pearson"),
         (lambda: sobol_indices(["a", "b"], np.ones(7)), "multiple of 4 rows, got 7"),
         (lambda: sobol_indices(["a", "b"], np.ones(8)), "do not vary"),

@@ -409,6 +409,35 @@ def amplification(session: Session, study_id: str, metric: str, filters: list | 
     return [_pair_row(r) for r in session.execute(stmt)]
 
 
+def sampled_values(session: Session, study_id: str, metric: str, of: str, filters: list | None = None
+                   ) -> list[tuple[str, dict, float, float | None]]:
+    """(case id, params, speed, value) of a study's cases for one metric, the rows the statistics of a sampled study
+    group by grid point (service/study_statistics.py). `of` 'peak': every case with its peak (None without one yet);
+    'amplification': every defect case whose baseline has the metric, with its factor, paired as `amplification`
+    pairs them (one SQL join; by rail seat for a void metric), None for an intact peak of 0."""
+    if of == "peak":
+        stmt = (select(Case.id, Case.params, Case.speed, Peak.value)
+                .outerjoin(Peak, and_(Peak.case_id == Case.result_case_id, Peak.metric == metric))
+                .where(Case.study_id == study_id, *(filters or [])).order_by(Case.position))
+        return [(r[0], r[1], r[2], r[3]) for r in session.execute(stmt)]
+    if is_void_metric(metric):
+        return [(r["case_id"], r["params"], r["speed"], r["amplification"])
+                for r in seat_amplification(session, study_id, metric, filters)]
+    stmt, _, _ = _pairs(study_id, filters or [], metric, details=False)
+    stmt = stmt.add_columns(Case.params, Case.speed).order_by(Case.position)
+    return [(r.case_id, r.params, r.speed, r.peak / r.baseline_peak if r.baseline_peak else None)
+            for r in session.execute(stmt)]
+
+
+def models_of(session: Session, case_ids: list[str]) -> dict[str, dict]:
+    """case id -> its resolved model, for a few cases (one per grid point, say)."""
+    found: dict[str, dict] = {}
+    for chunk in range(0, len(case_ids), 500):
+        found.update(session.execute(select(Case.id, Case.model)
+                                     .where(Case.id.in_(case_ids[chunk : chunk + 500]))).all())
+    return found
+
+
 def amplification_summary(session: Session, study_id: str) -> dict[str, Any]:
     """The answer of a study in one place, for `ttbi run`, GET /studies/{id}/amplification-summary, the dashboard and
     the standard figures: per quantity (a metric family: rail vertical acceleration, wheel–rail vertical force, ...)

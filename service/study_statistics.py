@@ -1,0 +1,366 @@
+"""The statistics and the sensitivity of a sampled study's metric, per grid point: the one place that reads the store
+for them (service/db/queries.py: sampled_values) and runs the estimators (service/statistics.py: grid_statistics).
+
+The API (GET /studies/{id}/statistics and /sensitivity), the CLI (ttbi stats, ttbi sensitivity: on the local store
+through this module, on a server through the API), the CSV files (service/exports.py) and the figures
+(service/plots.py) all take the dictionaries made here, so they show the same numbers. Values are in SI units: a
+peak in its metric's unit (solver/registry.py), an amplification factor and a probability dimensionless; a value
+that cannot be estimated (the standard deviation of one sample) is None, null in JSON.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+from .sampling import SAMPLE_LABEL, Sampling, describe_rows, row_count
+from .statistics import CHARACTERISTIC_FRACTILE, CONFIDENCE, PERCENTILES, Estimate, GridPointStatistics
+
+if TYPE_CHECKING:
+    from sqlalchemy.orm import Session
+
+    from .db.models import Study
+
+OF = ("peak", "amplification")
+MAX_PERCENTILES = 20
+USER_THRESHOLD = "given threshold"
+
+
+class StatisticsError(ValueError):
+    """Statistics that cannot be given for this study or request; `field` names the parameter at fault."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+
+
+def sampling_of(study: Study) -> Sampling:
+    """The study's sampling section; StatisticsError naming study_id for a study without one."""
+    section = (study.definition or {}).get("sampling")
+    if not section:
+        raise StatisticsError(
+            "study_id",
+            f"study '{study.name}' ({study.id[:8]}) is not sampled: it has no 'sampling' section, so its cases have no "
+            "distribution to describe (docs/study.md, 'Sampled fields'); its peaks and factors are in 'ttbi results' "
+            "and 'ttbi amplification'",
+        )
+    return Sampling.model_validate(section)
+
+
+def parse_percentiles(text: str | None) -> list[float]:
+    """'5,50,95' -> [5.0, 50.0, 95.0] (None or '': the default); StatisticsError naming 'percentiles' otherwise."""
+    if text is None or not text.strip():
+        return list(PERCENTILES)
+    found = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise StatisticsError("percentiles", f"'{item}' is not a number; give percentiles as 5,50,95") from None
+        if not 0.0 <= value <= 100.0:
+            raise StatisticsError("percentiles", f"{item} is outside 0..100; give percentiles as 5,50,95")
+        found.append(value)
+    if len(found) > MAX_PERCENTILES:
+        raise StatisticsError("percentiles", f"{len(found)} percentiles; at most {MAX_PERCENTILES}")
+    return sorted(set(found))
+
+
+def check_request(of: str, confidence: float, threshold: float | None = None) -> None:
+    """StatisticsError naming the parameter of a request the estimators cannot take."""
+    if of not in OF:
+        raise StatisticsError("of", f"'{of}' is not allowed; allowed: {', '.join(OF)}")
+    if not (isinstance(confidence, int | float) and 0.5 <= confidence < 1.0):
+        raise StatisticsError("confidence", f"{confidence!r} is outside 0.5 ≤ confidence < 1 (e.g. 0.95)")
+    if threshold is not None and not math.isfinite(threshold):
+        raise StatisticsError("threshold", "not a finite number")
+
+
+def _number(value: float | None) -> float | None:
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def _estimate(estimate: Estimate) -> dict[str, float | None]:
+    return {"value": _number(estimate.value), "low": _number(estimate.low), "high": _number(estimate.high)}
+
+
+def value_unit(metric: str, of: str) -> tuple[str, str, float]:
+    """(SI unit, display unit, display factor) of the values: the metric's for a peak, '-' for a factor."""
+    from solver.registry import UnknownMetricError, describe
+
+    if of == "amplification":
+        return "-", "-", 1.0
+    try:
+        spec = describe(metric)
+    except UnknownMetricError:
+        return "-", "-", 1.0
+    return spec.unit, spec.display_unit, spec.display_factor
+
+
+def _fields(sampling: Sampling) -> list[dict[str, Any]]:
+    """The sampled fields with their SI units and distributions, as the study gave them."""
+    from solver.model_doc import field_unit
+
+    return [
+        {"path": path, "unit": field_unit(path) or "", "distribution": distribution.model_dump(exclude_none=True)}
+        for path, distribution in sampling.distributions.items()
+    ]
+
+
+def sampling_summary(sampling: Sampling) -> dict[str, Any]:
+    return {
+        "analysis": sampling.analysis,
+        "design": sampling.design_used,
+        "samples": sampling.samples,
+        "rows": row_count(sampling),
+        "rows_text": describe_rows(sampling),
+        "seed": sampling.seed,
+        "fields": _fields(sampling),
+    }
+
+
+def _check_metric(metric: str, known_metrics: Callable[[], list[str]]) -> None:
+    from solver.registry import UnknownMetricError, check_names, describe
+
+    try:
+        describe(metric)
+        check_names([metric], known_metrics(), "metric")
+    except UnknownMetricError as error:
+        raise StatisticsError("metric", str(error)) from None
+
+
+def _known_metrics(session: Session, study_id: str) -> Callable[[], list[str]]:
+    def names() -> list[str]:
+        from .db.queries import study_models
+        from .study import names_of_models
+
+        return names_of_models(study_models(session, study_id))[0]
+
+    return names
+
+
+def _key(params: dict[str, str], sampled: set[str]) -> tuple:
+    return tuple(sorted((k, v) for k, v in params.items() if k != SAMPLE_LABEL and k not in sampled))
+
+
+class _Rows:
+    """A study's rows for one metric, grouped as grid_statistics groups them: each grid point's speed (None when the
+    speed is sampled) and the first of its cases (whose model gives the deck type)."""
+
+    def __init__(self, rows: list[tuple[str, dict, float, float | None]], sampling: Sampling):
+        sampled = set(sampling.distributions)
+        self.cases = [(params, value) for _, params, _, value in rows]
+        self.speeds: dict[tuple, set[float]] = {}
+        self.first: dict[tuple, str] = {}
+        for case_id, params, speed, _ in rows:
+            key = _key(params, sampled)
+            self.speeds.setdefault(key, set()).add(speed)
+            self.first.setdefault(key, case_id)
+        self.sampled = sampled
+
+    def speed(self, point: dict[str, str]) -> float | None:
+        speeds = self.speeds.get(_key(point, self.sampled), set())
+        return next(iter(speeds)) if len(speeds) == 1 else None
+
+
+def _thresholds(session: Session, rows: _Rows, metric: str, of: str, threshold: float | None):
+    """The thresholds of a grid point: the standards' for a peak (the deck acceleration limit of its deck type) and
+    the user's, as a function of the grid point."""
+    from .db.queries import models_of
+    from .statistics import DECK_METRIC_PREFIX, standard_thresholds
+
+    given = [(float(threshold), USER_THRESHOLD)] if threshold is not None else []
+    if of != "peak":
+        return lambda point: given
+    if not metric.startswith(DECK_METRIC_PREFIX):
+        standard = standard_thresholds(metric)
+        return lambda point: [*standard, *given]
+    models = models_of(session, list(rows.first.values()))
+    deck = {key: ((models.get(case_id) or {}).get("bridge") or {}).get("deck_type") for key, case_id in rows.first.items()}
+    return lambda point: [*standard_thresholds(metric, deck.get(_key(point, rows.sampled))), *given]
+
+
+def _grid(
+    session: Session,
+    study: Study,
+    metric: str,
+    of: str,
+    confidence: float,
+    filters: list | None,
+    known_metrics: Callable[[], list[str]] | None,
+    threshold: float | None = None,
+    percentiles: Sequence[float] = PERCENTILES,
+    describe: bool = True,
+    analyse: bool = True,
+) -> tuple[Sampling, _Rows, list[GridPointStatistics]]:
+    from .db.queries import sampled_values
+    from .statistics import grid_statistics
+
+    sampling = sampling_of(study)
+    check_request(of, confidence, threshold)
+    rows = _Rows(sampled_values(session, study.id, metric, of, filters), sampling)
+    if not any(value is not None for _, value in rows.cases):  # an unknown name, or no values yet
+        _check_metric(metric, known_metrics or _known_metrics(session, study.id))
+    thresholds = _thresholds(session, rows, metric, of, threshold)
+    found = grid_statistics(
+        sampling,
+        rows.cases,
+        thresholds=thresholds,
+        percentiles=percentiles,
+        confidence=confidence,
+        describe=describe,
+        analyse=analyse,
+    )
+    return sampling, rows, found
+
+
+def _reason(session: Session, study: Study, metric: str, of: str, found: list[GridPointStatistics], part: str) -> str | None:
+    """Why no grid point has statistics (`part` 'summary' or 'sensitivity'), in one sentence; None when one has."""
+    from .db.queries import amplification_unavailable, counts
+
+    if any(getattr(point, part) is not None for point in found):
+        return None
+    if of == "amplification" and not found:
+        return amplification_unavailable(session, study.id, metric)
+    if not found:
+        return "no case matches the filters"
+    states = ", ".join(f"{n} {state}" for state, n in counts(session, study.id).items() if n)
+    notes = sorted({note for point in found for note in point.notes})
+    return (
+        f"no grid point has {'statistics' if part == 'summary' else 'indices'} of {metric} yet"
+        + (f" ({'; '.join(notes)})" if notes else "")
+        + f"; the study's cases: {states}"
+    )
+
+
+def _point(rows: _Rows, point: GridPointStatistics) -> dict[str, Any]:
+    return {
+        "grid_point": point.grid_point,
+        "speed": rows.speed(point.grid_point),
+        "design_rows": point.design_rows,
+        "missing": point.missing,
+    }
+
+
+def study_statistics(
+    session: Session,
+    study: Study,
+    metric: str,
+    of: str = "peak",
+    percentiles: Sequence[float] = PERCENTILES,
+    threshold: float | None = None,
+    confidence: float = CONFIDENCE,
+    filters: list | None = None,
+    known_metrics: Callable[[], list[str]] | None = None,
+) -> dict[str, Any]:
+    """Per grid point of a sampled study, the statistics of `metric` (its peaks, or with of='amplification' the
+    factors of the defect cases over their twin baselines): the mean, std, percentiles and characteristic value with
+    their intervals, and the probability of exceeding the standards' thresholds (of the deck type of the grid point's
+    model) and `threshold` (SI units of the values). StatisticsError names the parameter it cannot take."""
+    sampling, rows, found = _grid(
+        session, study, metric, of, confidence, filters, known_metrics, threshold, percentiles, analyse=False
+    )
+    unit, display_unit, display_factor = value_unit(metric, of)
+    items = []
+    for point in found:
+        item = _point(rows, point)
+        summary = point.summary
+        item["samples"] = summary.samples if summary is not None else 0
+        item["summary"] = None
+        if summary is not None:
+            item["summary"] = {
+                "interval_method": summary.interval_method,
+                "mean": _estimate(summary.mean),
+                "std": _estimate(summary.std),
+                "percentiles": {name: _estimate(e) for name, e in summary.percentiles.items()},
+                "characteristic": _estimate(summary.characteristic),
+            }
+        item["exceedances"] = [
+            {
+                "threshold": e.threshold,
+                "source": e.source,
+                "samples": e.samples,
+                "exceeding": e.exceeding,
+                "method": e.method,
+                "probability": _estimate(e.probability),
+            }
+            for e in point.exceedances
+        ]
+        item["notes"] = point.notes
+        items.append(item)
+    return {
+        "study_id": study.id,
+        "metric": metric,
+        "of": of,
+        "unit": unit,
+        "display_unit": display_unit,
+        "display_factor": display_factor,
+        "confidence": confidence,
+        "percentiles": [float(q) for q in percentiles],
+        "characteristic_fractile": CHARACTERISTIC_FRACTILE,
+        "threshold": _number(threshold),
+        "sampling": sampling_summary(sampling),
+        "items": items,
+        "reason": _reason(session, study, metric, of, found, "summary"),
+    }
+
+
+def study_sensitivity(
+    session: Session,
+    study: Study,
+    metric: str,
+    of: str = "peak",
+    confidence: float = CONFIDENCE,
+    filters: list | None = None,
+    known_metrics: Callable[[], list[str]] | None = None,
+) -> dict[str, Any]:
+    """Per grid point of a sampled study drawn for an analysis, the sensitivity of `metric` (peaks or factors) to
+    its sampled fields: Sobol' indices S1, ST (and S2) with their intervals, or Morris's μ, μ* (with its interval)
+    and σ in the values' unit per unit of probability. StatisticsError names study_id for a study drawn for no
+    analysis."""
+    sampling = sampling_of(study)
+    if sampling.analysis == "none":
+        raise StatisticsError(
+            "study_id",
+            f"study '{study.name}' was drawn for statistics only (sampling.analysis: none): Sobol' indices need "
+            "analysis 'sobol' (a Saltelli design), Morris screening analysis 'morris' (docs/study.md, 'Sampled "
+            "fields'); its statistics are in 'ttbi stats' and GET /studies/{id}/statistics",
+        )
+    sampling, rows, found = _grid(session, study, metric, of, confidence, filters, known_metrics, describe=False)
+    from .statistics import MorrisScreening, SobolIndices
+
+    unit, display_unit, display_factor = value_unit(metric, of)
+    items = []
+    for point in found:
+        item = {**_point(rows, point), "sobol": None, "morris": None, "notes": point.notes}
+        found_indices = point.sensitivity
+        if isinstance(found_indices, SobolIndices):
+            item["sobol"] = {
+                "base_samples": found_indices.base_samples,
+                "first_order": {k: _estimate(e) for k, e in found_indices.first_order.items()},
+                "total": {k: _estimate(e) for k, e in found_indices.total.items()},
+                "second_order": None
+                if found_indices.second_order is None
+                else {a: {b: _estimate(e) for b, e in row.items()} for a, row in found_indices.second_order.items()},
+            }
+        elif isinstance(found_indices, MorrisScreening):
+            item["morris"] = {
+                "trajectories": found_indices.trajectories,
+                "mu": {k: _number(v) for k, v in found_indices.mu.items()},
+                "mu_star": {k: _estimate(e) for k, e in found_indices.mu_star.items()},
+                "sigma": {k: _number(v) for k, v in found_indices.sigma.items()},
+            }
+        items.append(item)
+    return {
+        "study_id": study.id,
+        "metric": metric,
+        "of": of,
+        "analysis": sampling.analysis,
+        "unit": unit,
+        "display_unit": display_unit,
+        "display_factor": display_factor,
+        "confidence": confidence,
+        "sampling": sampling_summary(sampling),
+        "items": items,
+        "reason": _reason(session, study, metric, of, found, "sensitivity"),
+    }
