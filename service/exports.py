@@ -74,3 +74,71 @@ def peaks_csv(items: list[dict], peaks: dict[str, dict[str, float]], metrics: li
                     [[c["id"], c["state"], *(c["params"].get(a, "") for a in axes), c["speed"], c["defect"],
                       c["baseline_case_id"], c["wall_time"], *(peaks.get(c["id"], {}).get(m) for m in metrics)]
                      for c in items])
+
+
+def _grid_axes(items: list[dict]) -> list[str]:
+    return sorted({k for item in items for k in item["grid_point"]})
+
+
+def _estimate_cells(estimate: dict | None) -> list:
+    return [None, None, None] if estimate is None else [estimate["value"], estimate["low"], estimate["high"]]
+
+
+def statistics_csv(body: dict) -> str:
+    """The statistics of a sampled study (service/study_statistics.py: study_statistics, or the same body read back
+    from the API): one row per grid point with its axes, speed, counts, each estimate with its interval ends, and
+    per threshold its value, source, count and probability."""
+    items = body["items"]
+    axes = _grid_axes(items)
+    unit = f"[{body['unit']}]"
+    names = [("mean", "mean"), ("std", "std")] + [(f"p{q:g}", None) for q in body["percentiles"]]
+    names.append(("characteristic", "characteristic"))
+    thresholds = max((len(item["exceedances"]) for item in items), default=0)
+    header = [*axes, "speed [m/s]", "samples", "missing"]
+    for name, _ in names:
+        header += [f"{name} {unit}", f"{name} low {unit}", f"{name} high {unit}"]
+    for i in range(1, thresholds + 1):
+        header += [f"threshold {i} {unit}", f"threshold {i} source", f"exceeding {i}", f"P(> threshold {i}) [-]",
+                   f"P(> threshold {i}) low [-]", f"P(> threshold {i}) high [-]"]
+    header += ["interval_method", "notes"]
+    rows = []
+    for item in items:
+        summary = item["summary"] or {}
+        row = [*(item["grid_point"].get(a, "") for a in axes), item["speed"], item["samples"], item["missing"]]
+        for name, key in names:
+            estimate = summary.get(key) if key else (summary.get("percentiles") or {}).get(name[1:])
+            row += _estimate_cells(estimate)
+        for i in range(thresholds):
+            found = item["exceedances"][i] if i < len(item["exceedances"]) else None
+            row += ([found["threshold"], found["source"], found["exceeding"], *_estimate_cells(found["probability"])]
+                    if found else [None] * 6)
+        row += [summary.get("interval_method"), "; ".join(item["notes"])]
+        rows.append(row)
+    return csv_text(header, rows)
+
+
+def sensitivity_csv(body: dict) -> str:
+    """The sensitivity of a sampled study (service/study_statistics.py: study_sensitivity, or the API's body): one
+    row per grid point, sampled field and index (S1, ST, S2 with another field; mu, mu_star, sigma) with its
+    interval ends, the unit of the index and the count it rests on."""
+    items = body["items"]
+    axes = _grid_axes(items)
+    header = [*axes, "speed [m/s]", "field", "index", "with field", "value", "low", "high", "unit", "samples"]
+    rows = []
+    for item in items:
+        lead = [*(item["grid_point"].get(a, "") for a in axes), item["speed"]]
+        sobol, morris = item["sobol"], item["morris"]
+        if sobol is not None:
+            for index, key in (("S1", "first_order"), ("ST", "total")):
+                for field, estimate in sobol[key].items():
+                    rows.append([*lead, field, index, "", *_estimate_cells(estimate), "-", sobol["base_samples"]])
+            for field, pairs in (sobol["second_order"] or {}).items():
+                for other, estimate in pairs.items():
+                    rows.append([*lead, field, "S2", other, *_estimate_cells(estimate), "-", sobol["base_samples"]])
+        if morris is not None:
+            for field in morris["mu_star"]:
+                for index, cells in (("mu", [morris["mu"][field], None, None]),
+                                     ("mu_star", _estimate_cells(morris["mu_star"][field])),
+                                     ("sigma", [morris["sigma"][field], None, None])):
+                    rows.append([*lead, field, index, "", *cells, body["unit"], morris["trajectories"]])
+    return csv_text(header, rows)

@@ -15,14 +15,17 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from .sampling import SAMPLE_LABEL, Sampling, describe_rows, row_count
-from .statistics import CHARACTERISTIC_FRACTILE, CONFIDENCE, PERCENTILES, Estimate, GridPointStatistics
 
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
 
     from .db.models import Study
+    from .statistics import Estimate, GridPointStatistics
 
+# Imported by the API at start, so service/statistics.py (scipy.stats, a second to import) is loaded on first use.
 OF = ("peak", "amplification")
+CONFIDENCE = 0.95  # = service.statistics.CONFIDENCE
+PERCENTILES = (5.0, 50.0, 95.0)  # = service.statistics.PERCENTILES
 MAX_PERCENTILES = 20
 USER_THRESHOLD = "given threshold"
 
@@ -120,10 +123,9 @@ def sampling_summary(sampling: Sampling) -> dict[str, Any]:
 
 
 def _check_metric(metric: str, known_metrics: Callable[[], list[str]]) -> None:
-    from solver.registry import UnknownMetricError, check_names, describe
+    from solver.registry import UnknownMetricError, check_names
 
     try:
-        describe(metric)
         check_names([metric], known_metrics(), "metric")
     except UnknownMetricError as error:
         raise StatisticsError("metric", str(error)) from None
@@ -257,6 +259,8 @@ def study_statistics(
     factors of the defect cases over their twin baselines): the mean, std, percentiles and characteristic value with
     their intervals, and the probability of exceeding the standards' thresholds (of the deck type of the grid point's
     model) and `threshold` (SI units of the values). StatisticsError names the parameter it cannot take."""
+    from .statistics import CHARACTERISTIC_FRACTILE
+
     sampling, rows, found = _grid(
         session, study, metric, of, confidence, filters, known_metrics, threshold, percentiles, analyse=False
     )

@@ -32,6 +32,7 @@ from .routes import (
     metrics,
     plots,
     results,
+    statistics,
     studies,
     tokens,
     workers,
@@ -77,8 +78,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app.mount("/static", StaticFiles(directory=WEB), name="static")
     app.include_router(dashboard.router)
     app.include_router(health.router)
-    for router in (studies.router, cases.router, results.router, plots.router, events.router, event_tickets.router,
-                   tokens.router, workers.router, metrics.router):
+    for router in (studies.router, cases.router, results.router, statistics.router, plots.router, events.router,
+                   event_tickets.router, tokens.router, workers.router, metrics.router):
         app.include_router(router)
     return app
 

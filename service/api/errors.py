@@ -18,6 +18,7 @@ from ..filters import FilterError
 from ..ids import AmbiguousId
 from ..plot_kinds import PlotError
 from ..study import StudyError
+from ..study_statistics import StatisticsError
 
 log = logging.getLogger("ttbi.api")
 PROBLEM = "application/problem+json"
@@ -94,6 +95,10 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(PlotError)
     async def _plot(_: Request, exc: PlotError):
         return problem(422, "Cannot draw this plot", str(exc), errors=[{"field": exc.field, "message": exc.message}])
+
+    @app.exception_handler(StatisticsError)
+    async def _statistics(_: Request, exc: StatisticsError):
+        return problem(422, "No statistics", str(exc), errors=[{"field": exc.field, "message": exc.message}])
 
     @app.exception_handler(DataError)
     async def _data(_: Request, exc: DataError):

@@ -180,6 +180,118 @@ class AmplificationSummary(BaseModel):
                                       "or not recorded, defect cases or baselines not finished)")
 
 
+class Interval(BaseModel):
+    """An estimate and its confidence interval, in the unit of the values it describes; null where it cannot be
+    estimated (the standard deviation of one sample, a percentile's end the samples cannot bound)."""
+
+    value: float | None
+    low: float | None = Field(description="Lower end of the interval (null: none)")
+    high: float | None = Field(description="Upper end of the interval (null: none)")
+
+
+class SampledField(BaseModel):
+    path: str = Field(description="Dotted model path, e.g. train.vehicle.car_body_mass")
+    unit: str = Field(description="SI unit of the field ('' for a whole number)")
+    distribution: dict[str, Any] = Field(description="The distribution and its parameters as the study gives them")
+
+
+class SamplingInfo(BaseModel):
+    """The study's sampling section as drawn."""
+
+    analysis: Literal["none", "sobol", "morris"]
+    design: str = Field(description="latin_hypercube, sobol, halton, monte_carlo, saltelli or morris")
+    samples: int = Field(description="N: samples, base samples of the Saltelli design, or Morris trajectories")
+    rows: int = Field(description="Rows of the design: cases per grid point")
+    rows_text: str = Field(description="How the rows come about, e.g. '80 samples (Saltelli design: 16 × (3 + 2))'")
+    seed: int
+    fields: list[SampledField]
+
+
+class GridPointBase(BaseModel):
+    grid_point: dict[str, str] = Field(description="The labels of the grid point: axis path -> label (without the "
+                                       "sample and the sampled fields)")
+    speed: float | None = Field(description="Train speed of the grid point, m/s (null when the speed is sampled)")
+    design_rows: int = Field(description="Rows of the design at this grid point")
+    missing: int = Field(description="Rows without a value: no result yet, failed, or (factors) no baseline result")
+    notes: list[str] = Field(description="Why something is not given")
+
+
+class SummaryStatistics(BaseModel):
+    interval_method: str = Field(description="Of the mean, std and characteristic value: 'BCa' (bootstrap) or "
+                                 "'large-sample' (docs/study.md); percentiles' intervals are from order statistics")
+    mean: Interval
+    std: Interval = Field(description="Standard deviation (n − 1)")
+    percentiles: dict[str, Interval] = Field(description="'5', '50', ... -> the percentile (linear interpolation)")
+    characteristic: Interval = Field(description="EN 1990 Annex D (D7.2, V_X unknown) m + k_n·s at "
+                                     "characteristic_fractile")
+
+
+class Exceedance(BaseModel):
+    threshold: float = Field(description="In the unit of the values")
+    source: str = Field(description="The standard it comes from, or 'given threshold'")
+    samples: int
+    exceeding: int = Field(description="Samples above the threshold")
+    method: str = Field(description="The binomial interval: wilson or clopper_pearson")
+    probability: Interval = Field(description="P(value > threshold), dimensionless")
+
+
+class GridPointStatistics(GridPointBase):
+    samples: int = Field(description="Samples the summary rests on")
+    summary: SummaryStatistics | None
+    exceedances: list[Exceedance]
+
+
+class StatisticsBase(BaseModel):
+    study_id: str
+    metric: str
+    of: Literal["peak", "amplification"] = Field(description="Peaks of every case, or amplification factors of the "
+                                                 "defect cases over their twin baselines")
+    unit: str = Field(description="SI unit of the values (the metric's for peaks, '-' for factors); probabilities "
+                      "and Sobol' indices are dimensionless")
+    display_unit: str = Field(description="Unit for tables and figures (solver/registry.py)")
+    display_factor: float = Field(description="Displayed value = SI value × display_factor")
+    confidence: float = Field(description="Confidence level of every interval")
+    sampling: SamplingInfo
+    reason: str | None = Field(None, description="Why no grid point has a result; null when one has")
+
+
+class StudyStatistics(StatisticsBase):
+    """Per grid point of a sampled study, the distribution of a metric's peaks or factors (docs/study.md)."""
+
+    percentiles: list[float]
+    characteristic_fractile: float
+    threshold: float | None = Field(description="The given threshold (in the unit of the values), or null")
+    items: list[GridPointStatistics]
+
+
+class SobolResult(BaseModel):
+    base_samples: int = Field(description="Complete Saltelli blocks the indices rest on")
+    first_order: dict[str, Interval] = Field(description="Sampled field -> S1 (dimensionless)")
+    total: dict[str, Interval] = Field(description="Sampled field -> ST (dimensionless)")
+    second_order: dict[str, dict[str, Interval]] | None = Field(description="Field -> later field -> S2 (with "
+                                                                 "sampling.second_order), else null")
+
+
+class MorrisResult(BaseModel):
+    trajectories: int = Field(description="Complete trajectories the screening rests on")
+    mu: dict[str, float | None] = Field(description="Field -> mean elementary effect, in the unit of the values "
+                                        "per unit of the field's non-exceedance probability")
+    mu_star: dict[str, Interval] = Field(description="Field -> mean absolute elementary effect (same unit)")
+    sigma: dict[str, float | None] = Field(description="Field -> standard deviation of the effects (same unit)")
+
+
+class GridPointSensitivity(GridPointBase):
+    sobol: SobolResult | None
+    morris: MorrisResult | None
+
+
+class StudySensitivity(StatisticsBase):
+    """Per grid point of a sampled study drawn for an analysis, the sensitivity of a metric to its sampled fields."""
+
+    analysis: Literal["sobol", "morris"]
+    items: list[GridPointSensitivity]
+
+
 class ResultRow(BaseModel):
     case_id: str
     study_id: str
