@@ -36,6 +36,9 @@ class Backend(Protocol):
     def amplification_reason(self, study_id: str, metric: str) -> str: ...
     def warnings(self, study_id: str) -> Counter: ...
     def cancel(self, study_id: str) -> None: ...
+    def statistics(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                   confidence: float) -> dict: ...
+    def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict: ...
 
 
 def as_time(value: Any) -> datetime | None:
@@ -128,6 +131,26 @@ class LocalBackend:
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))
 
+    def statistics(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                   confidence: float) -> dict:
+        """The statistics of a sampled study's metric (service/study_statistics.py), as the API's StudyStatistics
+        serialises them; StatisticsError names the parameter it cannot take."""
+        from .api.schemas import StudyStatistics
+        from .study_statistics import parse_percentiles, study_statistics
+
+        with session_scope(self.url) as session:
+            body = study_statistics(session, self._study(session, study_id), metric, of,
+                                    parse_percentiles(percentiles), threshold, confidence)
+        return StudyStatistics(**body).model_dump(mode="json")
+
+    def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict:
+        from .api.schemas import StudySensitivity
+        from .study_statistics import study_sensitivity
+
+        with session_scope(self.url) as session:
+            body = study_sensitivity(session, self._study(session, study_id), metric, of, confidence)
+        return StudySensitivity(**body).model_dump(mode="json")
+
     def cancel(self, study_id: str) -> None:
         from .studies import cancel_study
 
@@ -146,7 +169,11 @@ class LocalBackend:
 
 
 class ServerError(RuntimeError):
-    """An error answer of the API, as one line (status, title, detail)."""
+    """An error answer of the API, as one line (status, title, detail); `errors` the fields a 422 names."""
+
+    def __init__(self, message: str, status: int = 0, errors: list[dict] | None = None):
+        super().__init__(message)
+        self.status, self.errors = status, errors or []
 
 
 class ServerBackend:
@@ -171,9 +198,10 @@ class ServerBackend:
         if response.status_code >= 400:
             try:
                 body = response.json()
-                raise ServerError(f"{response.status_code} {body.get('title', '')}: {body.get('detail', '')}")
             except ValueError:
-                raise ServerError(f"{response.status_code}: {response.text[:200]}") from None
+                raise ServerError(f"{response.status_code}: {response.text[:200]}", response.status_code) from None
+            raise ServerError(f"{response.status_code} {body.get('title', '')}: {body.get('detail', '')}",
+                              response.status_code, body.get("errors") if isinstance(body, dict) else None)
         return response.json()
 
     def _pages(self, path: str, **params: Any) -> list[dict]:
@@ -218,6 +246,25 @@ class ServerBackend:
 
     def warnings(self, study_id: str) -> Counter:
         return _warnings_of(self.cases(study_id))
+
+    def _refusal(self, path: str, **params: Any) -> Any:
+        """GET, with a 422 that names a parameter raised as StatisticsError (as the local store raises it)."""
+        from .study_statistics import StatisticsError
+
+        try:
+            return self._get(path, **params)
+        except ServerError as error:
+            if error.status == 422 and error.errors:
+                raise StatisticsError(error.errors[0]["field"], error.errors[0]["message"]) from None
+            raise
+
+    def statistics(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                   confidence: float) -> dict:
+        return self._refusal(f"/api/v1/studies/{study_id}/statistics", metric=metric, of=of,
+                             percentiles=percentiles or None, threshold=threshold, confidence=confidence)
+
+    def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict:
+        return self._refusal(f"/api/v1/studies/{study_id}/sensitivity", metric=metric, of=of, confidence=confidence)
 
     def cancel(self, study_id: str) -> None:
         self._check(self.client.post(f"/api/v1/studies/{study_id}/cancel"), f"/studies/{study_id}")

@@ -384,7 +384,9 @@ def sobol_indices(
         calc_second_order=second_order,
         num_resamples=resamples,
         conf_level=confidence,
-        seed=seed,
+        # SALib seeds its bootstrap only for a truthy seed (`if seed:`), so seed 0 drew unseeded intervals; a seed
+        # sequence is truthy and gives the generator of the integer itself (numpy.random.default_rng(seed)).
+        seed=np.random.SeedSequence(seed),
     )
     first = {name: _interval(result["S1"][i], result["S1_conf"][i]) for i, name in enumerate(names)}
     total = {name: _interval(result["ST"][i], result["ST_conf"][i]) for i, name in enumerate(names)}

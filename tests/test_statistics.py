@@ -165,6 +165,12 @@ def test_sobol_indices_of_the_ishigami_function_through_a_study() -> None:
     assert point.summary.mean.low <= 3.5 <= point.summary.mean.high
 
 
+def test_sobol_intervals_are_the_same_for_the_same_values_and_seed() -> None:
+    y = np.random.default_rng(0).normal(size=32 * 4)
+    runs = [sobol_indices(["a", "b"], y, seed=seed) for seed in (0, 0, 1)]
+    assert runs[0] == runs[1] and runs[0].first_order["a"].low != runs[2].first_order["a"].low
+
+
 def test_second_order_indices_of_the_ishigami_function() -> None:
     sampling = Sampling.model_validate(_uniform_sampling(1024, "sobol", second_order=True))
     unit = unit_design(sampling)

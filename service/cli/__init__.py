@@ -2,8 +2,8 @@
 
 One module per job: format (output, numbers with units), backend (the local store or a server), files (the user's
 YAML files, output files), summary (amplification tables), local (case, run, validate: computed here), store (the
-commands on stored studies), tokens, server (serve, worker, worker-health, warm-up), db (migrations), en1991 and
-schema (model fields and metrics).
+commands on stored studies), stats (statistics and sensitivity of sampled studies), tokens, server (serve, worker,
+worker-health, warm-up), db (migrations), en1991 and schema (model fields and metrics).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import typer
 from pydantic import ValidationError
 
 from ..config import SettingsError, settings_problem
-from . import en1991, local, schema, server, store
+from . import en1991, local, schema, server, stats, store
 from .db import db_app
 from .format import err
 from .tokens import token_app
@@ -68,6 +68,8 @@ app.command()(store.cases)
 app.command()(store.results)
 app.command()(store.export)
 app.command("amplification")(store.amplification_cmd)
+app.command("stats")(stats.stats_cmd)
+app.command("sensitivity")(stats.sensitivity_cmd)
 app.command()(store.cancel)
 app.command()(store.retry)
 app.command()(store.plot)

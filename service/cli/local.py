@@ -309,11 +309,23 @@ def validate(
     console.print(f"{study_file}: study '{definition.name}' is valid", highlight=False)
     console.print(f"cases: {len(specs)} ({baselines} intact baselines, {added} of them added; "
                   f"{len(specs) - baselines} defect cases)", highlight=False)
+    if definition.sampling is not None:
+        _print_sampling(definition.sampling, specs)
     console.print(f"time steps: {sum(steps):,} in all, {min(steps):,} to {max(steps):,} per case, step "
                   + " / ".join(f"{number(dt * 1e6)} µs" for dt in step_sizes), highlight=False)
     _print_estimate(settings, definition, specs, steps)
     print_warnings(Counter(coarse))
     _print_layouts(definition, models)
+
+
+def _print_sampling(sampling, specs: list) -> None:
+    """The sampling factor of the count: the design's rows per grid point, how they come about, and the fields."""
+    from ..sampling import describe_rows, grid_point
+
+    points = {tuple(sorted(grid_point(s.params, sampling).items())) for s in specs}
+    console.print(f"sampling: {describe_rows(sampling)} per grid point × {len(points)} grid points "
+                  f"({sampling.design_used} design, seed {sampling.seed}, analysis {sampling.analysis}) of "
+                  + ", ".join(sampling.distributions), highlight=False, soft_wrap=True)
 
 
 MAX_LAYOUTS_SHOWN = 3  # distinct layouts `validate` prints (axes that move the bridge or points make more)
