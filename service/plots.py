@@ -10,7 +10,16 @@ Kinds (the paper's figures in brackets):
   baseline overlaid, the channel's output point (or mid-span) marked (Figs. 6, 7, 9);
 - ``en1991_envelope``: EN-filtered deck acceleration against speed per HSLM-A train and its envelope over all
   trains, with the limit of bridge.deck_type, the governing point and the resonance speeds v = f0·D/i;
-- ``en1991_factor``: φ'_dyn of the deflection and of the bending moment (stress) against speed per HSLM-A train.
+- ``en1991_factor``: φ'_dyn of the deflection and of the bending moment (stress) against speed per HSLM-A train;
+- sampled studies (service/study_statistics.py): ``histogram`` (the distribution of a metric's peaks or factors per
+  grid point at one speed, histogram and empirical CDF, with the standard's limit and a given threshold),
+  ``percentiles`` (the band between the lowest and highest percentile asked and the median against speed),
+  ``sobol`` (first-order and total Sobol' indices with their intervals, largest total on top) and ``morris`` (μ*
+  with its interval and σ, largest on top).
+
+In a sampled study the ``speed``, ``sleepers`` and ``heatmap`` figures do not draw one line per sample: the sample
+and the sampled fields are no axes; ``speed`` draws the mean over the samples with the 5–95 % band, ``sleepers``
+and ``heatmap`` the mean.
 
 A series whose values differ by less than the metric's floor (solver.metrics.floors: round-off, not a response)
 is drawn flat at its mean on a y range widened around it, and no axis uses an additive offset: round-off is never
@@ -24,6 +33,7 @@ it needs at start).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import re
 from collections import defaultdict
@@ -39,7 +49,8 @@ from solver.registry import MetricFamily, UnknownMetricError, check_names, descr
 from .db.models import Case, Peak, Study
 from .db.queries import amplification, amplification_summary, amplification_unavailable, peaks_of, series_of
 from .en1991 import KMH, En1991Error, en1991_summary, variant_label
-from .plot_kinds import EN1991_KINDS, FORMATS, KINDS, PlotError
+from .plot_kinds import EN1991_KINDS, FORMATS, KINDS, SAMPLED_KINDS, PlotError
+from .sampling import SAMPLE_LABEL, Sampling, describe_rows
 from .study import DEFECT_AXIS, INTACT, SPEED_UNITS, names_of_models, speed_unit
 
 if TYPE_CHECKING:
@@ -48,6 +59,9 @@ if TYPE_CHECKING:
 SPEED_AXIS = "train.speed"
 FLAT_MARGIN = 0.05  # a flat series' y range: its value ± 5 % (± 1 display unit around 0)
 SERIES_RESOLUTION = 2 * float(np.finfo(np.float32).eps)  # relative: stored series are float32 (db.queries)
+SAMPLE_BAND = (5.0, 95.0)  # the band of a sampled study's speed figure, percent
+MAX_DRAWN_POINTS = 8  # grid points overlaid in a histogram, or drawn side by side in a sensitivity figure
+SAME_VALUE = 1e-9  # relative: samples this close are one value (factors of twins equal up to round-off)
 
 
 @dataclass
@@ -80,6 +94,30 @@ def _peak_rows(session: Session, study_id: str, metric: str) -> list[_PeakRow]:
 
 def _other_axes(row: _PeakRow, *skip: str) -> str:
     return ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(row.params.items()) if k not in skip)
+
+
+def study_sampling(study: Study) -> Sampling | None:
+    section = (study.definition or {}).get("sampling")
+    return Sampling.model_validate(section) if section else None
+
+
+def sampled_labels(study: Study) -> set[str]:
+    """The labels of a sampled study that are no axes: the sample and every sampled field (none without sampling)."""
+    sampling = study_sampling(study)
+    return set() if sampling is None else {SAMPLE_LABEL, *sampling.distributions}
+
+
+def mean_over_samples(rows: list[_PeakRow], sampled: set[str]) -> list[_PeakRow]:
+    """One row per grid point and speed with the mean peak over its samples (the rows themselves without any)."""
+    if not sampled:
+        return rows
+    groups: dict[tuple, list[_PeakRow]] = {}
+    for r in rows:
+        labels = tuple(sorted((k, v) for k, v in r.params.items() if k not in sampled))
+        groups.setdefault((labels, r.is_baseline, r.defect, r.speed), []).append(r)
+    return [dataclasses.replace(max(found, key=lambda r: r.peak), params=dict(key[0]),
+                                peak=float(np.mean([r.peak for r in found])))
+            for key, found in groups.items()]
 
 
 def _y_label(metric: str) -> tuple[str, float]:
@@ -231,9 +269,20 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
     styles = defect_styles(session, study)
     lines: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     unit = speed_unit(study.definition or {})
+    sampled = sampled_labels(study)
     for r in rows:
-        lines[(INTACT if r.is_baseline else r.defect, _other_axes(r, SPEED_AXIS, DEFECT_AXIS))].append(
+        lines[(INTACT if r.is_baseline else r.defect, _other_axes(r, SPEED_AXIS, DEFECT_AXIS, *sampled))].append(
             (r.speed / SPEED_UNITS[unit], r.peak * factor))
+    bands: dict[tuple[str, str], tuple[list[float], list[float], list[float]]] = {}
+    if sampled:  # the samples of a line at one speed: their mean, and the band SAMPLE_BAND around it
+        for key, points in lines.items():
+            by_speed: dict[float, list[float]] = defaultdict(list)
+            for x, y in points:
+                by_speed[x].append(y)
+            xs = sorted(by_speed)
+            ends = [np.percentile(by_speed[x], SAMPLE_BAND) for x in xs]
+            bands[key] = (xs, [float(e[0]) for e in ends], [float(e[1]) for e in ends])
+            lines[key] = [(x, float(np.mean(by_speed[x]))) for x in xs]
     fig = _new_figure()
     ax = fig.axes[0]
     # The baseline first, wide and pale: defect curves drawn on it stay visible, and say when they coincide.
@@ -242,15 +291,24 @@ def plot_speed(session: Session, study: Study, metric: str) -> Figure:
         x, y = zip(*sorted(points), strict=True)
         y = flat_within(y, floor)
         suffix = f" [{other}]" if other else ""
+        style = BASELINE_STYLE if defect == INTACT else styles.get(defect, {})
+        if (defect, other) in bands:
+            xs, low, high = bands[(defect, other)]
+            ax.fill_between(xs, low, high, color=style.get("color", "grey"), alpha=0.15 if defect == INTACT else 0.2,
+                            lw=0, zorder=0)
         if defect == INTACT:
             ax.plot(x, y, label=f"{INTACT} (baseline){suffix}", zorder=1, **BASELINE_STYLE)
             continue
         same = " (= intact)" if _same_as(points, baselines.get(other, {})) else ""
-        ax.plot(x, y, label=f"{defect}{suffix}{same}", zorder=3, **styles.get(defect, {}))
+        ax.plot(x, y, label=f"{defect}{suffix}{same}", zorder=3, **style)
     ax.set_xlabel(f"Train speed ({unit})")
     ax.set_ylabel(label)
     finish_y_axis(ax, floor)
-    _title(ax, study, metric, "peak against speed", _representative_model(session, study))
+    what = "peak against speed"
+    if sampled:
+        what = (f"mean peak over the samples against speed, band {SAMPLE_BAND[0]:g}–{SAMPLE_BAND[1]:g} % of the "
+                "samples")
+    _title(ax, study, metric, what, _representative_model(session, study))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     return fig
@@ -263,7 +321,8 @@ def _sleeper_group(sleepers: list[dict], spacing: float) -> str:
 
 
 def plot_sleepers(session: Session, study: Study, metric: str, speed: float | None) -> Figure:
-    rows = _peak_rows(session, study.id, metric)
+    sampled = sampled_labels(study)
+    rows = mean_over_samples(_peak_rows(session, study.id, metric), sampled)
     speeds = sorted({r.speed for r in rows})
     if speed is None:
         speed = speeds[-1]
@@ -304,7 +363,8 @@ def plot_sleepers(session: Session, study: Study, metric: str, speed: float | No
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel(label)
     finish_y_axis(ax, floor)
-    _title(ax, study, metric, f"peak at {speed:g} m/s against unsupported sleepers", _representative_model(session, study))
+    what = f"{'mean peak over the samples' if sampled else 'peak'} at {speed:g} m/s against unsupported sleepers"
+    _title(ax, study, metric, what, _representative_model(session, study))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     return fig
@@ -315,20 +375,29 @@ def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axi
     if not rows:
         raise PlotError("metric", f"no amplification factors of '{metric}': "
                         + amplification_unavailable(session, study.id, metric))
-    axes = set(rows[0]["params"])
+    sampled = sampled_labels(study)
+    axes = set(rows[0]["params"]) - sampled
     for field, axis in (("x_axis", x_axis), ("y_axis", y_axis)):
+        if axis in sampled:
+            raise PlotError(field, f"'{axis}' is sampled, not an axis: each cell is the mean over the samples; "
+                            f"axes: {', '.join(sorted(axes))}")
         if axis not in axes:
             raise PlotError(field, f"'{axis}' is not an axis of this study; axes: {', '.join(sorted(axes))}")
     xs = list(dict.fromkeys(r["params"][x_axis] for r in rows))
     ys = list(dict.fromkeys(r["params"][y_axis] for r in rows))
     if x_axis == SPEED_AXIS:
         xs.sort(key=float)
+    # The factors of one cell and grid point (its samples): their mean; several grid points per cell (other axes):
+    # the worst of them.
+    cells: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        if r["amplification"] is not None:
+            cells[tuple(sorted((k, v) for k, v in r["params"].items() if k not in sampled))].append(r["amplification"])
     grid = np.full((len(ys), len(xs)), np.nan)
-    for r in rows:  # several cases per cell (other axes): the worst one
-        if r["amplification"] is None:
-            continue
-        i, j = ys.index(r["params"][y_axis]), xs.index(r["params"][x_axis])
-        grid[i, j] = np.nanmax([grid[i, j], r["amplification"]])
+    for labels, factors in cells.items():
+        params = dict(labels)
+        i, j = ys.index(params[y_axis]), xs.index(params[x_axis])
+        grid[i, j] = np.nanmax([grid[i, j], float(np.mean(factors))])
     from matplotlib.colors import TwoSlopeNorm
 
     fig = _figure(figsize=(1.2 * len(xs) + 3, 0.45 * len(ys) + 2))
@@ -348,8 +417,9 @@ def plot_heatmap(session: Session, study: Study, metric: str, x_axis: str, y_axi
     ax.set_xlabel("Train speed (m/s)" if x_axis == SPEED_AXIS else x_axis)
     ax.set_ylabel("Defect (unsupported sleepers)" if y_axis == DEFECT_AXIS else y_axis)
     fig.colorbar(image, ax=ax, label="Amplification (-), 1 = intact baseline")
-    _title(ax, study, metric, "amplification" + (" (worst over other axes)" if len(axes) > 2 else ""),
-           _representative_model(session, study))
+    what = ("mean amplification over the samples" if sampled else "amplification") + (
+        " (worst over other axes)" if len(axes) > 2 else "")
+    _title(ax, study, metric, what, _representative_model(session, study))
     return fig
 
 
@@ -529,6 +599,253 @@ def plot_en1991_factor(study: Study, variants: list[dict]) -> Figure:
     return fig
 
 
+def _values_label(metric: str, of: str) -> tuple[str, float, str]:
+    """(axis label, display factor, display unit) of a metric's peaks or of its amplification factors."""
+    if of == "amplification":
+        return f"Amplification of {metric_label(metric)[0]} (-)", 1.0, "-"
+    text, unit, factor = metric_label(metric)
+    return f"{text} ({unit})", factor, unit
+
+
+def _point_name(point: dict[str, str], *skip: str) -> str:
+    """A grid point's labels for a legend: 'A1', 'A1, damping_ratio=0.02' (the defect label first, as it stands)."""
+    parts = [point[DEFECT_AXIS]] if DEFECT_AXIS in point and DEFECT_AXIS not in skip else []
+    parts += [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in sorted(point.items()) if k not in (DEFECT_AXIS, *skip)]
+    return ", ".join(parts)
+
+
+def _at_speed(points: list[dict], speed: float | None) -> tuple[list[dict], float | None]:
+    """The grid points at `speed` (m/s; default the highest speed of the study), and that speed (None: the study
+    has no single speed per grid point, e.g. a sampled speed: every grid point)."""
+    speeds = sorted({p["speed"] for p in points if p["speed"] is not None})
+    if not speeds or any(p["speed"] is None for p in points):
+        if speed is not None:
+            raise PlotError("speed", "the speed is sampled in this study: its grid points have no single speed")
+        return points, None
+    speed = speeds[-1] if speed is None else speed
+    chosen = [p for p in points if abs(p["speed"] - speed) <= 1e-9 * max(1.0, speed)]
+    if not chosen:
+        raise PlotError("speed", f"no grid point at {speed:g} m/s; the study has {', '.join(f'{v:g}' for v in speeds)}")
+    return chosen, speed
+
+
+def _colour(session: Session, study: Study, point: dict[str, str], i: int) -> str:
+    defect = point.get(DEFECT_AXIS)
+    if defect == INTACT:
+        return "black"
+    return defect_styles(session, study).get(defect, {}).get("color") or _PALETTE[i % len(_PALETTE)]
+
+
+def _threshold_lines(draw, thresholds: list[tuple[float, str]], factor: float, unit: str) -> None:
+    """Each threshold once, the standard's red and dashed, a given one purple and dotted, labelled with its value."""
+    for value, source in dict.fromkeys(thresholds):
+        given = source.startswith("given")
+        draw(value * factor, color="purple" if given else "red", ls=":" if given else "--", lw=1.5, zorder=5,
+             label=f"{source}: {value * factor:.3g}" + ("" if unit == "-" else f" {unit}"))
+
+
+def _sampled_title(study: Study, what: str, speed: float | None, note: str = "") -> str:
+    sampling = study_sampling(study)
+    rows = f"{describe_rows(sampling)} per grid point, {sampling.design_used} design" if sampling else ""
+    unit = speed_unit(study.definition or {})
+    at = f" at {speed / SPEED_UNITS[unit]:g} {unit}" if speed is not None else ""
+    return f"{study.name}: {what}{at}" + (f"\n{rows}" if rows else "") + (f"; {note}" if note else "")
+
+
+def _statistics_call(call):
+    """A service/study_statistics.py call whose refusals are a figure's (PlotError naming the parameter)."""
+    from .study_statistics import StatisticsError
+
+    try:
+        return call()
+    except StatisticsError as error:
+        raise PlotError(error.field, error.message) from None
+
+
+def plot_histogram(session: Session, study: Study, metric: str, of: str, threshold: float | None,
+                   speed: float | None) -> Figure:
+    """The distribution of a metric's peaks (or factors) per grid point at one speed: histogram (density) and
+    empirical CDF, with the standard's limit and a given threshold."""
+    from .study_statistics import sample_values
+
+    points = _statistics_call(lambda: sample_values(session, study, metric, of, threshold))
+    if not points:
+        raise PlotError("metric", f"no sample of this study has a value of {metric} yet")
+    chosen, speed = _at_speed(points, speed)
+    label, factor, unit = _values_label(metric, of)
+    note = f"{MAX_DRAWN_POINTS} of {len(chosen)} grid points" if len(chosen) > MAX_DRAWN_POINTS else ""
+    fig = _figure(figsize=(12, 5))
+    hist_ax, cdf_ax = fig.subplots(1, 2)
+    thresholds: list[tuple[float, str]] = []
+    for i, point in enumerate(chosen[:MAX_DRAWN_POINTS]):
+        values = np.sort(np.asarray(point["values"], dtype=float) * factor)
+        name = _point_name(point["grid_point"], SPEED_AXIS) or "all samples"
+        colour = _colour(session, study, point["grid_point"], i)
+        bins: str | int = "auto"
+        span = None
+        if np.ptp(values) <= SAME_VALUE * float(np.max(np.abs(values))):  # round-off, not a distribution: one bar
+            centre = float(values.mean())
+            values = np.full_like(values, centre)
+            margin = FLAT_MARGIN * abs(centre) if centre else 1.0
+            bins, span = 1, (centre - margin, centre + margin)
+        hist_ax.hist(values, bins=bins, range=span, density=True, histtype="step", lw=1.6, color=colour,
+                     label=f"{name} (n = {values.size})")
+        cdf_ax.step(values, np.arange(1, values.size + 1) / values.size, where="post", color=colour, lw=1.4, label=name)
+        thresholds += point["thresholds"]
+    for ax in (hist_ax, cdf_ax):
+        _threshold_lines(ax.axvline, thresholds, factor, unit)
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="x", useOffset=False)
+    hist_ax.set_ylabel(f"Probability density (1/{unit})" if unit != "-" else "Probability density (-)")
+    cdf_ax.set_ylabel("Share of the samples at or below (-)")
+    cdf_ax.set_ylim(0.0, 1.02)
+    hist_ax.legend(fontsize=8, loc="best")
+    cdf_ax.legend(fontsize=8, loc="upper left")
+    what = f"distribution of {label.lower() if of == 'amplification' else label}"
+    fig.suptitle(_sampled_title(study, what, speed, note), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_percentiles(session: Session, study: Study, metric: str, of: str, threshold: float | None,
+                     percentiles: list[float] | None) -> Figure:
+    """Per grid point without its speed: the band between the lowest and the highest percentile asked (5 and 95 by
+    default) and the median (else the mean) of a metric's peaks or factors against speed, with the standard's
+    limit and a given threshold."""
+    from .study_statistics import PERCENTILES, study_statistics
+
+    asked = sorted({*(percentiles or PERCENTILES), 50.0})
+    body = _statistics_call(lambda: study_statistics(session, study, metric, of, asked, threshold))
+    items = [i for i in body["items"] if i["summary"] is not None and i["speed"] is not None]
+    speeds = sorted({i["speed"] for i in items})
+    if len(speeds) < 2:
+        raise PlotError("kind", "the percentile band is drawn against train.speed, and this study has "
+                        f"{'one speed' if speeds else 'no single speed per grid point (a sampled speed)'} with "
+                        "statistics; its distribution: kind histogram")
+    label, factor, unit = _values_label(metric, of)
+    speed_shown = speed_unit(study.definition or {})
+    low, high = f"{min(asked):g}", f"{max(asked):g}"
+    lines: dict[str, list[dict]] = defaultdict(list)
+    for item in items:
+        lines[_point_name(item["grid_point"], SPEED_AXIS)].append(item)
+    fig = _new_figure()
+    ax = fig.axes[0]
+    for i, (name, found) in enumerate(sorted(lines.items())):
+        found.sort(key=lambda item: item["speed"])
+        x = [item["speed"] / SPEED_UNITS[speed_shown] for item in found]
+
+        def percentile(item: dict, q: str) -> float:
+            return item["summary"]["percentiles"][q]["value"] * factor
+
+        colour = _colour(session, study, found[0]["grid_point"], i)
+        ax.fill_between(x, [percentile(f, low) for f in found], [percentile(f, high) for f in found], color=colour,
+                        alpha=0.18, lw=0)
+        ax.plot(x, [percentile(f, "50") for f in found], color=colour, lw=1.6, marker="o", ms=4,
+                label=f"{name or 'all samples'}: median, band {low}–{high} %")
+        ax.plot(x, [f["summary"]["mean"]["value"] * factor for f in found], color=colour, lw=0.9, ls="--",
+                label=f"{name or 'all samples'}: mean")
+    _threshold_lines(ax.axhline, [(e["threshold"], e["source"]) for i in items for e in i["exceedances"]], factor,
+                     unit)
+    ax.set_xlabel(f"Train speed ({speed_shown})")
+    ax.set_ylabel(label)
+    ax.ticklabel_format(axis="y", useOffset=False)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(_sampled_title(study, f"percentiles of {label} against speed", None), fontsize=10)
+    return fig
+
+
+def _sensitivity_axes(session: Session, study: Study, metric: str, of: str, speed: float | None, analysis: str,
+                      kind: str):
+    from .study_statistics import study_sensitivity
+
+    body = _statistics_call(lambda: study_sensitivity(session, study, metric, of))
+    if body["analysis"] != analysis:
+        other = "morris" if analysis == "sobol" else "sobol"
+        raise PlotError("kind", f"the {kind} figure is of sampling.analysis {analysis}; this study was drawn for "
+                        f"{body['analysis']}: kind {other}")
+    found = [i for i in body["items"] if i[analysis] is not None]
+    if not found:
+        raise PlotError("metric", f"no grid point has {analysis} results of {metric}: {body['reason'] or 'see notes'}")
+    chosen, speed = _at_speed(found, speed)
+    chosen = chosen[:MAX_DRAWN_POINTS]
+    fields = len(body["sampling"]["fields"])
+    fig = _figure(figsize=(6 * len(chosen), 1.2 + 0.7 * fields + 1.5))
+    return body, chosen, speed, fig, list(fig.subplots(1, len(chosen), squeeze=False)[0])
+
+
+def _error_bars(estimates: list[dict], factor: float = 1.0) -> np.ndarray:
+    """matplotlib's xerr of intervals: distances below and above each value (0 for an end that is not given)."""
+    return np.array([[(e["value"] - e["low"]) * factor if e["low"] is not None else 0.0 for e in estimates],
+                     [(e["high"] - e["value"]) * factor if e["high"] is not None else 0.0 for e in estimates]])
+
+
+def plot_sobol(session: Session, study: Study, metric: str, of: str, speed: float | None) -> Figure:
+    """First-order (S1) and total (ST) Sobol' indices of each sampled field with their intervals, per grid point at
+    one speed, the field with the largest total index on top."""
+    body, chosen, speed, fig, axes = _sensitivity_axes(session, study, metric, of, speed, "sobol", "sobol")
+    label, _, _ = _values_label(metric, of)
+    for ax, item in zip(axes, chosen, strict=True):
+        sobol = item["sobol"]
+        fields = sorted(sobol["total"], key=lambda f: sobol["total"][f]["value"] or 0.0)
+        y = np.arange(len(fields))
+        for offset, key, name, colour in ((0.2, "first_order", "first order S1", "tab:blue"),
+                                          (-0.2, "total", "total ST", "tab:orange")):
+            estimates = [sobol[key][f] for f in fields]
+            ax.barh(y + offset, [e["value"] or 0.0 for e in estimates], height=0.38, color=colour, label=name,
+                    xerr=_error_bars(estimates), capsize=3, error_kw={"lw": 1.0})
+        ax.set_yticks(y, fields)
+        ax.axvline(0.0, color="black", lw=0.8)
+        ax.set_xlabel("Sobol' index (-)")
+        ax.grid(axis="x", alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+        ax.set_title((_point_name(item["grid_point"], SPEED_AXIS) or "all samples")
+                     + f" ({sobol['base_samples']} base samples, {body['confidence']:.0%} intervals)", fontsize=9)
+    fig.suptitle(_sampled_title(study, f"Sobol' indices of {label}", speed), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_morris(session: Session, study: Study, metric: str, of: str, speed: float | None) -> Figure:
+    """Morris's μ* of each sampled field with its interval and σ, per grid point at one speed, the largest μ* on top
+    (a tornado chart); effects per unit of the field's non-exceedance probability."""
+    body, chosen, speed, fig, axes = _sensitivity_axes(session, study, metric, of, speed, "morris", "morris")
+    label, factor, unit = _values_label(metric, of)
+    for ax, item in zip(axes, chosen, strict=True):
+        morris = item["morris"]
+        fields = sorted(morris["mu_star"], key=lambda f: morris["mu_star"][f]["value"] or 0.0)
+        y = np.arange(len(fields))
+        estimates = [morris["mu_star"][f] for f in fields]
+        ax.barh(y, [(e["value"] or 0.0) * factor for e in estimates], height=0.6, color="tab:blue", label="μ*",
+                xerr=_error_bars(estimates, factor), capsize=3, error_kw={"lw": 1.0})
+        ax.plot([(morris["sigma"][f] or 0.0) * factor for f in fields], y, "D", color="tab:red", ms=6, label="σ")
+        ax.set_yticks(y, fields)
+        ax.set_xlabel(f"Elementary effect per unit of probability ({unit})")
+        ax.grid(axis="x", alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+        ax.set_title((_point_name(item["grid_point"], SPEED_AXIS) or "all samples")
+                     + f" ({morris['trajectories']} trajectories)", fontsize=9)
+    fig.suptitle(_sampled_title(study, f"Morris screening of {label}", speed), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def render_sampled(session: Session, study: Study, kind: str, metric: str, of: str = "peak",
+                   threshold: float | None = None, percentiles: list[float] | None = None,
+                   speed: float | None = None) -> Figure:
+    """A figure of SAMPLED_KINDS; PlotError names the parameter (of, speed, metric, kind, study_id)."""
+    if of not in ("peak", "amplification"):
+        raise PlotError("of", f"'{of}' is not allowed; allowed: peak, amplification")
+    if kind == "histogram":
+        return plot_histogram(session, study, metric, of, threshold, speed)
+    if kind == "percentiles":
+        return plot_percentiles(session, study, metric, of, threshold, percentiles)
+    if kind == "sobol":
+        return plot_sobol(session, study, metric, of, speed)
+    return plot_morris(session, study, metric, of, speed)
+
+
 def check_study_names(session: Session, study: Study, metric: str | None, channel: str | None = None) -> None:
     """PlotError naming `metric` (or `channel`) and listing the valid names when the study's cases cannot yield it."""
     models = session.scalars(select(Case.model).where(Case.study_id == study.id)).all()
@@ -544,8 +861,10 @@ def check_study_names(session: Session, study: Study, metric: str | None, channe
 
 def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", metric: str | None = None,
                 speed: float | None = None, x_axis: str = SPEED_AXIS, y_axis: str = DEFECT_AXIS,
-                case_id: str | None = None, channel: str | None = None) -> bytes:
-    """The figure `kind` of a study as PNG or SVG bytes; PlotError names the parameter if it cannot be drawn."""
+                case_id: str | None = None, channel: str | None = None, of: str = "peak",
+                threshold: float | None = None, percentiles: list[float] | None = None) -> bytes:
+    """The figure `kind` of a study as PNG or SVG bytes; PlotError names the parameter if it cannot be drawn.
+    `of`, `threshold` and `percentiles` are for the figures of sampled studies (SAMPLED_KINDS)."""
     if kind not in KINDS:
         raise PlotError("kind", f"'{kind}' is not a plot kind; choose one of {', '.join(KINDS)}")
     if fmt not in FORMATS:
@@ -553,6 +872,8 @@ def render_plot(session: Session, study: Study, kind: str, fmt: str = "png", met
     if kind in EN1991_KINDS:
         return render_en1991(study, _en1991_variants(session, study), kind, fmt)
     metric = metric or default_metric(session, study)
+    if kind in SAMPLED_KINDS:  # the metric is checked by the statistics (without validating every case's model)
+        return _render(render_sampled(session, study, kind, metric, of, threshold, percentiles, speed), fmt)
     if kind == "history" and channel is None:
         channel = history_channel(study, metric) or metric
     check_study_names(session, study, metric, (channel or metric) if kind == "history" else None)
@@ -591,8 +912,9 @@ def default_metric(session: Session, study: Study) -> str:
 
 def standard_figures(session: Session, study: Study) -> list[tuple[str, str | None, str | None]]:
     """(kind, metric, channel) of what `ttbi run --plots` draws: the governing metric's speed, sleepers, heat map and
-    history figures; the rail vertical acceleration and wheel–rail vertical force against speed at every output
-    point and the bridge vertical acceleration at every span (each on the side of its quantity's worst factor);
+    history figures (for a sampled study also its histogram, percentiles and sobol or morris figures); the rail
+    vertical acceleration and wheel–rail vertical force against speed at every output point and the bridge vertical
+    acceleration at every span (each on the side of its quantity's worst factor);
     a study with HSLM-A trains gets its EN 1991-2 figures instead (write_standard_plots)."""
     summary = amplification_summary(session, study.id)
     governing = summary["metric"]
@@ -607,6 +929,11 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
     figures: list[tuple[str, str | None, str | None]] = []
     if governing:
         figures += [("speed", governing, None), ("sleepers", governing, None), ("heatmap", governing, None)]
+        sampling = study_sampling(study)
+        if sampling is not None:  # its distribution (a Morris design has none: skipped) and sensitivity
+            figures += [("histogram", governing, None), ("percentiles", governing, None)]
+            if sampling.analysis != "none":
+                figures.append((sampling.analysis, governing, None))
         channel = history_channel(study, governing)
         if channel:
             figures.append(("history", governing, channel))

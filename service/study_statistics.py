@@ -368,3 +368,52 @@ def study_sensitivity(
         "items": items,
         "reason": _reason(session, study, metric, of, found, "sensitivity"),
     }
+
+
+def sample_values(
+    session: Session,
+    study: Study,
+    metric: str,
+    of: str = "peak",
+    threshold: float | None = None,
+    filters: list | None = None,
+    known_metrics: Callable[[], list[str]] | None = None,
+) -> list[dict[str, Any]]:
+    """Per grid point the values its statistics describe (the rows that are samples of the distributions, in design
+    order; service/statistics.py: sample_rows) with its speed and thresholds, for figures of the distribution:
+    [{grid_point, speed, values (SI, a list), thresholds [(value, source)]}]. A Morris design has none (its rows lie
+    on the level grid): StatisticsError naming study_id."""
+    from .db.queries import sampled_values
+    from .sampling import sample_index
+    from .statistics import sample_rows
+
+    sampling = sampling_of(study)
+    check_request(of, CONFIDENCE, threshold)
+    if sampling.analysis == "morris":
+        raise StatisticsError(
+            "study_id",
+            "a Morris design's rows lie on its level grid, not samples of the distributions: it has no distribution "
+            "to draw (its screening: ttbi sensitivity, the morris figure)",
+        )
+    rows = _Rows(sampled_values(session, study.id, metric, of, filters), sampling)
+    if not any(value is not None for _, value in rows.cases):
+        _check_metric(metric, known_metrics or _known_metrics(session, study.id))
+    thresholds = _thresholds(session, rows, metric, of, threshold)
+    described = set(sample_rows(sampling).tolist())
+    groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
+    for params, value in rows.cases:
+        key = _key(params, rows.sampled)
+        point = groups.setdefault(key, ({k: v for k, v in key}, {}))[1]
+        index = sample_index(params)
+        if value is not None and math.isfinite(value) and index in described:
+            point[index] = float(value)
+    return [
+        {
+            "grid_point": point,
+            "speed": rows.speed(point),
+            "values": [values[i] for i in sorted(values)],
+            "thresholds": list(thresholds(point)),
+        }
+        for point, values in groups.values()
+        if values
+    ]

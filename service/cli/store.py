@@ -282,7 +282,8 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
 def plot(
     study_id: Annotated[str, typer.Argument(help="Study id or its start (printed by ttbi run / ttbi submit)")],
     kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history | en1991_envelope | "
-                                             "en1991_factor")],
+                                             "en1991_factor; sampled studies: histogram | percentiles | sobol | "
+                                             "morris")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
     metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md; default: the study's governing "
                                                     "metric)")] = None,
@@ -292,16 +293,26 @@ def plot(
     case_id: Annotated[str | None, typer.Option("--case", help="history: defect case id (default: the worst)")] = None,
     channel: Annotated[str | None, typer.Option(help="history: stored channel (default: the metric if stored, else "
                                                      "a stored channel of its quantity, else the first)")] = None,
+    of: Annotated[str, typer.Option("--of", help="histogram, percentiles, sobol, morris: peak or amplification "
+                                                 "(the factors of the defect cases over their twins)")] = "peak",
+    threshold: Annotated[float | None, typer.Option(help="histogram, percentiles: a threshold line of your own, SI "
+                                                         "unit of the values")] = None,
+    percentiles: Annotated[str, typer.Option(help="percentiles: the band between the lowest and highest of these")]
+    = "5,50,95",
     server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None,
 ) -> None:
     """Draw a figure of a study as PNG or SVG.
 
     Examples: ttbi plot ID speed --metric rail_acceleration_vertical_left_A -o speed.png;
     ttbi plot ID heatmap --metric bridge_acceleration_vertical_span1 -o heat.svg; ttbi plot ID history;
-    ttbi plot ID en1991_envelope (HSLM-A studies: deck acceleration against speed with the limit)
+    ttbi plot ID en1991_envelope (HSLM-A studies: deck acceleration against speed with the limit);
+    ttbi plot ID histogram --metric bridge_deck_acceleration_en_span1 --threshold 4 (sampled studies)
     """
     from ..plot_kinds import EN1991_KINDS
+    from ..study_statistics import OF
 
+    if of not in OF:
+        fail(f"--of: '{of}' is not allowed; allowed: {', '.join(OF)}")
     metric_name = metric  # None: the study's default metric (the governing one, docs/study.md)
     out = out or Path(f"{kind}.png" if kind in EN1991_KINDS or not metric_name else f"{kind}-{metric_name}.png")
     fmt = out.suffix.lstrip(".").lower()
@@ -309,7 +320,7 @@ def plot(
         fail(f"--out: '{out}' must end in .png or .svg")
     check_out_file(out)
     params = {"metric": metric_name, "format": fmt, "speed": speed, "x_axis": x_axis, "y_axis": y_axis,
-              "case": case_id, "channel": channel}
+              "case": case_id, "channel": channel, "of": of, "threshold": threshold, "percentiles": percentiles}
     with backend(server, database, token) as store:
         if isinstance(store, ServerBackend):
             response = store.client.get(f"/api/v1/studies/{study_id}/plots/{kind}",
@@ -323,6 +334,7 @@ def plot(
             from ..ids import AmbiguousId, case_id_of
             from ..plot_kinds import PlotError
             from ..plots import render_plot
+            from ..study_statistics import StatisticsError, parse_percentiles
 
             with session_scope(store.url) as session:
                 study = session.get(Study, store.resolve(study_id))
@@ -330,8 +342,8 @@ def plot(
                     if case_id is not None:  # its id or the start of it; an unknown one is named by the plot
                         case_id = case_id_of(session, case_id, study_id=study.id, field="case") or case_id
                     data = render_plot(session, study, kind, fmt, metric_name, speed, x_axis, y_axis, case_id,
-                                       channel)
-                except (PlotError, AmbiguousId) as error:
+                                       channel, of, threshold, parse_percentiles(percentiles))
+                except (PlotError, AmbiguousId, StatisticsError) as error:
                     fail(f"--case: {error}" if isinstance(error, AmbiguousId) else str(error))
     write_out(out, data)
     console.print(f"wrote {out}")

@@ -10,6 +10,7 @@ from fastapi.responses import Response
 from ...ids import case_id_of
 from ...plot_kinds import FORMATS, KINDS
 from ...plots import render_plot
+from ...study_statistics import parse_percentiles
 from ..deps import (
     AXIS_PATTERN,
     CHANNEL_PATTERN,
@@ -21,6 +22,7 @@ from ..deps import (
     study_or_404,
 )
 from . import API_PREFIX
+from .statistics import PERCENTILES_PATTERN
 
 router = APIRouter(prefix=API_PREFIX, tags=["plots"])
 
@@ -45,10 +47,21 @@ def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Ki
              channel: Annotated[str | None, Query(description="history: stored channel (default: the metric if "
                                                   "stored, else a stored channel of its quantity, else the first)",
                                                   json_schema_extra=declared(CHANNEL_PATTERN))]
-             = None):
-    """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history."""
+             = None,
+             of: Annotated[Literal["peak", "amplification"], Query(
+                 description="histogram, percentiles, sobol, morris: the peaks, or the amplification factors of the "
+                 "defect cases over their twin baselines")] = "peak",
+             threshold: Annotated[float | None, Query(allow_inf_nan=False, description="histogram, percentiles: a "
+                                                      "threshold line of your own, SI unit of the values")] = None,
+             percentiles: Annotated[str, Query(description="percentiles: the band is between the lowest and the "
+                                               "highest of these (with the median)",
+                                               json_schema_extra=declared(PERCENTILES_PATTERN))] = "5,50,95"):
+    """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history; for a
+    sampled study the distribution (histogram and CDF), the percentile band against speed, the Sobol' indices or
+    the Morris screening (histogram, sobol and morris at speed=, default the highest)."""
     study = study_or_404(session, study_id, principal)
     if case is not None:  # its id or the start of it; an unknown one is named by the plot
         case = case_id_of(session, case, study_id=study.id, field="case") or case
-    data = render_plot(session, study, kind, format, metric, speed, x_axis, y_axis, case, channel)
+    data = render_plot(session, study, kind, format, metric, speed, x_axis, y_axis, case, channel, of, threshold,
+                       parse_percentiles(percentiles))
     return Response(data, media_type=FORMATS[format])
