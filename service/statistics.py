@@ -21,6 +21,7 @@ import math
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import stats
@@ -135,6 +136,7 @@ def _finite(values: Sequence[float] | np.ndarray, what: str = "values") -> np.nd
     return array
 
 
+@lru_cache(maxsize=4096)
 def characteristic_factor(samples: int, fractile: float = CHARACTERISTIC_FRACTILE) -> float:
     """k_n of EN 1990 Annex D (D7.2, 'V_X unknown', a normal variable): X_k = m + k_n·s with k_n = t_{p, n−1}·√(1 + 1/n)
     (negative for a lower fractile p < 0.5). Needs n ≥ 2."""
@@ -223,16 +225,30 @@ def percentile_intervals(
     n = array.size
     if not percentiles:
         return []
+    below, above = _order_statistic_ranks(n, tuple(float(q) for q in percentiles), float(confidence))
+    return [
+        (float(array[lo - 1]) if lo >= 1 else None, float(array[up]) if up < n else None)
+        for lo, up in zip(below, above, strict=True)
+    ]
+
+
+@lru_cache(maxsize=1024)
+def _order_statistic_ranks(n: int, percentiles: tuple[float, ...], confidence: float) -> tuple[tuple[int, ...], ...]:
+    """(l, u − 1) of `percentile_intervals` for n samples: the same for every grid point of the same size."""
     p = np.clip(np.asarray(percentiles, dtype=float) / 100.0, 0.0, 1.0)
     alpha = 1.0 - confidence
     cdf = stats.binom.cdf(np.arange(n + 1)[None, :], n, p[:, None])  # P(B ≤ k), k = 0..n
     # l − 1 = the largest k with P(B ≤ k) ≤ α/2 (none: no lower end); u − 1 = the smallest k with P(B ≤ k) ≥ 1 − α/2.
     below = np.count_nonzero(cdf <= alpha / 2, axis=1)  # = l, 1-based
     above = np.count_nonzero(cdf < 1.0 - alpha / 2, axis=1)  # = u − 1
-    return [
-        (float(array[lo - 1]) if lo >= 1 else None, float(array[up]) if up < n else None)
-        for lo, up in zip(below, above, strict=True)
-    ]
+    return tuple(int(v) for v in below), tuple(int(v) for v in above)
+
+
+@lru_cache(maxsize=4096)
+def _two_sided_quantiles(degrees_of_freedom: int, confidence: float) -> tuple[float, float]:
+    """Student's t and the normal quantile of a two-sided interval (scipy's quantiles cost ~0.1 ms a call)."""
+    p = 0.5 + confidence / 2
+    return float(stats.t.ppf(p, degrees_of_freedom)), float(stats.norm.ppf(p))
 
 
 def large_sample_intervals(
@@ -253,8 +269,7 @@ def large_sample_intervals(
     s = float(np.sqrt(np.dot(deviations, deviations) / (n - 1)))
     m3 = float(np.mean(deviations**3))
     m4 = float(np.mean(deviations**4))
-    t = float(stats.t.ppf(0.5 + confidence / 2, n - 1))
-    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    t, z = _two_sided_quantiles(n - 1, float(confidence))
     se_mean = s / math.sqrt(n)
     if s == 0.0:
         return np.array([mean, 0.0, mean]), np.array([mean, 0.0, mean])
@@ -321,7 +336,7 @@ def exceedance(
     if n == 0:
         raise ValueError("no values to count")
     k = int(np.count_nonzero(array > threshold))
-    interval = stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method=BINOMIAL_METHODS[method])
+    low, high = _binomial_interval(k, n, float(confidence), method)
     return Exceedance(
         threshold=float(threshold),
         source=source,
@@ -329,8 +344,14 @@ def exceedance(
         exceeding=k,
         confidence=confidence,
         method=method,
-        probability=Estimate(k / n, float(interval.low), float(interval.high)),
+        probability=Estimate(k / n, low, high),
     )
+
+
+@lru_cache(maxsize=4096)
+def _binomial_interval(k: int, n: int, confidence: float, method: str) -> tuple[float, float]:
+    interval = stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method=BINOMIAL_METHODS[method])
+    return float(interval.low), float(interval.high)
 
 
 def standard_thresholds(metric: str, deck_type: str | None = None) -> list[tuple[float, str]]:
@@ -478,6 +499,26 @@ def interval_kind(sizes: Iterable[int]) -> str:
     return "bootstrap" if cost <= BOOTSTRAP_MAX_VALUES else "large_sample"
 
 
+def group_samples(
+    sampling: Sampling, cases: Iterable[tuple[dict[str, str], float | None]]
+) -> list[tuple[dict[str, str], dict[int, float]]]:
+    """(params, value or None) of a study's cases grouped by grid point (the params other than the sample and the
+    sampled fields): [(grid point, {design row: value})], in the order the grid points first appear."""
+    groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
+    rows = row_count(sampling)
+    sampled = set(sampling.distributions)
+    for params, value in cases:
+        index = sample_index(params)
+        if index is None or not 0 <= index < rows:
+            raise ValueError(f"case {params} is not a sample of this design (rows 0..{rows - 1})")
+        key = tuple(sorted((k, v) for k, v in params.items() if k != SAMPLE_LABEL and k not in sampled))
+        if key not in groups:
+            groups[key] = (grid_point(params, sampling), {})
+        if value is not None and math.isfinite(value):
+            groups[key][1][index] = float(value)
+    return list(groups.values())
+
+
 def grid_statistics(
     sampling: Sampling,
     cases: Iterable[tuple[dict[str, str], float | None]],
@@ -495,29 +536,48 @@ def grid_statistics(
     """The statistics of one metric (a peak, or an amplification factor) of a sampled study, per grid point.
 
     `cases`: (params of the case, its value or None) for the study's sampled cases (for amplification: the defect
-    cases, each with its factor). Grouped by the params other than the sample (`grid_point`), each group's values
-    are placed at their design rows, and the summary and the exceedance of each threshold (`describe`; `thresholds`
-    may be a function of the grid point) and the analysis the design was drawn for (`analyse`) are computed from
-    them. `intervals` ('bootstrap' or
-    'large_sample') chooses how the mean, std and characteristic value get theirs; None: `interval_kind` of the
-    grid points' sample counts.
+    cases, each with its factor), grouped by grid point (`group_samples`); then `grouped_statistics`.
     """
-    groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
+    return grouped_statistics(
+        sampling,
+        group_samples(sampling, cases),
+        thresholds,
+        percentiles,
+        confidence,
+        resamples,
+        seed,
+        binomial,
+        fractile,
+        describe,
+        analyse,
+        intervals,
+    )
+
+
+def grouped_statistics(
+    sampling: Sampling,
+    groups: Sequence[tuple[dict[str, str], dict[int, float]]],
+    thresholds: Sequence[tuple[float, str]] | Callable[[dict[str, str]], Sequence[tuple[float, str]]] = (),
+    percentiles: Sequence[float] = PERCENTILES,
+    confidence: float = CONFIDENCE,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+    binomial: str = "wilson",
+    fractile: float = CHARACTERISTIC_FRACTILE,
+    describe: bool = True,
+    analyse: bool = True,
+    intervals: str | None = None,
+) -> list[GridPointStatistics]:
+    """The statistics of each grid point of `groups` ([(grid point, {design row: value})], `group_samples`): each
+    group's values are placed at their design rows, and the summary and the exceedance of each threshold
+    (`describe`; `thresholds` may be a function of the grid point) and the analysis the design was drawn for
+    (`analyse`) are computed from them. `intervals` ('bootstrap' or 'large_sample') chooses how the mean, std and
+    characteristic value get theirs; None: `interval_kind` of the grid points' sample counts."""
     rows = row_count(sampling)
-    sampled = set(sampling.distributions)
-    for params, value in cases:
-        index = sample_index(params)
-        if index is None or not 0 <= index < rows:
-            raise ValueError(f"case {params} is not a sample of this design (rows 0..{rows - 1})")
-        key = tuple(sorted((k, v) for k, v in params.items() if k != SAMPLE_LABEL and k not in sampled))
-        if key not in groups:
-            groups[key] = (grid_point(params, sampling), {})
-        if value is not None and math.isfinite(value):
-            groups[key][1][index] = float(value)
     described = sample_rows(sampling)
     unit = unit_design(sampling) if analyse and sampling.analysis == "morris" else None
     columns = []
-    for point, values in groups.values():
+    for point, values in groups:
         column = np.full(rows, math.nan)
         column[list(values)] = list(values.values())
         chosen = column[described]

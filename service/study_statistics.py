@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from .sampling import SAMPLE_LABEL, Sampling, describe_rows, row_count
+from .sampling import Sampling, describe_rows, row_count
 
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 OF = ("peak", "amplification")
 CONFIDENCE = 0.95  # = service.statistics.CONFIDENCE
 PERCENTILES = (5.0, 50.0, 95.0)  # = service.statistics.PERCENTILES
+# SALib's intervals of Sobol' indices and μ* are ± z × the standard deviation of its bootstrap replicates: 500 give
+# that deviation within about 3 % (1/√(2·500)) at a quarter of the cost of 2000 (0.4 s per grid point of a
+# 1024-sample Saltelli design of 3 fields).
+SENSITIVITY_RESAMPLES = 500
 MAX_PERCENTILES = 20
 USER_THRESHOLD = "given threshold"
 
@@ -141,28 +145,58 @@ def _known_metrics(session: Session, study_id: str) -> Callable[[], list[str]]:
     return names
 
 
-def _key(params: dict[str, str], sampled: set[str]) -> tuple:
-    return tuple(sorted((k, v) for k, v in params.items() if k != SAMPLE_LABEL and k not in sampled))
+def grid_labels(study: Study) -> list[str]:
+    """The labels of a sampled study's cases that name its grid point, sorted: its axes, irregularity.seed with
+    `seeds`, and the defect axis (which an added intact baseline carries); the others are the sample and the sampled
+    fields (service/study.py: expand)."""
+    from .study import DEFECT_AXIS
+
+    definition = study.definition or {}
+    paths = {*(definition.get("axes") or {}), DEFECT_AXIS}
+    if definition.get("seeds"):
+        paths.add("irregularity.seed")
+    return sorted(paths)
+
+
+def _key(point: dict[str, str]) -> tuple:
+    return tuple(sorted(point.items()))
 
 
 class _Rows:
-    """A study's rows for one metric, grouped as grid_statistics groups them: each grid point's speed (None when the
-    speed is sampled) and the first of its cases (whose model gives the deck type)."""
+    """A study's rows for one metric (queries.sampled_values) grouped by grid point: [(grid point, {design row:
+    value})] in the order the grid points first appear, each grid point's first case (whose model gives the deck
+    type) and speed (None when the speed is sampled)."""
 
-    def __init__(self, rows: list[tuple[str, dict, float, float | None]], sampling: Sampling):
-        sampled = set(sampling.distributions)
-        self.cases = [(params, value) for _, params, _, value in rows]
-        self.speeds: dict[tuple, set[float]] = {}
+    def __init__(self, session: Session, study: Study, sampling: Sampling, metric: str, of: str, filters: list | None):
+        from .db.queries import case_speeds, sampled_values
+
+        labels = grid_labels(study)
+        rows = row_count(sampling)
+        groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
+        by_labels: dict[tuple, dict[int, float]] = {}  # the labels as the query gives them -> the group's values
         self.first: dict[tuple, str] = {}
-        for case_id, params, speed, _ in rows:
-            key = _key(params, sampled)
-            self.speeds.setdefault(key, set()).add(speed)
-            self.first.setdefault(key, case_id)
-        self.sampled = sampled
+        self.valued = 0
+        for case_id, found, sample, value in sampled_values(session, study.id, metric, of, labels, filters):
+            values = by_labels.get(found)
+            if values is None:  # a grid point's first case (every sample of it has the same labels)
+                key = tuple((path, label) for path, label in zip(labels, found, strict=True) if label is not None)
+                if key not in groups:
+                    groups[key] = (dict(key), {})
+                    self.first[key] = case_id
+                values = by_labels[found] = groups[key][1]
+            if value is None or not math.isfinite(value):
+                continue
+            index = int(sample) if sample is not None and sample.isdigit() else -1
+            if not 0 <= index < rows:
+                raise ValueError(f"case {case_id} is not a sample of this study's design (rows 0..{rows - 1})")
+            values[index] = float(value)
+            self.valued += 1
+        self.groups = list(groups.values())
+        speeds = {} if "train.speed" in sampling.distributions else case_speeds(session, list(self.first.values()))
+        self.speeds = {key: speeds.get(case_id) for key, case_id in self.first.items()}
 
     def speed(self, point: dict[str, str]) -> float | None:
-        speeds = self.speeds.get(_key(point, self.sampled), set())
-        return next(iter(speeds)) if len(speeds) == 1 else None
+        return self.speeds.get(_key(point))
 
 
 def _thresholds(session: Session, rows: _Rows, metric: str, of: str, threshold: float | None):
@@ -179,7 +213,7 @@ def _thresholds(session: Session, rows: _Rows, metric: str, of: str, threshold: 
         return lambda point: [*standard, *given]
     models = models_of(session, list(rows.first.values()))
     deck = {key: ((models.get(case_id) or {}).get("bridge") or {}).get("deck_type") for key, case_id in rows.first.items()}
-    return lambda point: [*standard_thresholds(metric, deck.get(_key(point, rows.sampled))), *given]
+    return lambda point: [*standard_thresholds(metric, deck.get(_key(point))), *given]
 
 
 def _grid(
@@ -194,24 +228,25 @@ def _grid(
     percentiles: Sequence[float] = PERCENTILES,
     describe: bool = True,
     analyse: bool = True,
+    resamples: int | None = None,
 ) -> tuple[Sampling, _Rows, list[GridPointStatistics]]:
-    from .db.queries import sampled_values
-    from .statistics import grid_statistics
+    from .statistics import grouped_statistics
 
     sampling = sampling_of(study)
     check_request(of, confidence, threshold)
-    rows = _Rows(sampled_values(session, study.id, metric, of, filters), sampling)
-    if not any(value is not None for _, value in rows.cases):  # an unknown name, or no values yet
+    rows = _Rows(session, study, sampling, metric, of, filters)
+    if not rows.valued:  # an unknown name, or no values yet
         _check_metric(metric, known_metrics or _known_metrics(session, study.id))
     thresholds = _thresholds(session, rows, metric, of, threshold)
-    found = grid_statistics(
+    found = grouped_statistics(
         sampling,
-        rows.cases,
+        rows.groups,
         thresholds=thresholds,
         percentiles=percentiles,
         confidence=confidence,
         describe=describe,
         analyse=analyse,
+        **({"resamples": resamples} if resamples is not None else {}),
     )
     return sampling, rows, found
 
@@ -330,7 +365,9 @@ def study_sensitivity(
             "analysis 'sobol' (a Saltelli design), Morris screening analysis 'morris' (docs/study.md, 'Sampled "
             "fields'); its statistics are in 'ttbi stats' and GET /studies/{id}/statistics",
         )
-    sampling, rows, found = _grid(session, study, metric, of, confidence, filters, known_metrics, describe=False)
+    sampling, rows, found = _grid(
+        session, study, metric, of, confidence, filters, known_metrics, describe=False, resamples=SENSITIVITY_RESAMPLES
+    )
     from .statistics import MorrisScreening, SobolIndices
 
     unit, display_unit, display_factor = value_unit(metric, of)
@@ -383,8 +420,6 @@ def sample_values(
     order; service/statistics.py: sample_rows) with its speed and thresholds, for figures of the distribution:
     [{grid_point, speed, values (SI, a list), thresholds [(value, source)]}]. A Morris design has none (its rows lie
     on the level grid): StatisticsError naming study_id."""
-    from .db.queries import sampled_values
-    from .sampling import sample_index
     from .statistics import sample_rows
 
     sampling = sampling_of(study)
@@ -395,25 +430,16 @@ def sample_values(
             "a Morris design's rows lie on its level grid, not samples of the distributions: it has no distribution "
             "to draw (its screening: ttbi sensitivity, the morris figure)",
         )
-    rows = _Rows(sampled_values(session, study.id, metric, of, filters), sampling)
-    if not any(value is not None for _, value in rows.cases):
+    rows = _Rows(session, study, sampling, metric, of, filters)
+    if not rows.valued:
         _check_metric(metric, known_metrics or _known_metrics(session, study.id))
     thresholds = _thresholds(session, rows, metric, of, threshold)
-    described = set(sample_rows(sampling).tolist())
-    groups: dict[tuple, tuple[dict[str, str], dict[int, float]]] = {}
-    for params, value in rows.cases:
-        key = _key(params, rows.sampled)
-        point = groups.setdefault(key, ({k: v for k, v in key}, {}))[1]
-        index = sample_index(params)
-        if value is not None and math.isfinite(value) and index in described:
-            point[index] = float(value)
-    return [
-        {
-            "grid_point": point,
-            "speed": rows.speed(point),
-            "values": [values[i] for i in sorted(values)],
-            "thresholds": list(thresholds(point)),
-        }
-        for point, values in groups.values()
-        if values
-    ]
+    described = sample_rows(sampling).tolist()
+    out = []
+    for point, values in rows.groups:
+        chosen = [values[i] for i in described if i in values]
+        if chosen:
+            out.append(
+                {"grid_point": point, "speed": rows.speed(point), "values": chosen, "thresholds": list(thresholds(point))}
+            )
+    return out

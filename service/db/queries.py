@@ -9,7 +9,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Float, and_, cast, delete, func, select, text, update
+from sqlalchemy import Float, and_, cast, delete, func, null, select, text, update
 from sqlalchemy import case as sql_case
 from sqlalchemy.orm import Session, aliased
 
@@ -352,23 +352,26 @@ def _largest_intact(study_id: str, metric: str | None):
     return stmt.group_by(Peak.metric).subquery("largest_intact")
 
 
-def _pairs(study_id: str, filters: list, metric: str | None = None, details: bool = True):
+def _pairs(study_id: str, filters: list, metric: str | None = None, details: bool = True, largest_intact: bool = True):
     """Every (defect case, baseline, metric) with both peaks and the study's largest intact peak of the metric, as
     one SQL join; one metric's only if `metric` is given; with `details`, also what the warnings need (both cases'
-    meta and ΔP/P0 peaks)."""
+    meta and ΔP/P0 peaks); without `largest_intact`, NULL for the largest intact peak (what only the warnings
+    need, an aggregate over every baseline)."""
     baseline = aliased(Case)
     defect_peak, base_peak = aliased(Peak), aliased(Peak)
-    largest = _largest_intact(study_id, metric)
+    largest = _largest_intact(study_id, metric) if largest_intact else None
     columns = [Case.id.label("case_id"), Case.position, baseline.id.label("baseline_case_id"), defect_peak.metric,
-               defect_peak.value.label("peak"), base_peak.value.label("baseline_peak"), largest.c.largest]
+               defect_peak.value.label("peak"), base_peak.value.label("baseline_peak"),
+               largest.c.largest if largest is not None else null().label("largest")]
     stmt = (select(*columns)
             .join(baseline, baseline.id == Case.baseline_case_id)
             .join(defect_peak, defect_peak.case_id == Case.result_case_id)
             .join(base_peak, and_(base_peak.case_id == baseline.result_case_id,
-                                  base_peak.metric == defect_peak.metric))
-            .outerjoin(largest, largest.c.metric == defect_peak.metric)
-            .where(Case.study_id == study_id, *filters,
-                   *([defect_peak.metric == metric] if metric is not None else [])))
+                                  base_peak.metric == defect_peak.metric)))
+    if largest is not None:
+        stmt = stmt.outerjoin(largest, largest.c.metric == defect_peak.metric)
+    stmt = stmt.where(Case.study_id == study_id, *filters,
+                      *([defect_peak.metric == metric] if metric is not None else []))
     if details:
         defect_unloading, base_unloading = aliased(Peak), aliased(Peak)
         stmt = (stmt.add_columns(Case.params, Case.speed, Case.defect, Case.meta.label("meta"),
@@ -409,24 +412,38 @@ def amplification(session: Session, study_id: str, metric: str, filters: list | 
     return [_pair_row(r) for r in session.execute(stmt)]
 
 
-def sampled_values(session: Session, study_id: str, metric: str, of: str, filters: list | None = None
-                   ) -> list[tuple[str, dict, float, float | None]]:
-    """(case id, params, speed, value) of a study's cases for one metric, the rows the statistics of a sampled study
-    group by grid point (service/study_statistics.py). `of` 'peak': every case with its peak (None without one yet);
-    'amplification': every defect case whose baseline has the metric, with its factor, paired as `amplification`
-    pairs them (one SQL join; by rail seat for a void metric), None for an intact peak of 0."""
+def sampled_values(session: Session, study_id: str, metric: str, of: str, labels: list[str],
+                   filters: list | None = None) -> list[tuple[str, tuple[str | None, ...], str | None, float | None]]:
+    """(case id, the case's labels of `labels` (None where it has none), its `sample` label, value) of a study's
+    cases for one metric: the rows the statistics of a sampled study group by grid point
+    (service/study_statistics.py). The labels come out of the JSON in SQL, so no row's params are parsed here.
+    `of` 'peak': every case with its peak (None without one yet); 'amplification': every defect case whose baseline
+    has the metric, with its factor, paired as `amplification` pairs them (one SQL join; by rail seat for a void
+    metric), None for an intact peak of 0."""
+    from ..sampling import SAMPLE_LABEL
+
+    columns = [Case.params[path].as_string() for path in [*labels, SAMPLE_LABEL]]
     if of == "peak":
-        stmt = (select(Case.id, Case.params, Case.speed, Peak.value)
+        stmt = (select(Case.id, Peak.value, *columns)
                 .outerjoin(Peak, and_(Peak.case_id == Case.result_case_id, Peak.metric == metric))
                 .where(Case.study_id == study_id, *(filters or [])).order_by(Case.position))
-        return [(r[0], r[1], r[2], r[3]) for r in session.execute(stmt)]
+        return [(r[0], tuple(r[2:-1]), r[-1], r[1]) for r in session.execute(stmt)]
     if is_void_metric(metric):
-        return [(r["case_id"], r["params"], r["speed"], r["amplification"])
-                for r in seat_amplification(session, study_id, metric, filters)]
-    stmt, _, _ = _pairs(study_id, filters or [], metric, details=False)
-    stmt = stmt.add_columns(Case.params, Case.speed).order_by(Case.position)
-    return [(r.case_id, r.params, r.speed, r.peak / r.baseline_peak if r.baseline_peak else None)
+        return [(r["case_id"], tuple(r["params"].get(path) for path in labels), r["params"].get(SAMPLE_LABEL),
+                 r["amplification"]) for r in seat_amplification(session, study_id, metric, filters)]
+    stmt, _, _ = _pairs(study_id, filters or [], metric, details=False, largest_intact=False)
+    stmt = stmt.add_columns(*columns).order_by(Case.position)
+    return [(r[0], tuple(r[7:-1]), r[-1], r.peak / r.baseline_peak if r.baseline_peak else None)
             for r in session.execute(stmt)]
+
+
+def case_speeds(session: Session, case_ids: list[str]) -> dict[str, float]:
+    """case id -> its train speed (m/s), for a few cases (one per grid point, say)."""
+    found: dict[str, float] = {}
+    for chunk in range(0, len(case_ids), 500):
+        found.update(session.execute(select(Case.id, Case.speed)
+                                     .where(Case.id.in_(case_ids[chunk : chunk + 500]))).all())
+    return found
 
 
 def models_of(session: Session, case_ids: list[str]) -> dict[str, dict]:

@@ -76,7 +76,7 @@ def get_statistics(
     )
     if format == "csv":
         return PlainTextResponse(statistics_csv(body), media_type="text/csv")
-    return StudyStatistics(**body)
+    return body  # validated and serialised once, by the response model
 
 
 @router.get(
@@ -101,4 +101,4 @@ def get_sensitivity(
     )
     if format == "csv":
         return PlainTextResponse(sensitivity_csv(body), media_type="text/csv")
-    return StudySensitivity(**body)
+    return body
