@@ -133,23 +133,19 @@ class LocalBackend:
 
     def statistics(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
                    confidence: float) -> dict:
-        """The statistics of a sampled study's metric (service/study_statistics.py), as the API's StudyStatistics
-        serialises them; StatisticsError names the parameter it cannot take."""
-        from .api.schemas import StudyStatistics
+        """The statistics of a sampled study's metric (service/study_statistics.py): the body the API sends;
+        StatisticsError names the parameter it cannot take."""
         from .study_statistics import parse_percentiles, study_statistics
 
         with session_scope(self.url) as session:
-            body = study_statistics(session, self._study(session, study_id), metric, of,
+            return study_statistics(session, self._study(session, study_id), metric, of,
                                     parse_percentiles(percentiles), threshold, confidence)
-        return StudyStatistics(**body).model_dump(mode="json")
 
     def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict:
-        from .api.schemas import StudySensitivity
         from .study_statistics import study_sensitivity
 
         with session_scope(self.url) as session:
-            body = study_sensitivity(session, self._study(session, study_id), metric, of, confidence)
-        return StudySensitivity(**body).model_dump(mode="json")
+            return study_sensitivity(session, self._study(session, study_id), metric, of, confidence)
 
     def cancel(self, study_id: str) -> None:
         from .studies import cancel_study

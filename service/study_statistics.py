@@ -271,11 +271,13 @@ def _reason(session: Session, study: Study, metric: str, of: str, found: list[Gr
 
 
 def _point(rows: _Rows, point: GridPointStatistics) -> dict[str, Any]:
+    """The fields of every grid point (service/api/schemas.py: GridPointBase), in its order."""
     return {
         "grid_point": point.grid_point,
         "speed": rows.speed(point.grid_point),
         "design_rows": point.design_rows,
         "missing": point.missing,
+        "notes": point.notes,
     }
 
 
@@ -325,7 +327,6 @@ def study_statistics(
             }
             for e in point.exceedances
         ]
-        item["notes"] = point.notes
         items.append(item)
     return {
         "study_id": study.id,
@@ -335,12 +336,12 @@ def study_statistics(
         "display_unit": display_unit,
         "display_factor": display_factor,
         "confidence": confidence,
+        "sampling": sampling_summary(sampling),
+        "reason": _reason(session, study, metric, of, found, "summary"),
         "percentiles": [float(q) for q in percentiles],
         "characteristic_fractile": CHARACTERISTIC_FRACTILE,
         "threshold": _number(threshold),
-        "sampling": sampling_summary(sampling),
         "items": items,
-        "reason": _reason(session, study, metric, of, found, "summary"),
     }
 
 
@@ -373,7 +374,7 @@ def study_sensitivity(
     unit, display_unit, display_factor = value_unit(metric, of)
     items = []
     for point in found:
-        item = {**_point(rows, point), "sobol": None, "morris": None, "notes": point.notes}
+        item = {**_point(rows, point), "sobol": None, "morris": None}
         found_indices = point.sensitivity
         if isinstance(found_indices, SobolIndices):
             item["sobol"] = {
@@ -396,14 +397,14 @@ def study_sensitivity(
         "study_id": study.id,
         "metric": metric,
         "of": of,
-        "analysis": sampling.analysis,
         "unit": unit,
         "display_unit": display_unit,
         "display_factor": display_factor,
         "confidence": confidence,
         "sampling": sampling_summary(sampling),
-        "items": items,
         "reason": _reason(session, study, metric, of, found, "sensitivity"),
+        "analysis": sampling.analysis,
+        "items": items,
     }
 
 

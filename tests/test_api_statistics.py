@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 
 import pytest
 from fastapi.testclient import TestClient
@@ -92,6 +93,22 @@ def test_statistics_as_json_and_csv_agree_and_carry_units(client) -> None:
     assert factors["unit"] == "-" and {i["grid_point"]["unsupported_sleepers"] for i in factors["items"]} == {"A1"}
     narrowed = client.get(path, params={"metric": DECK, f"param.{SPEED}": "60"}).json()
     assert {i["grid_point"][SPEED] for i in narrowed["items"]} == {"60"}
+
+
+def test_the_bodies_are_their_response_models_field_for_field(client) -> None:
+    """The routes send the bodies of service/study_statistics.py as they are: each is exactly its model's JSON."""
+    from service.api.schemas import StudySensitivity, StudyStatistics
+
+    for study, route, model, params in (
+        ("sampled", "statistics", StudyStatistics, {"threshold": "4.5"}),
+        ("sampled", "statistics", StudyStatistics, {"of": "amplification"}),
+        ("morris", "statistics", StudyStatistics, {}),
+        ("morris", "sensitivity", StudySensitivity, {}),
+    ):
+        body = client.get(f"/api/v1/studies/{client.ids[study]}/{route}", params={"metric": DECK, **params}).json()
+        dumped = model.model_validate(body).model_dump(mode="json")
+        assert dumped == body, (study, route)
+        assert json.dumps(dumped) == json.dumps(body)  # the same order of fields, at every depth
 
 
 def test_the_schema_types_the_answers(client) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import JSONResponse, PlainTextResponse
 
 from ...exports import sensitivity_csv, statistics_csv
 from ...study_statistics import parse_percentiles, study_sensitivity, study_statistics
@@ -76,7 +76,9 @@ def get_statistics(
     )
     if format == "csv":
         return PlainTextResponse(statistics_csv(body), media_type="text/csv")
-    return body  # validated and serialised once, by the response model
+    # The body is made in the response model's shape (tests/test_api_statistics.py checks it field for field); sent
+    # as it is, without FastAPI validating its ~30 intervals per grid point again (50 ms for 100 grid points).
+    return JSONResponse(body)
 
 
 @router.get(
@@ -101,4 +103,4 @@ def get_sensitivity(
     )
     if format == "csv":
         return PlainTextResponse(sensitivity_csv(body), media_type="text/csv")
-    return body
+    return JSONResponse(body)
