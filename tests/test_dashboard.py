@@ -406,3 +406,33 @@ def test_the_fleet_shows_each_worker_with_its_running_cases_to_admins_only(page,
     assert answer.value.status == 403
     page.locator("#message", has_text="studies shown").wait_for()
     assert page.locator("#fleet").is_hidden()
+
+
+def test_a_sampled_study_shows_its_statistics_and_figures(page, processes, sqlite_url) -> None:
+    from .sampled import store_sampled_study
+
+    study_id = store_sampled_study(sqlite_url)
+    base = _server(processes, sqlite_url)
+    page.goto(f"{base}/studies/{study_id}")
+    rows = page.locator("#statistics tr")
+    rows.nth(3).wait_for(timeout=60_000)
+    metric = page.locator("#metric").input_value()
+    body = httpx.get(f"{base}/api/v1/studies/{study_id}/statistics", params={"metric": metric}).json()
+    assert rows.count() == len(body["items"]) == 4
+    headings = page.locator("#statistics-head th").all_inner_texts()
+    assert headings[:4] == ["Grid point", "Samples", f"Mean ({body['display_unit']})", f"Std ({body['display_unit']})"]
+    factor = body["display_factor"]
+    for row, item in zip(rows.all(), body["items"], strict=True):
+        cells = row.locator("td").all_inner_texts()
+        mean = item["summary"]["mean"]
+        assert cells[1] == "16"
+        assert cells[2] == (f"{mean['value'] * factor:.3f} [{mean['low'] * factor:.3f}, {mean['high'] * factor:.3f}]")
+        assert cells[6].endswith(", –]")  # P95: the 95th percentile of 16 samples has no upper end
+    assert "16 samples per grid point of train.vehicle.car_body_mass" in page.locator("#statistics-sampling").inner_text()
+    for kind in ("histogram", "percentiles"):
+        page.wait_for_function(f"document.getElementById('fig-{kind}')?.naturalWidth > 0", timeout=30_000)
+    assert page.locator("#fig-sensitivity").locator("xpath=..").is_hidden()  # drawn for no analysis
+    page.select_option("#statistics-of", "amplification")
+    page.wait_for_function("document.querySelectorAll('#statistics tr').length === 2", timeout=30_000)
+    assert all(cell.startswith("1.250") for cell in page.locator("#statistics tr td:nth-child(3)").all_inner_texts())
+    assert_accessible(page)

@@ -287,7 +287,8 @@ def plot(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
     metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md; default: the study's governing "
                                                     "metric)")] = None,
-    speed: Annotated[float | None, typer.Option(help="sleepers: speed of the cases, m/s (default: highest)")] = None,
+    speed: Annotated[float | None, typer.Option(help="sleepers, histogram, sobol, morris: speed of the cases, m/s "
+                                                    "(default: highest)")] = None,
     x_axis: Annotated[str, typer.Option(help="heatmap: axis along x")] = "train.speed",
     y_axis: Annotated[str, typer.Option(help="heatmap: axis along y")] = "unsupported_sleepers",
     case_id: Annotated[str | None, typer.Option("--case", help="history: defect case id (default: the worst)")] = None,

@@ -37,7 +37,8 @@ def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Ki
                                                  json_schema_extra=declared(METRIC_PATTERN))] = None,
              format: Annotated[Literal["png", "svg"], Query(description="png or svg")] = "png",
              speed: Annotated[float | None, Query(gt=0, allow_inf_nan=False,
-                                                  description="sleepers: speed of the cases, m/s")] = None,
+                                                  description="sleepers, histogram, sobol, morris: speed of the "
+                                                  "cases, m/s (default: the highest)")] = None,
              x_axis: Annotated[str, Query(description="heatmap: axis along x",
                                           json_schema_extra=declared(AXIS_PATTERN))] = "train.speed",
              y_axis: Annotated[str, Query(description="heatmap: axis along y",

@@ -569,6 +569,90 @@ async function studyPage(studyId) {
     }
   }
 
+  // A sampled study: per grid point the distribution of the chosen metric's peaks or factors (GET .../statistics),
+  // its figures and, for a Sobol' or Morris design, the sensitivity figure.
+  const sampling = definition.sampling || null;
+  function interval(estimate, factor) {
+    if (!estimate || estimate.value === null) return "–";
+    const end = (v) => (v === null ? "–" : number(v * factor));
+    const text = number(estimate.value * factor);
+    return estimate.low === null && estimate.high === null ? text : `${text} [${end(estimate.low)}, ${end(estimate.high)}]`;
+  }
+
+  function statisticsPath(metric, format = "json") {
+    const of = document.getElementById("statistics-of").value;
+    return `/studies/${studyId}/statistics?metric=${encodeURIComponent(metric)}&of=${of}&format=${format}`;
+  }
+
+  async function renderStatistics() {
+    const metric = metricSelect.value;
+    if (!sampling || !metric) return;
+    document.getElementById("statistics-section").hidden = false;
+    const of = document.getElementById("statistics-of").value;
+    const body = await getJson(statisticsPath(metric));
+    const s = body.sampling;
+    document.getElementById("statistics-sampling").textContent = `${s.rows_text} per grid point of ` +
+      `${s.fields.map((f) => f.path).join(", ")} (${s.design} design, seed ${s.seed}); intervals at ` +
+      `${Math.round(body.confidence * 100)} %`;
+    const items = body.items.filter((i) => i.summary);
+    const unit = body.display_unit === "-" ? "(-)" : `(${body.display_unit})`;
+    const factor = body.display_factor;
+    const thresholds = Math.max(0, ...items.map((i) => i.exceedances.length));
+    document.getElementById("statistics-head").replaceChildren(el("tr", {},
+      el("th", { scope: "col" }, "Grid point"), el("th", { scope: "col", class: "num" }, "Samples"),
+      el("th", { scope: "col", class: "num" }, `Mean ${unit}`), el("th", { scope: "col", class: "num" }, `Std ${unit}`),
+      ...body.percentiles.map((q) => el("th", { scope: "col", class: "num" }, `P${q} ${unit}`)),
+      el("th", { scope: "col", class: "num" }, `Characteristic ${unit}`),
+      ...Array.from({ length: thresholds }, (_, i) => el("th", { scope: "col", class: "num" }, `P(> threshold ${i + 1})`))));
+    const rowsShown = items.map((item) => el("tr", {},
+      el("td", {}, paramsText(units, item.grid_point)),
+      el("td", { class: "num" }, `${item.samples}` + (item.missing ? ` (${item.missing} missing)` : "")),
+      el("td", { class: "num" }, interval(item.summary.mean, factor)),
+      el("td", { class: "num" }, interval(item.summary.std, factor)),
+      ...body.percentiles.map((q) => el("td", { class: "num" }, interval(item.summary.percentiles[String(q)], factor))),
+      el("td", { class: "num" }, interval(item.summary.characteristic, factor)),
+      ...Array.from({ length: thresholds }, (_, i) => {
+        const e = item.exceedances[i];
+        return el("td", { class: "num" }, e ? `${interval(e.probability, 1)} (${e.exceeding}/${e.samples})` : "–");
+      })));
+    const table = document.getElementById("statistics");
+    table.replaceChildren(...rowsShown);
+    if (!items.length) {
+      table.append(el("tr", {}, el("td", { colspan: String(5 + body.percentiles.length), class: "empty" },
+        body.reason || "no grid point has statistics yet")));
+    }
+    limitRows(table, 20);
+    const sources = new Map();
+    for (const item of items) {
+      item.exceedances.forEach((e, i) => sources.set(`${i + 1}: ${number(e.threshold * factor)} ${unit}, ${e.source}`, i));
+    }
+    const notes = [...sources.keys()].map((text) => `threshold ${text}`);
+    notes.push(...new Set(body.items.flatMap((i) => i.notes)));
+    document.getElementById("statistics-notes").replaceChildren(...notes.map((text) => el("li", {}, text)));
+    const figures = [["fig-histogram", "histogram"], ["fig-percentiles", "percentiles"]];
+    if (sampling.analysis !== "none") figures.push(["fig-sensitivity", sampling.analysis]);
+    document.getElementById("fig-sensitivity-caption").textContent = sampling.analysis === "sobol"
+      ? "Sobol' indices S1 and ST with their intervals, largest total on top"
+      : "Morris screening: μ* with its interval and σ, largest on top";
+    for (const [id, kind] of figures) {
+      const img = document.getElementById(id);
+      try {
+        img.src = await blobUrl(`/studies/${studyId}/plots/${kind}?metric=${encodeURIComponent(metric)}&of=${of}`);
+        img.alt = `${kind} of ${metric} (${of})`;
+        img.parentElement.hidden = false;
+      } catch (error) {
+        img.parentElement.hidden = true;  // e.g. one speed: no band against speed
+      }
+    }
+  }
+
+  async function download(path, name) {
+    const link = el("a", { href: await blobUrl(path), download: name });
+    document.body.append(link);
+    link.click();
+    link.remove();
+  }
+
   const accel = (value) => (value === null || value === undefined ? "–" : `${value.toFixed(3)} m/s²`);
   // A speed in the study's unit first, the other one in brackets: "250.0 km/h (69.44 m/s)", "69.44 m/s (250.0 km/h)".
   const bothSpeeds = (speed) => (speedShown.unit === "km/h"
@@ -668,7 +752,13 @@ async function studyPage(studyId) {
   metricSelect.addEventListener("change", guarded(async () => {
     pickedByUser = true;
     await renderResults();
+    await renderStatistics();
   }));
+  document.getElementById("statistics-of").addEventListener("change", guarded(renderStatistics));
+  document.getElementById("statistics-csv").addEventListener("click", guarded(() =>
+    download(statisticsPath(metricSelect.value, "csv"), `statistics-${metricSelect.value}.csv`)));
+  document.getElementById("statistics-json").addEventListener("click", guarded(() =>
+    download(statisticsPath(metricSelect.value), `statistics-${metricSelect.value}.json`)));
 
   // The case list follows every state change, at most once per 2 s (a progress event comes every 0.5 s).
   let casesDue = null;
@@ -694,14 +784,14 @@ async function studyPage(studyId) {
       const finishedMore = !lastCounts || results(JSON.parse(lastCounts)) !== results(data.counts);
       lastCounts = counts;
       await Promise.all([renderCases(), renderFailed(),
-        ...(kind === "end" || finishedMore ? [renderResults(), renderEn1991()] : [])]);
+        ...(kind === "end" || finishedMore ? [renderResults().then(renderStatistics), renderEn1991()] : [])]);
     }
     if (kind === "end") say(`study ${data.state}`);
   }
 
   lastCounts = JSON.stringify(summary.counts);
   renderSummary(summary);
-  await Promise.all([renderCases(), renderFailed(), renderResults(), renderEn1991()]);
+  await Promise.all([renderCases(), renderFailed(), renderResults().then(renderStatistics), renderEn1991()]);
   say("");
   followEvents(studyId, onEvent);
 }
