@@ -39,6 +39,8 @@ class Backend(Protocol):
     def statistics(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
                    confidence: float) -> dict: ...
     def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict: ...
+    def convergence(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                    confidence: float) -> dict: ...
 
 
 def as_time(value: Any) -> datetime | None:
@@ -146,6 +148,14 @@ class LocalBackend:
 
         with session_scope(self.url) as session:
             return study_sensitivity(session, self._study(session, study_id), metric, of, confidence)
+
+    def convergence(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                    confidence: float) -> dict:
+        from .study_statistics import parse_percentiles, study_convergence
+
+        with session_scope(self.url) as session:
+            return study_convergence(session, self._study(session, study_id), metric, of,
+                                     parse_percentiles(percentiles), threshold, confidence)
 
     def cancel(self, study_id: str) -> None:
         from .studies import cancel_study
@@ -262,8 +272,26 @@ class ServerBackend:
     def sensitivity(self, study_id: str, metric: str, of: str, confidence: float) -> dict:
         return self._refusal(f"/api/v1/studies/{study_id}/sensitivity", metric=metric, of=of, confidence=confidence)
 
+    def convergence(self, study_id: str, metric: str, of: str, percentiles: str | None, threshold: float | None,
+                    confidence: float) -> dict:
+        return self._refusal(f"/api/v1/studies/{study_id}/convergence", metric=metric, of=of,
+                             percentiles=percentiles or None, threshold=threshold, confidence=confidence)
+
     def cancel(self, study_id: str) -> None:
         self._check(self.client.post(f"/api/v1/studies/{study_id}/cancel"), f"/studies/{study_id}")
 
     def retry(self, study_id: str) -> int:
         return self._check(self.client.post(f"/api/v1/studies/{study_id}/retry"), f"/studies/{study_id}")["requeued"]
+
+    def extend(self, study_id: str, samples: int) -> str:
+        """The id of a new study of `study_id` with `samples` samples (POST /studies/{id}/extend); StudyError naming
+        the field the server refused."""
+        from .study import StudyError
+
+        try:
+            return self._check(self.client.post(f"/api/v1/studies/{study_id}/extend", json={"samples": samples}),
+                               f"/studies/{study_id}")["id"]
+        except ServerError as error:
+            if error.status == 422 and error.errors:
+                raise StudyError(error.errors[0]["field"], error.errors[0]["message"]) from None
+            raise

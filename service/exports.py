@@ -142,3 +142,40 @@ def sensitivity_csv(body: dict) -> str:
                                      ("sigma", [morris["sigma"][field], None, None])):
                     rows.append([*lead, field, index, "", *cells, body["unit"], morris["trajectories"]])
     return csv_text(header, rows)
+
+
+def convergence_csv(body: dict) -> str:
+    """How a sampled study's estimates settle with the number of samples (service/study_statistics.py:
+    study_convergence, or the API's body): one row per grid point, n and estimate (mean, std, percentiles,
+    characteristic, P(> threshold), S1/ST or mu_star of a field) with its interval ends, its unit and the values it
+    rests on."""
+    items = body["items"]
+    axes = _grid_axes(items)
+    header = [*axes, "speed [m/s]", f"n ({body['count_of']})", "estimate", "field", "value", "low", "high", "unit",
+              "values", "missing", "source"]
+    rows = []
+    for item in items:
+        lead = [*(item["grid_point"].get(a, "") for a in axes), item["speed"]]
+        for step in item["steps"]:
+            at = [*lead, step["samples"]]
+            summary = step["summary"]
+            if summary is not None:
+                named = [("mean", summary["mean"]), ("std", summary["std"])]
+                named += [(f"p{q}", e) for q, e in summary["percentiles"].items()]
+                named.append(("characteristic", summary["characteristic"]))
+                for name, estimate in named:
+                    rows.append([*at, name, "", *_estimate_cells(estimate), body["unit"], step["values"],
+                                 step["missing"], ""])
+            for i, found in enumerate(step["exceedances"], start=1):
+                rows.append([*at, f"P(> threshold {i})", "", *_estimate_cells(found["probability"]), "-",
+                             found["samples"], step["missing"], f"{found['threshold']!r} {body['unit']}, "
+                             f"{found['source']}"])
+            sobol, morris = step["sobol"], step["morris"]
+            for index, key in (("S1", "first_order"), ("ST", "total")):
+                for field, estimate in (sobol or {}).get(key, {}).items():
+                    rows.append([*at, index, field, *_estimate_cells(estimate), "-", sobol["base_samples"],
+                                 step["missing"], ""])
+            for field, estimate in (morris or {}).get("mu_star", {}).items():
+                rows.append([*at, "mu_star", field, *_estimate_cells(estimate), body["unit"], morris["trajectories"],
+                             step["missing"], ""])
+    return csv_text(header, rows)

@@ -7,7 +7,8 @@ CLI checks a request before any work, without loading it; service/plots.py loads
 from __future__ import annotations
 
 EN1991_KINDS = ("en1991_envelope", "en1991_factor")  # fixed quantities: no metric, channel or axes
-SAMPLED_KINDS = ("histogram", "percentiles", "sobol", "morris")  # of sampled studies (service/study_statistics.py)
+# Of sampled studies (service/study_statistics.py).
+SAMPLED_KINDS = ("histogram", "percentiles", "convergence", "sobol", "morris")
 KINDS = ("speed", "sleepers", "heatmap", "history", *EN1991_KINDS, *SAMPLED_KINDS)
 FORMATS = {"png": "image/png", "svg": "image/svg+xml"}
 

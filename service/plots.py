@@ -14,6 +14,7 @@ Kinds (the paper's figures in brackets):
 - sampled studies (service/study_statistics.py): ``histogram`` (the distribution of a metric's peaks or factors per
   grid point at one speed, histogram and empirical CDF, with the standard's limit and a given threshold),
   ``percentiles`` (the band between the lowest and highest percentile asked and the median against speed),
+  ``convergence`` (the estimates from the first n samples against n, with their intervals: whether N is enough),
   ``sobol`` (first-order and total Sobol' indices with their intervals, largest total on top) and ``morris`` (μ*
   with its interval and σ, largest on top).
 
@@ -831,6 +832,78 @@ def plot_morris(session: Session, study: Study, metric: str, of: str, speed: flo
     return fig
 
 
+def _band(ax, x: list[int], estimates: list[dict | None], factor: float, colour: str, label: str, **line) -> None:
+    """An estimate against n with its interval as a band (where both ends are given)."""
+    value = [np.nan if e is None or e["value"] is None else e["value"] * factor for e in estimates]
+    low = [np.nan if e is None or e["low"] is None else e["low"] * factor for e in estimates]
+    high = [np.nan if e is None or e["high"] is None else e["high"] * factor for e in estimates]
+    ax.fill_between(x, low, high, color=colour, alpha=0.15, lw=0)
+    ax.plot(x, value, color=colour, marker="o", ms=4, label=label, **line)
+
+
+def plot_convergence(session: Session, study: Study, metric: str, of: str, threshold: float | None,
+                     percentiles: list[float] | None, speed: float | None) -> Figure:
+    """Whether a sampled study has enough samples: per grid point at one speed, its estimates from the first n
+    samples against n with their intervals; left the mean and the highest percentile asked (95 by default, a
+    Morris study: μ* of each field), right the probability of exceeding the first threshold (a study drawn for
+    Sobol' indices: the total index of each field at the first grid point)."""
+    from .study_statistics import PERCENTILES, study_convergence
+
+    asked = sorted(set(percentiles or PERCENTILES))
+    body = _statistics_call(lambda: study_convergence(session, study, metric, of, asked, threshold))
+    items = [i for i in body["items"] if any(s["summary"] or s["sobol"] or s["morris"] for s in i["steps"])]
+    if not items:
+        raise PlotError("metric", body["reason"] or f"no sample of this study has a value of {metric} yet")
+    chosen, speed = _at_speed(items, speed)
+    label, factor, unit = _values_label(metric, of)
+    top = f"{max(asked):g}"
+    note = f"{MAX_DRAWN_POINTS} of {len(chosen)} grid points" if len(chosen) > MAX_DRAWN_POINTS else ""
+    fig = _figure(figsize=(12, 5))
+    left, right = fig.subplots(1, 2)
+    x = body["counts"]
+    for i, item in enumerate(chosen[:MAX_DRAWN_POINTS]):
+        name = _point_name(item["grid_point"], SPEED_AXIS) or "all samples"
+        colour = _colour(session, study, item["grid_point"], i)
+        steps = item["steps"]
+        if body["analysis"] != "morris":
+            _band(left, x, [s["summary"] and s["summary"]["mean"] for s in steps], factor, colour, f"{name}: mean")
+            _band(left, x, [s["summary"] and s["summary"]["percentiles"].get(top) for s in steps], factor, colour,
+                  f"{name}: p{top}", ls="--")
+            if body["analysis"] == "none" and any(s["exceedances"] for s in steps):
+                _band(right, x, [s["exceedances"][0]["probability"] if s["exceedances"] else None for s in steps],
+                      1.0, colour, name)
+        else:
+            for j, field in enumerate(next(s["morris"] for s in steps if s["morris"])["mu_star"]):
+                _band(left, x, [s["morris"] and s["morris"]["mu_star"][field] for s in steps], factor,
+                      _PALETTE[j % len(_PALETTE)], f"{name}: μ* {field}")
+    if body["analysis"] == "sobol":
+        steps = chosen[0]["steps"]
+        fields = next(s["sobol"] for s in steps if s["sobol"])["total"]
+        for j, field in enumerate(fields):
+            _band(right, x, [s["sobol"] and s["sobol"]["total"][field] for s in steps], 1.0,
+                  _PALETTE[j % len(_PALETTE)], f"ST {field}")
+        right.set_ylabel(f"Total Sobol' index (-), {_point_name(chosen[0]['grid_point'], SPEED_AXIS) or 'the study'}")
+    elif body["analysis"] == "none":
+        sources = {s["exceedances"][0]["source"] for i in chosen for s in i["steps"] if s["exceedances"]}
+        right.set_ylabel("P(value > threshold) (-)")
+        right.set_title("; ".join(sorted(sources)) or "no threshold: give one (threshold=)", fontsize=9)
+    else:
+        right.set_visible(False)
+    left.set_ylabel(label if body["analysis"] != "morris" else f"μ* ({unit} per unit of probability)")
+    for ax in (left, right):
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(x, [str(n) for n in x])
+        ax.set_xlabel(f"First n {body['count_of']} (the study has {x[-1]})")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8)
+    caveat = "" if body["extends_by_prefix"] else "Latin hypercube: its first n rows are not a hypercube of n"
+    fig.suptitle(_sampled_title(study, f"estimates against the number of samples, bands {body['confidence']:.0%}",
+                                speed, "; ".join(t for t in (note, caveat) if t)), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def render_sampled(session: Session, study: Study, kind: str, metric: str, of: str = "peak",
                    threshold: float | None = None, percentiles: list[float] | None = None,
                    speed: float | None = None) -> Figure:
@@ -841,6 +914,8 @@ def render_sampled(session: Session, study: Study, kind: str, metric: str, of: s
         return plot_histogram(session, study, metric, of, threshold, speed)
     if kind == "percentiles":
         return plot_percentiles(session, study, metric, of, threshold, percentiles)
+    if kind == "convergence":
+        return plot_convergence(session, study, metric, of, threshold, percentiles, speed)
     if kind == "sobol":
         return plot_sobol(session, study, metric, of, speed)
     return plot_morris(session, study, metric, of, speed)
@@ -912,9 +987,9 @@ def default_metric(session: Session, study: Study) -> str:
 
 def standard_figures(session: Session, study: Study) -> list[tuple[str, str | None, str | None]]:
     """(kind, metric, channel) of what `ttbi run --plots` draws: the governing metric's speed, sleepers, heat map and
-    history figures (for a sampled study also its histogram, percentiles and sobol or morris figures); the rail
-    vertical acceleration and wheel–rail vertical force against speed at every output point and the bridge vertical
-    acceleration at every span (each on the side of its quantity's worst factor);
+    history figures (for a sampled study also its histogram, percentiles, convergence and sobol or morris
+    figures); the rail vertical acceleration and wheel–rail vertical force against speed at every output point and
+    the bridge vertical acceleration at every span (each on the side of its quantity's worst factor);
     a study with HSLM-A trains gets its EN 1991-2 figures instead (write_standard_plots)."""
     summary = amplification_summary(session, study.id)
     governing = summary["metric"]
@@ -931,7 +1006,8 @@ def standard_figures(session: Session, study: Study) -> list[tuple[str, str | No
         figures += [("speed", governing, None), ("sleepers", governing, None), ("heatmap", governing, None)]
         sampling = study_sampling(study)
         if sampling is not None:  # its distribution (a Morris design has none: skipped) and sensitivity
-            figures += [("histogram", governing, None), ("percentiles", governing, None)]
+            figures += [("histogram", governing, None), ("percentiles", governing, None),
+                        ("convergence", governing, None)]
             if sampling.analysis != "none":
                 figures.append((sampling.analysis, governing, None))
         channel = history_channel(study, governing)

@@ -490,6 +490,13 @@ def draw(sampling: Sampling) -> list[dict[str, float | int]]:
     return [{path: column[i] for path, column in columns.items()} for i in range(len(q))]
 
 
+def extends_by_prefix(sampling: Sampling) -> bool:
+    """Whether the design of N samples is the first rows of the design of more (the same seed and fields): true of
+    Sobol', Halton, Monte Carlo, Saltelli and Morris, so a study asking for more samples reuses every case it has
+    (service/study.py: model_hash); false of the Latin hypercube, whose strata change with N."""
+    return sampling.design_used != "latin_hypercube"
+
+
 def sample_index(params: dict[str, str]) -> int | None:
     """The design row of a case from its params (None: not a sampled case)."""
     label = params.get(SAMPLE_LABEL)

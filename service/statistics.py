@@ -610,3 +610,52 @@ def grouped_statistics(
             stat.notes.append(f"no {sampling.analysis} indices: {error}")
         out.append(stat)
     return out
+
+
+# --- convergence in the number of samples ----------------------------------------------------------------------------
+
+SMALLEST_COUNT = {"none": 4, "sobol": 4, "morris": 2}  # the fewest samples (base samples, trajectories) shown
+
+
+def sample_counts(sampling: Sampling) -> list[int]:
+    """The numbers of samples (analysis none), base samples (sobol) or trajectories (morris) a convergence series
+    shows: doubling from the fewest that give every estimate, then the study's own N. Powers of 2 keep a Sobol'
+    design balanced at every step."""
+    counts, n = [], SMALLEST_COUNT[sampling.analysis]
+    while n < sampling.samples:
+        counts.append(n)
+        n *= 2
+    return [*counts, sampling.samples]
+
+
+def first_samples(sampling: Sampling, n: int) -> Sampling:
+    """The sampling of the study's first `n` samples (base samples, trajectories): the same design and seed, N = n.
+    Its rows are the first rows of the study's design for every design but the Latin hypercube
+    (service/sampling.py: extends_by_prefix); of a Latin hypercube they are n independent draws of the
+    distributions but not a hypercube of their own."""
+    if not 1 <= n <= sampling.samples:
+        raise ValueError(f"n must be between 1 and the study's {sampling.samples} samples, got {n}")
+    return sampling.model_copy(update={"samples": n})
+
+
+def convergence_statistics(
+    sampling: Sampling,
+    groups: Sequence[tuple[dict[str, str], dict[int, float]]],
+    counts: Sequence[int] | None = None,
+    **options,
+) -> list[tuple[int, list[GridPointStatistics]]]:
+    """How the statistics of each grid point settle as samples are added: for each n of `counts` (default
+    `sample_counts`), `grouped_statistics` (with `options`) of the values in the rows of the first n samples.
+    Every n gets the intervals of the same kind (`interval_kind` of all the values the series describes)."""
+    counts = list(counts) if counts is not None else sample_counts(sampling)
+    parts = [first_samples(sampling, n) for n in counts]
+    if options.get("intervals") is None:
+        described = [sample_rows(part) for part in parts]
+        sizes = [sum(1 for i in rows if i in values) for rows in described for _, values in groups]
+        options["intervals"] = interval_kind(sizes)
+    out = []
+    for n, part in zip(counts, parts, strict=True):
+        rows = row_count(part)
+        prefix = [(point, {i: v for i, v in values.items() if i < rows}) for point, values in groups]
+        out.append((n, grouped_statistics(part, prefix, **options)))
+    return out

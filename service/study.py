@@ -397,6 +397,28 @@ def expand(definition: StudyDefinition, max_cases: int, max_steps: int) -> list[
     return sorted((specs[k] for k in order), key=lambda s: not s.is_baseline)
 
 
+def with_more_samples(definition: dict, samples: int) -> StudyDefinition:
+    """A stored study's definition with `samples` samples (base samples, trajectories) instead of its N: the same
+    design and seed, so its first N rows are the study's own and their cases are reused, not computed again
+    (service/sampling.py: extends_by_prefix). StudyError naming 'samples' for a study that is not sampled, a count
+    that is not more than N, or a Latin hypercube (whose strata change with N: every case would run again)."""
+    current = StudyDefinition.model_validate(definition)
+    if current.sampling is None:
+        raise StudyError("samples", "the study is not sampled (no 'sampling' section): it has no samples to add to")
+    have = current.sampling.samples
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples <= have:
+        raise StudyError("samples", f"must be a whole number more than the study's {have} samples, got {samples!r}")
+    if not sampled.extends_by_prefix(current.sampling):
+        raise StudyError(
+            "samples",
+            f"the study's design is a Latin hypercube, whose {have} rows are not the first rows of a larger one: "
+            f"{samples} samples would compute every case again. Submit it as a new study with sampling.samples: "
+            f"{samples}, or draw it with sampling.design sobol, halton or monte_carlo, which extend by adding rows",
+        )
+    grown = {**definition, "sampling": {**definition["sampling"], "samples": samples}}
+    return StudyDefinition.model_validate(grown)
+
+
 def _with_samples(labels: dict[str, str], values: dict[str, Any], rows: list[dict[str, Any]] | None):
     """(labels, values) of the cases of one grid point: itself, or one per row of the sampling design, labelled with
     the row's index and its values (SI; the same labels in a twin baseline)."""

@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from .sampling import Sampling, describe_rows, row_count
+from .sampling import Sampling, describe_rows, extends_by_prefix, row_count
 
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
@@ -281,6 +281,60 @@ def _point(rows: _Rows, point: GridPointStatistics) -> dict[str, Any]:
     }
 
 
+def _described(point: GridPointStatistics) -> dict[str, Any]:
+    """The descriptive fields of a grid point (service/api/schemas.py: GridPointStatistics): samples, summary,
+    exceedances."""
+    summary = point.summary
+    return {
+        "samples": summary.samples if summary is not None else 0,
+        "summary": None
+        if summary is None
+        else {
+            "interval_method": summary.interval_method,
+            "mean": _estimate(summary.mean),
+            "std": _estimate(summary.std),
+            "percentiles": {name: _estimate(e) for name, e in summary.percentiles.items()},
+            "characteristic": _estimate(summary.characteristic),
+        },
+        "exceedances": [
+            {
+                "threshold": e.threshold,
+                "source": e.source,
+                "samples": e.samples,
+                "exceeding": e.exceeding,
+                "method": e.method,
+                "probability": _estimate(e.probability),
+            }
+            for e in point.exceedances
+        ],
+    }
+
+
+def _analysed(point: GridPointStatistics) -> dict[str, Any]:
+    """The sensitivity fields of a grid point (service/api/schemas.py: GridPointSensitivity): sobol, morris."""
+    from .statistics import MorrisScreening, SobolIndices
+
+    found = point.sensitivity
+    sobol = morris = None
+    if isinstance(found, SobolIndices):
+        sobol = {
+            "base_samples": found.base_samples,
+            "first_order": {k: _estimate(e) for k, e in found.first_order.items()},
+            "total": {k: _estimate(e) for k, e in found.total.items()},
+            "second_order": None
+            if found.second_order is None
+            else {a: {b: _estimate(e) for b, e in row.items()} for a, row in found.second_order.items()},
+        }
+    elif isinstance(found, MorrisScreening):
+        morris = {
+            "trajectories": found.trajectories,
+            "mu": {k: _number(v) for k, v in found.mu.items()},
+            "mu_star": {k: _estimate(e) for k, e in found.mu_star.items()},
+            "sigma": {k: _number(v) for k, v in found.sigma.items()},
+        }
+    return {"sobol": sobol, "morris": morris}
+
+
 def study_statistics(
     session: Session,
     study: Study,
@@ -302,32 +356,7 @@ def study_statistics(
         session, study, metric, of, confidence, filters, known_metrics, threshold, percentiles, analyse=False
     )
     unit, display_unit, display_factor = value_unit(metric, of)
-    items = []
-    for point in found:
-        item = _point(rows, point)
-        summary = point.summary
-        item["samples"] = summary.samples if summary is not None else 0
-        item["summary"] = None
-        if summary is not None:
-            item["summary"] = {
-                "interval_method": summary.interval_method,
-                "mean": _estimate(summary.mean),
-                "std": _estimate(summary.std),
-                "percentiles": {name: _estimate(e) for name, e in summary.percentiles.items()},
-                "characteristic": _estimate(summary.characteristic),
-            }
-        item["exceedances"] = [
-            {
-                "threshold": e.threshold,
-                "source": e.source,
-                "samples": e.samples,
-                "exceeding": e.exceeding,
-                "method": e.method,
-                "probability": _estimate(e.probability),
-            }
-            for e in point.exceedances
-        ]
-        items.append(item)
+    items = [{**_point(rows, point), **_described(point)} for point in found]
     return {
         "study_id": study.id,
         "metric": metric,
@@ -369,30 +398,8 @@ def study_sensitivity(
     sampling, rows, found = _grid(
         session, study, metric, of, confidence, filters, known_metrics, describe=False, resamples=SENSITIVITY_RESAMPLES
     )
-    from .statistics import MorrisScreening, SobolIndices
-
     unit, display_unit, display_factor = value_unit(metric, of)
-    items = []
-    for point in found:
-        item = {**_point(rows, point), "sobol": None, "morris": None}
-        found_indices = point.sensitivity
-        if isinstance(found_indices, SobolIndices):
-            item["sobol"] = {
-                "base_samples": found_indices.base_samples,
-                "first_order": {k: _estimate(e) for k, e in found_indices.first_order.items()},
-                "total": {k: _estimate(e) for k, e in found_indices.total.items()},
-                "second_order": None
-                if found_indices.second_order is None
-                else {a: {b: _estimate(e) for b, e in row.items()} for a, row in found_indices.second_order.items()},
-            }
-        elif isinstance(found_indices, MorrisScreening):
-            item["morris"] = {
-                "trajectories": found_indices.trajectories,
-                "mu": {k: _number(v) for k, v in found_indices.mu.items()},
-                "mu_star": {k: _estimate(e) for k, e in found_indices.mu_star.items()},
-                "sigma": {k: _number(v) for k, v in found_indices.sigma.items()},
-            }
-        items.append(item)
+    items = [{**_point(rows, point), **_analysed(point)} for point in found]
     return {
         "study_id": study.id,
         "metric": metric,
@@ -404,6 +411,96 @@ def study_sensitivity(
         "sampling": sampling_summary(sampling),
         "reason": _reason(session, study, metric, of, found, "sensitivity"),
         "analysis": sampling.analysis,
+        "items": items,
+    }
+
+
+COUNT_OF = {"none": "samples", "sobol": "base samples", "morris": "trajectories"}
+
+
+def study_convergence(
+    session: Session,
+    study: Study,
+    metric: str,
+    of: str = "peak",
+    percentiles: Sequence[float] = PERCENTILES,
+    threshold: float | None = None,
+    confidence: float = CONFIDENCE,
+    filters: list | None = None,
+    known_metrics: Callable[[], list[str]] | None = None,
+) -> dict[str, Any]:
+    """Per grid point of a sampled study, its statistics and (for a study drawn for an analysis) its sensitivity
+    from the first n samples, for n = 4, 8, 16, ... and the study's N (base samples of a Saltelli design,
+    trajectories of a Morris one; service/statistics.py: sample_counts): whether N samples are enough shows as
+    estimates that stop moving and intervals that narrow. The fields of each step are those of study_statistics
+    and study_sensitivity. StatisticsError names the parameter it cannot take."""
+    from .statistics import CHARACTERISTIC_FRACTILE, convergence_statistics, first_samples, sample_counts
+
+    sampling = sampling_of(study)
+    check_request(of, confidence, threshold)
+    rows = _Rows(session, study, sampling, metric, of, filters)
+    if not rows.valued:
+        _check_metric(metric, known_metrics or _known_metrics(session, study.id))
+    thresholds = _thresholds(session, rows, metric, of, threshold)
+    counts = sample_counts(sampling)
+    described = convergence_statistics(
+        sampling,
+        rows.groups,
+        counts,
+        thresholds=thresholds,
+        percentiles=percentiles,
+        confidence=confidence,
+        describe=sampling.analysis != "morris",
+        analyse=False,
+    )
+    analysed = (
+        convergence_statistics(
+            sampling,
+            rows.groups,
+            counts,
+            confidence=confidence,
+            describe=False,
+            analyse=True,
+            resamples=SENSITIVITY_RESAMPLES,
+        )
+        if sampling.analysis != "none"
+        else [(n, [None] * len(points)) for n, points in described]
+    )
+    unit, display_unit, display_factor = value_unit(metric, of)
+    full = described[-1][1]
+    # A Morris design has no distribution to describe: its reason is that of its screening.
+    reason_of = (analysed[-1][1], "sensitivity") if sampling.analysis == "morris" else (full, "summary")
+    items = [{**_point(rows, point), "steps": []} for point in full]
+    for (n, points), (_, sensitivities) in zip(described, analysed, strict=True):
+        design_rows = row_count(first_samples(sampling, n))
+        for item, point, sensitivity in zip(items, points, sensitivities, strict=True):
+            described_fields = _described(point)
+            step = {
+                "samples": n,
+                "design_rows": design_rows,
+                "missing": point.missing,
+                "values": described_fields.pop("samples"),
+                **described_fields,
+            }
+            step.update(_analysed(sensitivity) if sensitivity is not None else {"sobol": None, "morris": None})
+            item["steps"].append(step)
+    return {
+        "study_id": study.id,
+        "metric": metric,
+        "of": of,
+        "unit": unit,
+        "display_unit": display_unit,
+        "display_factor": display_factor,
+        "confidence": confidence,
+        "sampling": sampling_summary(sampling),
+        "reason": _reason(session, study, metric, of, *reason_of),
+        "analysis": sampling.analysis,
+        "count_of": COUNT_OF[sampling.analysis],
+        "counts": counts,
+        "extends_by_prefix": extends_by_prefix(sampling),
+        "percentiles": [float(q) for q in percentiles],
+        "characteristic_fractile": CHARACTERISTIC_FRACTILE,
+        "threshold": _number(threshold),
         "items": items,
     }
 

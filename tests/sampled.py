@@ -13,6 +13,7 @@ from service.db.models import Case, Peak
 from service.db.queries import create_study, refresh_study_state
 from service.db.session import session_scope
 from service.study import StudyDefinition, expand
+from solver.fingerprint import solver_fingerprint
 
 MASS = "train.vehicle.car_body_mass"
 MEAN, STD = 40e3, 2e3
@@ -64,6 +65,7 @@ def store_sampled_study(
     specs = expand(definition, max_cases=100_000, max_steps=10**9)
     with session_scope(url) as session:
         study_id = create_study(session, definition, specs, owner).id
+    fingerprint = solver_fingerprint()  # as the runner records it: the results are this solver's, so reusable
     with session_scope(url) as session:
         for case_id, params, model in session.execute(
             select(Case.id, Case.params, Case.model).where(Case.study_id == study_id)
@@ -73,7 +75,7 @@ def store_sampled_study(
             session.execute(
                 update(Case)
                 .where(Case.id == case_id)
-                .values(state="succeeded", result_case_id=case_id, progress=1.0, meta={})
+                .values(state="succeeded", result_case_id=case_id, progress=1.0, meta={}, solver_fingerprint=fingerprint)
             )
             session.add_all(Peak(case_id=case_id, metric=m, value=v) for m, v in peaks_of(model).items())
         session.flush()

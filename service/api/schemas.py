@@ -5,8 +5,9 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
+from ..sampling import MAX_SAMPLES
 from ..states import CaseState, StudyState
 
 
@@ -43,6 +44,16 @@ class Page(BaseModel, Generic[T]):  # noqa: UP046 - Python 3.11 has no PEP 695 g
 
     items: list[T]
     next_cursor: str | None = Field(None, description="Cursor of the next page, null on the last page")
+
+
+class MoreSamples(BaseModel):
+    """More samples of a sampled study: a new study of the same definition with N samples, whose first rows are
+    the study's own (their cases are reused, not computed again)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    samples: int = Field(ge=2, le=MAX_SAMPLES, description="N of the new study: more than the study's (samples, "
+                         "base samples of a Saltelli design, or Morris trajectories; a power of 2 for a Sobol' design)")
 
 
 class StudyCreated(BaseModel):
@@ -290,6 +301,40 @@ class StudySensitivity(StatisticsBase):
 
     analysis: Literal["sobol", "morris"]
     items: list[GridPointSensitivity]
+
+
+class ConvergenceStep(BaseModel):
+    samples: int = Field(description="n: the first n samples (base samples of a Saltelli design, Morris "
+                         "trajectories) this step rests on")
+    design_rows: int = Field(description="Rows of the first n samples' design at this grid point")
+    missing: int = Field(description="Of those rows, the ones without a value")
+    values: int = Field(description="Values the summary rests on (the rows that are samples of the distributions)")
+    summary: SummaryStatistics | None = Field(description="As in /statistics, from the first n samples (null: "
+                                              "none to describe, e.g. a Morris design)")
+    exceedances: list[Exceedance]
+    sobol: SobolResult | None = Field(description="As in /sensitivity, from the first n base samples (analysis "
+                                      "sobol), else null")
+    morris: MorrisResult | None = Field(description="As in /sensitivity, from the first n trajectories (analysis "
+                                        "morris), else null")
+
+
+class GridPointConvergence(GridPointBase):
+    steps: list[ConvergenceStep] = Field(description="One per count of `counts`, in that order")
+
+
+class StudyConvergence(StatisticsBase):
+    """Per grid point of a sampled study, its statistics (and sensitivity) from the first n samples for growing n:
+    whether the study's N samples are enough (docs/study.md, 'Enough samples?')."""
+
+    analysis: Literal["none", "sobol", "morris"]
+    count_of: Literal["samples", "base samples", "trajectories"] = Field(description="What n counts")
+    counts: list[int] = Field(description="The n of the steps: 4, 8, 16, ... (Morris: from 2) and the study's N")
+    extends_by_prefix: bool = Field(description="Whether a study of this one with more samples reuses every case "
+                                    "of it (false for a Latin hypercube: its strata change with N)")
+    percentiles: list[float]
+    characteristic_fractile: float
+    threshold: float | None = Field(description="The given threshold (in the unit of the values), or null")
+    items: list[GridPointConvergence]
 
 
 class ResultRow(BaseModel):

@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from ..exports import sensitivity_csv, statistics_csv
+from ..exports import convergence_csv, sensitivity_csv, statistics_csv
 from .backend import CsvOpt, DatabaseOpt, JsonOpt, OutOpt, ServerOpt, TokenOpt, backend
 from .files import check_out_file, emit
 from .format import axis_title, console, fail, metric_label, number, quantity, short
@@ -190,6 +190,58 @@ def print_sensitivity(body: dict) -> None:
         console.print(f"note: {note}", highlight=False, soft_wrap=True)
 
 
+def print_convergence(body: dict) -> None:
+    """Per grid point, one row per n: the estimates from the first n samples (and the indices of an analysis)."""
+    console.print(_sampling_line(body), highlight=False, soft_wrap=True)
+    items = [i for i in body["items"] if any(s["summary"] or s["sobol"] or s["morris"] for s in i["steps"])]
+    if not items:
+        console.print(f"no convergence of {body['metric']}: {body['reason']}", highlight=False, soft_wrap=True)
+        return
+    factor, unit = body["display_factor"], body["display_unit"]
+    shown = f" ({unit})"
+    for item in items:
+        point = ", ".join(f"{axis_title(a)} = {short(v)}" for a, v in sorted(item["grid_point"].items())) or "the study"
+        steps = item["steps"]
+        thresholds = max(len(s["exceedances"]) for s in steps)
+        fields = next((list(s["sobol"]["total"]) for s in steps if s["sobol"]), None) or next(
+            (list(s["morris"]["mu_star"]) for s in steps if s["morris"]), []
+        )
+        index = "ST" if body["analysis"] == "sobol" else "μ*"
+        columns = [body["count_of"], "values"]
+        if body["analysis"] != "morris":
+            columns += [f"mean{shown}", f"std{shown}", *(f"p{q:g}{shown}" for q in body["percentiles"])]
+            columns += [f"P(> threshold {i + 1})" for i in range(thresholds)]
+        columns += [escape(f"{index} {f}") + ("" if index == "ST" else shown) for f in fields]
+        table = Table(*columns, title=f"{_what(body)} at {escape(point)}, from the first n", title_justify="left")
+        for step in steps:
+            summary = step["summary"]
+            cells = [str(step["samples"]), str(step["values"] if summary else step["design_rows"] - step["missing"])]
+            if body["analysis"] != "morris":
+                cells += [interval_text(summary and summary[key], factor) for key in ("mean", "std")]
+                cells += [
+                    interval_text(summary and summary["percentiles"].get(f"{q:g}"), factor) for q in body["percentiles"]
+                ]
+                for i in range(thresholds):
+                    found = step["exceedances"][i] if i < len(step["exceedances"]) else None
+                    cells.append("-" if found is None else interval_text(found["probability"]))
+            if body["analysis"] == "sobol":
+                cells += [interval_text(step["sobol"] and step["sobol"]["total"][f]) for f in fields]
+            elif body["analysis"] == "morris":
+                cells += [interval_text(step["morris"] and step["morris"]["mu_star"][f], factor) for f in fields]
+            table.add_row(*cells)
+        console.print(table)
+    if not body["extends_by_prefix"]:
+        console.print(
+            "note: the first n rows of a Latin hypercube are independent draws, not a hypercube of n: its estimates "
+            "at n < N are less precise than a study of n would give, and a study with more samples draws a new "
+            "hypercube (every case computed again); sampling.design sobol, halton or monte_carlo extend by adding rows",
+            highlight=False,
+            soft_wrap=True,
+        )
+    for note in sorted({n for i in body["items"] for n in i["notes"]}):
+        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+
+
 def stats_cmd(
     study_id: Annotated[str, typer.Argument(help="Study id or its start")],
     metric: MetricOpt = None,
@@ -203,6 +255,14 @@ def stats_cmd(
         ),
     ] = None,
     confidence: ConfidenceOpt = 0.95,
+    convergence: Annotated[
+        bool,
+        typer.Option(
+            "--convergence",
+            help="The estimates from the first n samples, n = 4, 8, 16, ... and N (with the "
+            "indices of a sobol or morris study): whether N samples are enough",
+        ),
+    ] = False,
     as_csv: CsvOpt = False,
     as_json: JsonOpt = False,
     out: OutOpt = None,
@@ -221,12 +281,14 @@ def stats_cmd(
     try:
         check_request(of, confidence, threshold)  # here: the same message from the local store and a server
         with backend(server, database, token) as store:
-            body = store.statistics(
-                study_id, _default_metric(store, study_id, metric), of, percentiles, threshold, confidence
-            )
+            ask = store.convergence if convergence else store.statistics
+            body = ask(study_id, _default_metric(store, study_id, metric), of, percentiles, threshold, confidence)
     except StatisticsError as error:
         _refused(error)
-    _emit(body, as_csv, as_json, out, statistics_csv, print_statistics)
+    if convergence:
+        _emit(body, as_csv, as_json, out, convergence_csv, print_convergence)
+    else:
+        _emit(body, as_csv, as_json, out, statistics_csv, print_statistics)
 
 
 def sensitivity_cmd(

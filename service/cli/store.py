@@ -279,24 +279,83 @@ def retry(study_id: Annotated[str, typer.Argument(help="Study id or its start")]
         raise typer.Exit(EXIT_FAILED)
 
 
+def extend(study_id: Annotated[str, typer.Argument(help="Study id or its start")],
+           samples: Annotated[int, typer.Option("--samples", help="N of the new study: more than the study's")],
+           workers: Annotated[int | None, typer.Option(help="Local: worker processes (default: cores)")] = None,
+           server: ServerOpt = None, database: DatabaseOpt = None, token: TokenOpt = None) -> None:
+    """More samples of a sampled study: a new study of its definition with --samples N, on the server or here in
+    local processes. The first rows of a Sobol', Halton, Monte Carlo, Saltelli or Morris design are the study's own,
+    so their cases are reused and only the added ones run (a Latin hypercube is refused: its strata change with N).
+    Exit code 1 if a case failed, 3 if the study was cancelled. Example: ttbi extend ID --samples 128, then
+    ttbi stats NEW --convergence"""
+    from ..study import StudyError, with_more_samples
+
+    def refused(error: StudyError) -> None:
+        fail(f"{'--samples' if error.field == 'samples' else error.field}: {error.message}")
+
+    with backend(server, database, token) as store:
+        if isinstance(store, ServerBackend):
+            try:
+                new_id = store.extend(study_id, samples)
+            except StudyError as error:
+                refused(error)
+            console.print(f"study {new_id}: {samples} samples of study {study_id} queued on {store.where}; its "
+                          f"added cases run, the others are reused ('ttbi stats {new_id[:8]} --convergence')",
+                          highlight=False, soft_wrap=True)
+            return
+        settings = embedded_settings(database, workers)
+        study_id = store.resolve(study_id)
+        try:
+            definition = with_more_samples(store.study(study_id)["definition"], samples)
+        except StudyError as error:
+            refused(error)
+    from ..db.session import session_scope
+    from ..runner import claimant
+    from ..studies import submit_study
+
+    me = claimant()
+    try:
+        new_id = submit_study(settings, definition, None, local_run=me)
+    except StudyError as error:  # the case limit, a Sobol' design's power of 2
+        refused(error)
+
+    def start(executor) -> None:
+        from ..db.queries import counts, queued_cases
+
+        with session_scope(settings.database_url) as session:
+            queued, reused = queued_cases(session, new_id), counts(session, new_id)["reused"]
+        console.print(f"study [bold]{definition.name}[/] ({new_id}): {samples} samples of {study_id}; "
+                      f"{len(queued)} case(s) to run, {reused} reused", highlight=False)
+        executor.submit(queued)
+
+    s = run_pool(settings, new_id, start, me)
+    console.print(_status_line(s), highlight=False, soft_wrap=True)
+    console.print(f"more: ttbi stats {new_id[:8]} --convergence · ttbi stats {new_id[:8]}", highlight=False)
+    if s["state"] == "cancelled":
+        raise typer.Exit(EXIT_CANCELLED)
+    if s["counts"]["failed"]:
+        raise typer.Exit(EXIT_FAILED)
+
+
 def plot(
     study_id: Annotated[str, typer.Argument(help="Study id or its start (printed by ttbi run / ttbi submit)")],
     kind: Annotated[str, typer.Argument(help="speed | sleepers | heatmap | history | en1991_envelope | "
-                                             "en1991_factor; sampled studies: histogram | percentiles | sobol | "
-                                             "morris")],
+                                             "en1991_factor; sampled studies: histogram | percentiles | convergence "
+                                             "| sobol | morris")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file, .png or .svg")] = None,
     metric: Annotated[str | None, typer.Option(help="Metric (docs/metrics.md; default: the study's governing "
                                                     "metric)")] = None,
-    speed: Annotated[float | None, typer.Option(help="sleepers, histogram, sobol, morris: speed of the cases, m/s "
+    speed: Annotated[float | None, typer.Option(help="sleepers, histogram, convergence, sobol, morris: speed of "
+                                                    "the cases, m/s "
                                                     "(default: highest)")] = None,
     x_axis: Annotated[str, typer.Option(help="heatmap: axis along x")] = "train.speed",
     y_axis: Annotated[str, typer.Option(help="heatmap: axis along y")] = "unsupported_sleepers",
     case_id: Annotated[str | None, typer.Option("--case", help="history: defect case id (default: the worst)")] = None,
     channel: Annotated[str | None, typer.Option(help="history: stored channel (default: the metric if stored, else "
                                                      "a stored channel of its quantity, else the first)")] = None,
-    of: Annotated[str, typer.Option("--of", help="histogram, percentiles, sobol, morris: peak or amplification "
+    of: Annotated[str, typer.Option("--of", help="sampled studies' figures: peak or amplification "
                                                  "(the factors of the defect cases over their twins)")] = "peak",
-    threshold: Annotated[float | None, typer.Option(help="histogram, percentiles: a threshold line of your own, SI "
+    threshold: Annotated[float | None, typer.Option(help="histogram, percentiles, convergence: a threshold of your own, SI "
                                                          "unit of the values")] = None,
     percentiles: Annotated[str, typer.Option(help="percentiles: the band between the lowest and highest of these")]
     = "5,50,95",

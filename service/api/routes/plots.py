@@ -50,16 +50,17 @@ def get_plot(study_id: str, kind: Annotated[Literal[KINDS], Path(description="Ki
                                                   json_schema_extra=declared(CHANNEL_PATTERN))]
              = None,
              of: Annotated[Literal["peak", "amplification"], Query(
-                 description="histogram, percentiles, sobol, morris: the peaks, or the amplification factors of the "
+                 description="sampled studies' figures: the peaks, or the amplification factors of the "
                  "defect cases over their twin baselines")] = "peak",
-             threshold: Annotated[float | None, Query(allow_inf_nan=False, description="histogram, percentiles: a "
-                                                      "threshold line of your own, SI unit of the values")] = None,
+             threshold: Annotated[float | None, Query(allow_inf_nan=False, description="histogram, percentiles, "
+                                                      "convergence: a threshold of your own, SI unit of the values")] = None,
              percentiles: Annotated[str, Query(description="percentiles: the band is between the lowest and the "
                                                "highest of these (with the median)",
                                                json_schema_extra=declared(PERCENTILES_PATTERN))] = "5,50,95"):
     """Peak vs speed, peak vs number of unsupported sleepers, amplification heat map, or a time history; for a
-    sampled study the distribution (histogram and CDF), the percentile band against speed, the Sobol' indices or
-    the Morris screening (histogram, sobol and morris at speed=, default the highest)."""
+    sampled study the distribution (histogram and CDF), the percentile band against speed, the estimates against
+    the number of samples, the Sobol' indices or the Morris screening (histogram, convergence, sobol and morris at
+    speed=, default the highest)."""
     study = study_or_404(session, study_id, principal)
     if case is not None:  # its id or the start of it; an unknown one is named by the plot
         case = case_id_of(session, case, study_id=study.id, field="case") or case

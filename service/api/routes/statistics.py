@@ -7,10 +7,10 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse
 
-from ...exports import sensitivity_csv, statistics_csv
-from ...study_statistics import parse_percentiles, study_sensitivity, study_statistics
+from ...exports import convergence_csv, sensitivity_csv, statistics_csv
+from ...study_statistics import parse_percentiles, study_convergence, study_sensitivity, study_statistics
 from ..deps import METRIC_PATTERN, CaseFiltersDep, PrincipalDep, SessionDep, declared, study_or_404
-from ..schemas import StudySensitivity, StudyStatistics
+from ..schemas import StudyConvergence, StudySensitivity, StudyStatistics
 from . import API_PREFIX
 from .results import CSV, study_peak_names
 
@@ -34,6 +34,19 @@ ConfidenceQuery = Annotated[
 FormatQuery = Annotated[Literal["json", "csv"], Query(description="json or csv")]
 
 
+PercentilesQuery = Annotated[
+    str, Query(description="Comma-separated percentiles, 0..100", json_schema_extra=declared(PERCENTILES_PATTERN))
+]
+ThresholdQuery = Annotated[
+    float | None,
+    Query(
+        allow_inf_nan=False,
+        description="A threshold of your own, in the SI unit of the values (the metric's for peaks, dimensionless "
+        "for factors): the probability of exceeding it",
+    ),
+]
+
+
 @router.get(
     "/studies/{study_id}/statistics", operation_id="get_study_statistics", response_model=StudyStatistics, responses=CSV
 )
@@ -44,18 +57,8 @@ def get_statistics(
     filters: CaseFiltersDep,
     metric: MetricQuery,
     of: OfQuery = "peak",
-    percentiles: Annotated[
-        str, Query(description="Comma-separated percentiles, 0..100", json_schema_extra=declared(PERCENTILES_PATTERN))
-    ] = "5,50,95",
-    threshold: Annotated[
-        float | None,
-        Query(
-            allow_inf_nan=False,
-            description="A threshold of your own, in the SI "
-            "unit of the values (the metric's for peaks, dimensionless for "
-            "factors): the probability of exceeding it",
-        ),
-    ] = None,
+    percentiles: PercentilesQuery = "5,50,95",
+    threshold: ThresholdQuery = None,
     confidence: ConfidenceQuery = 0.95,
     format: FormatQuery = "json",
 ):
@@ -103,4 +106,40 @@ def get_sensitivity(
     )
     if format == "csv":
         return PlainTextResponse(sensitivity_csv(body), media_type="text/csv")
+    return JSONResponse(body)
+
+
+@router.get(
+    "/studies/{study_id}/convergence", operation_id="get_study_convergence", response_model=StudyConvergence,
+    responses=CSV,
+)
+def get_convergence(
+    study_id: str,
+    session: SessionDep,
+    principal: PrincipalDep,
+    filters: CaseFiltersDep,
+    metric: MetricQuery,
+    of: OfQuery = "peak",
+    percentiles: PercentilesQuery = "5,50,95",
+    threshold: ThresholdQuery = None,
+    confidence: ConfidenceQuery = 0.95,
+    format: FormatQuery = "json",
+):
+    """Per grid point of a sampled study, the statistics of /statistics (and of a study drawn for an analysis the
+    indices of /sensitivity) from its first n samples, n = 4, 8, 16, ... and its N: whether N is enough. The case
+    filters of /studies/{id}/cases apply. 422 for a study that is not sampled."""
+    study = study_or_404(session, study_id, principal)
+    body = study_convergence(
+        session,
+        study,
+        metric,
+        of,
+        parse_percentiles(percentiles),
+        threshold,
+        confidence,
+        filters.where(session, study.id),
+        lambda: study_peak_names(session, study.id),
+    )
+    if format == "csv":
+        return PlainTextResponse(convergence_csv(body), media_type="text/csv")
     return JSONResponse(body)

@@ -11,9 +11,10 @@ from fastapi import APIRouter, HTTPException, Query, Response
 from solver.model_doc import field_unit
 
 from ...db.queries import study_page, study_summary
+from ...db.session import session_scope
 from ...en1991 import En1991Error, en1991_summary
 from ...studies import StudyBusy, StudyNotFound, cancel_study, delete_study, hand_over, retry_study, submit_study
-from ...study import SPEED_UNITS, speed_unit
+from ...study import SPEED_UNITS, speed_unit, with_more_samples
 from ..bodies import StudyBodyDep
 from ..deps import (
     NO_NUL_PATTERN,
@@ -38,6 +39,7 @@ from ..schemas import (
     CancelRequested,
     Deleted,
     En1991Summary,
+    MoreSamples,
     Page,
     Problem,
     Requeued,
@@ -75,6 +77,25 @@ async def create_study(response: Response, settings: SettingsDep, executor: Exec
     href = f"/api/v1/studies/{study_id}"
     response.headers["Location"] = href
     return StudyCreated(id=study_id, href=href)
+
+
+@router.post("/studies/{study_id}/extend", status_code=202, operation_id="extend_study", response_model=StudyCreated)
+async def extend(study_id: str, more: MoreSamples, response: Response, settings: SettingsDep, executor: ExecutorDep,
+                 principal: PrincipalDep):
+    """More samples of a sampled study: a new study of its definition with `samples` samples, answered as POST
+    /studies is. The first rows of a Sobol', Halton, Monte Carlo, Saltelli or Morris design are those of the study,
+    so their cases are reused and only the added ones run; a Latin hypercube is refused (its strata change with N)."""
+
+    def definition_of():
+        with session_scope(settings.database_url) as session:
+            return study_or_404(session, study_id, principal).definition
+
+    definition = with_more_samples(await asyncio.to_thread(definition_of), more.samples)
+    new_id = await asyncio.to_thread(submit_study, settings, definition, executor,
+                                     principal.owner if principal else None)
+    href = f"/api/v1/studies/{new_id}"
+    response.headers["Location"] = href
+    return StudyCreated(id=new_id, href=href)
 
 
 @router.get("/studies", operation_id="list_studies", response_model=Page[Study])
