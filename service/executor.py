@@ -143,8 +143,12 @@ class LocalExecutor:
             if process.is_alive():
                 process.terminate()
         for process in workers:
-            # Reaped, so that the store can tell their claims are gone (a zombie still has its pid and start time).
+            # Reaped, so that the store can tell their claims are gone (a zombie still has its pid and start time);
+            # one that outlives SIGTERM (a busy machine, a handler of its own) gets SIGKILL.
             process.join(timeout=5)
+            if process.is_alive():
+                process.kill()
+                process.join(timeout=5)
 
 
 class CeleryExecutor:

@@ -371,7 +371,12 @@ def test_a_stopped_local_pool_stops_its_busy_processes(sqlite_url) -> None:
     processes = list(executor._context.processes)
     assert len(processes) == 2 and all(p.is_alive() for p in processes)
     executor.close()
-    assert not any(p.is_alive() for p in processes)
+    # Stopped by close(); the pool's own manager thread may reap a process an instant after close() returns, and
+    # is_alive() reads the exit status only once it has: allowed a moment, not a fixed count of polls.
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(p.is_alive() for p in processes):
+        time.sleep(0.05)
+    assert not any(p.is_alive() for p in processes), [(p.pid, p.exitcode) for p in processes]
 
 
 class ListingBroker(NoExecutor):
