@@ -34,6 +34,16 @@ SMALL_STUDY = {
 }
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # One cold compile of the solver kernel, into numba's on-disk cache, before any test process starts: the
+    # pytest-xdist workers and every server, worker and `ttbi run` the tests start then load it (about a second)
+    # instead of each compiling it (10-20 s) at once on a fresh clone, and no two processes write the cache together.
+    if not hasattr(config, "workerinput") and not config.option.collectonly:
+        from solver.warmup import warm_up
+
+        warm_up()
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     # Under pytest-xdist (--dist loadgroup) the tests that flush and use the shared Redis db 15 run in one process,
     # one after the other; every other test has its own databases, ports and directories.

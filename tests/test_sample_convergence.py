@@ -168,6 +168,7 @@ def test_more_samples_reuse_every_case_the_study_has(client, study, samples, kep
     ("sixteen", {"samples": 16}, "more than the study's 16 samples"),
     ("sixteen", {"samples": "32"}, "valid integer"),
     ("sixteen", {"samples": True}, "valid integer"),
+    ("sixteen", {"samples": 32.5}, "valid integer"),
     ("sixteen", {"samples": 32, "seed": 1}, "Extra inputs"),
     ("sixteen", {"samples": 24}, "power of 2"),
     ("plain", {"samples": 32}, "not sampled"),

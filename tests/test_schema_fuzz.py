@@ -56,7 +56,8 @@ class BearerToken:
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_api_conforms_to_its_schema(case) -> None:
     response = case.call_and_validate()  # every check
-    if (case.operation.label == "POST /api/v1/studies" and response.status_code == 422
+    if (case.operation.label in ("POST /api/v1/studies", "POST /api/v1/studies/{study_id}/extend")
+            and response.status_code == 422
             and case.meta is not None and case.meta.generation.mode.is_positive):
         for error in response.json().get("errors", []):
             assert not error["message"].startswith(SCHEMA_LEVEL), (error, case.body)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from ..sampling import MAX_SAMPLES
 from ..states import CaseState, StudyState
@@ -54,6 +54,14 @@ class MoreSamples(BaseModel):
 
     samples: int = Field(ge=2, le=MAX_SAMPLES, description="N of the new study: more than the study's (samples, "
                          "base samples of a Saltelli design, or Morris trajectories; a power of 2 for a Sobol' design)")
+
+    @field_validator("samples", mode="before")
+    @classmethod
+    def _whole(cls, value: object) -> object:
+        # 64.0 is a whole number, as for every integer of a study (solver.model.whole_number).
+        from solver.model import whole_number
+
+        return whole_number(value)
 
 
 class StudyCreated(BaseModel):
