@@ -46,7 +46,7 @@ pytestmark = pytest.mark.timeout(600)
 THREE_SPANS = {
     "name": "three-spans",
     "base": {"bridge": {"start": 12.0, "spans": [25.0, 25.0, 25.0]},
-             "track": {"length": 100.0, "lead_in": 20.0, "lead_out": 10.0},
+             "track": {"length": 100.0, "lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
              "train": {"cars": 1}, "solver": {"time_step": 1e-3},
              "output": {"points": {"P1": 37.0, "M2": 49.5}}},
     "axes": {"train.speed": [50, 90],
@@ -222,7 +222,8 @@ def stored(request, tmp_path):
     metric -> {(defect, speed): peak}."""
     url = f"sqlite:///{tmp_path / 'ttbi.db'}" if request.param == "sqlite" else request.getfixturevalue("postgres_url")
     migrations.upgrade(url)
-    study = {"name": "stored", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0},
+    study = {"name": "stored", "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0,
+                                                                       "elements_per_sleeper_bay": 1},
                                         "solver": {"time_step": 1e-3}},
              "axes": {"train.speed": [40, 100], "unsupported_sleepers": {"A2": [{"x": 6.0}, {"x": 7.0}]}}}
     with TestClient(create_app(Settings(database_url=url, executor="local"), NoExecutor())) as client:

@@ -53,7 +53,8 @@ STUDY = {
 }
 SMALL = {
     "name": "small-owned",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+             "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [60, 80], "unsupported_sleepers": {"A2_both": [{"x": 6.0}, {"x": 7.0}]}},
 }
 # Short lease and recovery times, so that a server that took cases it does not own would do so within the test.

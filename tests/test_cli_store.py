@@ -21,7 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 STUDY = {
     "name": "store",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+             "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [80, 100],
              "unsupported_sleepers": {"A2, both rails": [{"x": 6.0}, {"x": 7.0}]}},  # a label with a comma
     "channels": ["rail_acceleration_vertical_left_A"],

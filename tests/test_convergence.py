@@ -33,8 +33,11 @@ def _significant(peaks: dict) -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize(("spacing", "defect"), [(0.6, False), (1.0, True)])
 def test_default_step_is_within_5_percent_of_a_quarter_step(spacing: float, defect: bool) -> None:
-    data = {"track": {"sleeper_spacing": spacing}, "train": {"speed": 100.0, "cars": 2},
-            "output": {"keep_series": False}}
+    # A 30 m lead-in and lead-out instead of the default 80 m (the time-step rule does not depend on them; at
+    # 100 m/s the entry transient has passed long before A): 40 % fewer steps, the Δt/4 run at 0.6 m being the
+    # longest case of the tests. benchmarks/convergence_bench.py runs the default lead-in.
+    data = {"track": {"sleeper_spacing": spacing, "lead_in": 30.0, "lead_out": 30.0},
+            "train": {"speed": 100.0, "cars": 2}, "output": {"keep_series": False}}
     if defect:
         data["unsupported_sleepers"] = [{"x": 6.0}, {"x": 6.0 + spacing}]
     coarse, step = _peaks_at(data, 1.0)

@@ -21,7 +21,8 @@ from .conftest import ROOT
 
 STUDY = {
     "name": "metrics",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+             "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [100], "unsupported_sleepers": {"A1_both": [{"x": 6.0}]}},
 }  # one defect case and its intact baseline
 

@@ -22,7 +22,8 @@ from .test_service_api import NoExecutor
 
 STUDY = {
     "name": "plots",
-    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3}},
+    "base": {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0, "elements_per_sleeper_bay": 1},
+             "solver": {"time_step": 1e-3}},
     "axes": {"train.speed": [80, 100],
              "unsupported_sleepers": {"A1_both": [{"x": 6.0}], "A2_both": [{"x": 6.0}, {"x": 7.0}],
                                       "B1_left": [{"x": 28.0, "side": "left"}]}},
