@@ -80,6 +80,49 @@ def one_line_error(done: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+# Commands that only read a store or ask a server, run in the test's process: a fresh Python for each costs about
+# 1.5 s of imports, and the answer is the same (the CLI's own entry point and exit codes are tested as subprocesses
+# elsewhere). `ttbi run`, `serve` and `worker` stay subprocesses: they install signal handlers and start processes.
+IN_PROCESS = {"studies", "status", "cases", "results", "amplification", "export", "stats", "sensitivity", "plot",
+              "validate", "schema", "metrics", "en1991"}
+
+
+def ttbi_in_process(*args: str, cwd: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """`ttbi ARGS` in this process, through the CLI's own entry (its one-line errors included), as a subprocess in
+    `cwd` would show it: the exit code, stdout and stderr (with the traceback, were one to escape), with no TTBI_
+    setting but those of `env`."""
+    import io
+    import traceback
+
+    from service.cli import app
+    from service.db.session import guarded_session_factory, session_factory
+
+    if args[0] not in IN_PROCESS:
+        raise ValueError(f"ttbi {args[0]} runs as a subprocess (it starts processes or installs signal handlers)")
+    saved = dict(os.environ)
+    for key in [k for k in os.environ if k.startswith(("TTBI_", "PROMETHEUS_"))]:
+        del os.environ[key]
+    os.environ.update(env or {})
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    try:
+        with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                app(args=list(args), prog_name="ttbi")
+            except SystemExit as done:
+                code = done.code if isinstance(done.code, int) else (0 if done.code is None else 1)
+            except Exception:  # what Python prints for an uncaught exception, and its exit code
+                err.write(traceback.format_exc())
+                code = 1
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+        # The store's engines are cached by URL, and the default ./ttbi.db is relative to the directory of the call.
+        session_factory.cache_clear()
+        guarded_session_factory.cache_clear()
+    return subprocess.CompletedProcess(["ttbi", *args], code, out.getvalue(), err.getvalue())
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -36,6 +36,7 @@ from service.db.session import session_scope
 from solver import Model
 from solver.registry import metric_family
 
+from .conftest import IN_PROCESS, ttbi_in_process
 from .test_service_api import NoExecutor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +58,10 @@ THREE_SPANS = {
 
 
 def _ttbi(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        done = ttbi_in_process(*args, cwd=cwd, env=env)
+        assert "Traceback" not in done.stderr, done.stderr
+        return done
     environment = {k: v for k, v in os.environ.items() if not k.startswith(("TTBI_", "PROMETHEUS_"))}
     done = subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=500, env={**environment, "PYTHONPATH": str(ROOT), **(env or {})})

@@ -17,6 +17,8 @@ from service.study import StudyDefinition, expand
 from service.yamlload import load_yaml
 from solver import Model
 
+from .conftest import IN_PROCESS, ttbi_in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 
@@ -28,6 +30,8 @@ def _clean_env() -> dict[str, str]:
 
 
 def _ttbi(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd)
     return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=600, env=_clean_env())
 
 

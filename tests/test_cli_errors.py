@@ -9,13 +9,15 @@ from pathlib import Path
 import pytest
 import yaml
 
-from .conftest import one_line_error
+from .conftest import IN_PROCESS, one_line_error, ttbi_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 
 
 def _ttbi(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd, env={"COLUMNS": "200"})
     return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=120,
                           env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "COLUMNS": "200"})
 

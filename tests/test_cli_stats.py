@@ -7,15 +7,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-from .conftest import one_line_error
+from .conftest import one_line_error, ttbi_in_process
 from .sampled import DECK, MASS, RAIL, SAMPLED_STUDY, store_sampled_study, value
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,15 +38,7 @@ def _sobol_peaks(model: dict) -> dict[str, float]:
 
 
 def _ttbi(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
-    return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={**environment, "PYTHONPATH": str(ROOT), **(env or {})},
-    )
+    return ttbi_in_process(*args, cwd=cwd, env=env)
 
 
 def _ok(done: subprocess.CompletedProcess) -> str:

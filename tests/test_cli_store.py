@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from .conftest import IN_PROCESS, ttbi_in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 TTBI = [sys.executable, "-m", "service.cli"]
 STUDY = {
@@ -31,6 +33,8 @@ pytestmark = pytest.mark.timeout(600)
 
 
 def _ttbi(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd, env=env)
     environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
     return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=300,
                           env={**environment, "PYTHONPATH": str(ROOT), **(env or {})})

@@ -18,6 +18,8 @@ from service.db.session import session_scope
 from service.en1991 import En1991Error, en1991_summary
 from service.study import StudyDefinition, expand
 
+from .conftest import IN_PROCESS, ttbi_in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE = {"track": None, "bridge": {"start": 0.0, "spans": [20.0], "mass_per_length": 15000.0, "inertia_vertical": 1.2,
                                   "construction": "prestressed_concrete", "damping_ratio": "en1991",
@@ -26,6 +28,8 @@ BASE = {"track": None, "bridge": {"start": 0.0, "spans": [20.0], "mass_per_lengt
 
 
 def _ttbi(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd)
     return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=600)
 

@@ -17,7 +17,7 @@ from service.db.models import Study
 from service.db.session import session_scope
 from service.ids import AmbiguousId, case_id_of, study_id_of
 
-from .conftest import SMALL_STUDY, one_line_error
+from .conftest import IN_PROCESS, SMALL_STUDY, one_line_error, ttbi_in_process
 from .test_service_api import client  # noqa: F401 - the fixture
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +41,8 @@ def _add_studies(url: str, ids: tuple[str, ...], owner: str | None = None) -> No
 
 
 def _ttbi(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd, env={"COLUMNS": "200"})
     environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
     return subprocess.run([*TTBI, *args], cwd=cwd, capture_output=True, text=True, timeout=300,
                           env={**environment, "PYTHONPATH": str(ROOT), "COLUMNS": "200"})

@@ -37,6 +37,7 @@ from solver.registry import (
     series_names,
 )
 
+from .conftest import IN_PROCESS, ttbi_in_process
 from .test_plots import finished  # noqa: F401  (module fixture: a small stored study)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -318,6 +319,8 @@ def test_study_channels_are_checked_against_the_cases() -> None:
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=cwd)
     return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True, text=True,
                           timeout=120, cwd=cwd)
 

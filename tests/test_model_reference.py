@@ -19,11 +19,15 @@ from solver.layout import layout_lines
 from solver.model_doc import all_fields, field_reference, render_model_reference, sections, unit_of
 from solver.registry import metric_reference
 
+from .conftest import IN_PROCESS, ttbi_in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "model-reference.md"
 
 
 def _ttbi(*args: str) -> subprocess.CompletedProcess:
+    if args[0] in IN_PROCESS:
+        return ttbi_in_process(*args, cwd=ROOT)
     environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
     return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, env=environment)
@@ -133,6 +137,10 @@ def test_the_multi_span_ballasted_example_runs_and_its_void_metrics_amplify(tmp_
     environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
 
     def ttbi(*args: str) -> str:
+        if args[0] in IN_PROCESS:
+            done = ttbi_in_process(*args, cwd=tmp_path)
+            assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)
+            return done.stdout
         done = subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=tmp_path, capture_output=True,
                               text=True, timeout=900, env={**environment, "PYTHONPATH": str(ROOT)})
         assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)

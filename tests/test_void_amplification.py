@@ -17,6 +17,8 @@ from service.study import StudyDefinition, expand
 from solver import Model
 from solver.registry import metric_names, same_seat_metric
 
+from .conftest import IN_PROCESS, ttbi_in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE = {"train": {"cars": 1}, "track": {"lead_in": 20.0, "lead_out": 10.0}, "solver": {"time_step": 1e-3},
         "output": {"keep_series": False}}
@@ -53,6 +55,10 @@ def test_a_baseline_records_the_union_of_its_defect_cases_seats() -> None:
 
 
 def _ttbi(*args: str, cwd: Path) -> str:
+    if args[0] in IN_PROCESS:
+        done = ttbi_in_process(*args, cwd=cwd)
+        assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)
+        return done.stdout
     environment = {k: v for k, v in os.environ.items() if not k.startswith("TTBI_")}
     done = subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=300, env={**environment, "PYTHONPATH": str(ROOT)})
