@@ -157,6 +157,9 @@ class Settings(BaseSettings):
     lost_message_after_seconds: float = Field(
         30.0, gt=0, description="A queued case is handed over again after this long if the broker holds no message, s")
     reaper_interval_seconds: float = Field(1.0, gt=0, description="How often the API's reaper looks for lost cases, s")
+    event_ping_seconds: float = Field(
+        15.0, gt=0, le=300, description="How often an open event stream gets a keep-alive comment, s; a revoked "
+        "token's open streams end within one of them")
     reaper_lease_seconds: float | None = Field(
         None, gt=0, description="The reaper's lease: renewed every TTBI_REAPER_INTERVAL_SECONDS, taken over by another "
         "API process once this long without renewal, s (at least twice the interval; default 5 s, or 3 intervals if "

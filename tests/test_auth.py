@@ -130,11 +130,10 @@ def test_serve_on_a_public_address_requires_tokens(tmp_path) -> None:
 def test_revoking_a_token_ends_its_open_streams_within_one_heartbeat(secured, monkeypatch) -> None:
     import threading
 
-    from service.api import event_feed
     from service.auth import revoke_token
 
     heartbeat = 1.0
-    monkeypatch.setattr(event_feed, "HEARTBEAT_SECONDS", heartbeat)
+    monkeypatch.setattr(secured.app.state.watchers.revocations, "interval", heartbeat)
     studies = {who: secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, who)).json()["id"]
                for who in ("alice", "bob")}
     ended: dict[str, float] = {}
@@ -230,10 +229,9 @@ def _head(lines) -> list[str]:
 def test_revoking_a_token_ends_the_streams_its_tickets_opened(secured, monkeypatch) -> None:
     import threading
 
-    from service.api import event_feed
     from service.auth import revoke_token
 
-    monkeypatch.setattr(event_feed, "HEARTBEAT_SECONDS", 1.0)
+    monkeypatch.setattr(secured.app.state.watchers.revocations, "interval", 1.0)
     study_id = secured.post("/api/v1/studies", json=SMALL_STUDY, headers=_as(secured, "alice")).json()["id"]
     unused = _ticket(secured, study_id, "alice")
     opened = _ticket(secured, study_id, "alice")

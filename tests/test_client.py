@@ -1,4 +1,4 @@
-"""examples/client.py as a user runs it: no server, a study longer than the server's 15 s keep-alive, bad files."""
+"""examples/client.py as a user runs it: no server, a study longer than the server's keep-alive interval, bad files."""
 
 from __future__ import annotations
 
@@ -42,12 +42,14 @@ def test_unreadable_study_file_is_one_line_and_exit_1(tmp_path: Path, content: b
 @pytest.mark.slow
 def test_study_longer_than_the_keep_alive_interval_is_followed_to_its_end(tmp_path, processes, sqlite_url,
                                                                           redis_url) -> None:
-    """The server pings every 15 s; a study still queued after that (Celery, no worker yet) must not break the
-    client: it keeps following until the study ends (here: cancelled at 18 s) and exits 0."""
+    """The server sends a keep-alive comment every TTBI_EVENT_PING_SECONDS (15 s by default, 2 s here); a study
+    still queued after several (Celery, no worker yet) must not break the client: it keeps following until the
+    study ends (here: cancelled at 7 s) and exits 0."""
     import migrations
 
     migrations.upgrade(sqlite_url)
-    base = processes.api({"TTBI_DATABASE_URL": sqlite_url, "TTBI_EXECUTOR": "celery", "TTBI_BROKER_URL": redis_url})
+    base = processes.api({"TTBI_DATABASE_URL": sqlite_url, "TTBI_EXECUTOR": "celery", "TTBI_BROKER_URL": redis_url,
+                          "TTBI_EVENT_PING_SECONDS": "2"})
     (tmp_path / "study.yaml").write_text(yaml.safe_dump(SMALL_STUDY))
     client = subprocess.Popen([*CLIENT, str(tmp_path / "study.yaml"), "--server", base, "--out",
                                str(tmp_path / "amplification.csv")], cwd=tmp_path, stdout=subprocess.PIPE,
@@ -59,7 +61,7 @@ def test_study_longer_than_the_keep_alive_interval_is_followed_to_its_end(tmp_pa
         study_id = items[0]["id"] if items else None
         time.sleep(0.2)
     assert study_id, "the client did not submit the study"
-    time.sleep(max(0.0, 18 - (time.monotonic() - started)))  # past the first keep-alive comment at 15 s
+    time.sleep(max(0.0, 7 - (time.monotonic() - started)))  # past three keep-alive comments
     assert client.poll() is None, client.communicate()
     assert httpx.post(f"{base}/api/v1/studies/{study_id}/cancel").status_code == 202
     stdout, stderr = client.communicate(timeout=60)

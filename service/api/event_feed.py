@@ -27,7 +27,6 @@ from .schemas import Study as StudySchema
 
 log = logging.getLogger("ttbi.api.events")
 POLL_SECONDS = 0.5
-HEARTBEAT_SECONDS = 15.0  # keep-alive comment of every stream; a revoked token's streams end within one of them
 FINAL = ("succeeded", "failed", "cancelled", "deleted")
 
 
@@ -62,6 +61,8 @@ class Revocations:
 
     def __init__(self, settings: Settings):
         self.settings = settings
+        # The streams' keep-alive comment and this check share one interval (TTBI_EVENT_PING_SECONDS).
+        self.interval = settings.event_ping_seconds
         self.events: dict[str, asyncio.Event] = {}  # token id -> set once it is revoked
         self.streams: dict[str, int] = {}  # token id -> open streams
         self.task: asyncio.Task | None = None
@@ -84,7 +85,7 @@ class Revocations:
 
     async def _poll(self) -> None:
         while self.streams:
-            await asyncio.sleep(HEARTBEAT_SECONDS)
+            await asyncio.sleep(self.interval)
             try:
                 revoked = await asyncio.to_thread(self._revoked, list(self.streams))
             except Exception as error:  # the store is briefly unreachable: checked again at the next heartbeat

@@ -6,7 +6,6 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Request
 from sse_starlette.sse import EventSourceResponse
 
-from .. import event_feed
 from ..deps import StreamPrincipalDep, owner_filter
 from ..event_feed import FINAL, StudyWatchers
 from . import API_PREFIX
@@ -60,4 +59,4 @@ async def events(study_id: str, request: Request, principal: StreamPrincipalDep)
             if token_id is not None:
                 watchers.revocations.unwatch(token_id)
 
-    return EventSourceResponse(stream(), ping=event_feed.HEARTBEAT_SECONDS)
+    return EventSourceResponse(stream(), ping=watchers.revocations.interval)
