@@ -42,7 +42,7 @@ x-ttbi: &ttbi
 
 services:
   postgres:
-    image: ${TTBI_POSTGRES_IMAGE:-postgres:16}
+    image: ${TTBI_POSTGRES_IMAGE:-postgres:16@sha256:a3b7f434b2dc57ce85a67e171163eb8ab1a1ebcb39d27484661f26b1dfbe30d6}
     restart: unless-stopped
     logging: *logging
     mem_limit: ${TTBI_POSTGRES_MEMORY:-1g}
@@ -69,7 +69,7 @@ services:
       start_interval: 2s
 
   redis:
-    image: ${TTBI_REDIS_IMAGE:-redis:7}
+    image: ${TTBI_REDIS_IMAGE:-redis:7@sha256:c6eabf748fc7a61dbb5a705c78bcf3d6377b1127a97d0ce965c11c44ba46896f}
     restart: unless-stopped
     logging: *logging
     mem_limit: ${TTBI_REDIS_MEMORY:-256m}
@@ -163,7 +163,7 @@ services:
   proxy:
     # TLS termination: Caddy gets and renews a certificate for TTBI_DOMAIN (Let's Encrypt; ports 80 and 443 must be
     # reachable from the internet), or uses its internal CA for localhost. docs/deploy/Caddyfile.
-    image: ${TTBI_CADDY_IMAGE:-caddy:2}
+    image: ${TTBI_CADDY_IMAGE:-caddy:2@sha256:ce773ec7a742ce15ee6bf2bb5f65882b9e2a4487b10733e6f1484f86e6b5d8bc}
     restart: unless-stopped
     logging: *logging
     mem_limit: ${TTBI_PROXY_MEMORY:-256m}

@@ -257,15 +257,19 @@ def test_every_service_has_log_rotation_and_a_memory_limit() -> None:
         assert re.fullmatch(r"\d+[kmg]", _default(service["mem_limit"])), name
 
 
-def test_images_can_be_pinned_by_digest_without_editing_the_files() -> None:
-    """No digest is written here (it must be looked up where the images are pulled: docs/operations.md, "Pinning
-    images"); every image reference is a variable whose default is the tag, and the Dockerfile's base a build arg."""
+def test_every_image_is_pinned_by_digest_and_renewed_without_editing_the_files() -> None:
+    """Every image is its tag and digest (docs/operations.md, "Pinning images", lists them), as the default of a
+    compose variable; the Dockerfile's base is a build argument whose default is pinned the same way."""
+    operations = (ROOT / "docs/operations.md").read_text()
     for name, service in SERVICES.items():
         if "build" in service:
             continue
-        assert re.fullmatch(r"\$\{TTBI_[A-Z]+_IMAGE:-[a-z]+:[0-9]+\}", service["image"]), (name, service["image"])
-    assert "ARG PYTHON_IMAGE=python:3.11-slim" in DOCKERFILE and "FROM ${PYTHON_IMAGE}" in DOCKERFILE
-    operations = (ROOT / "docs/operations.md").read_text()
+        found = re.fullmatch(r"\$\{TTBI_[A-Z]+_IMAGE:-([a-z]+:[0-9]+)@(sha256:[0-9a-f]{64})\}", service["image"])
+        assert found, (name, service["image"])
+        assert f"| `{found.group(1)}` |" in operations and f"`{found.group(2)}`" in operations, name
+    base = re.search(r"^ARG PYTHON_IMAGE=(python:3\.11-slim)@(sha256:[0-9a-f]{64})$", DOCKERFILE, re.M)
+    assert base and "FROM ${PYTHON_IMAGE}" in DOCKERFILE
+    assert f"`{base.group(2)}`" in operations
     assert "## Pinning images" in operations and "TTBI_POSTGRES_IMAGE" in operations
 
 

@@ -1,9 +1,9 @@
 # syntax=docker/dockerfile:1
 # Image for docker-compose.yml (api, worker and migrate share it). Build from the repository root:
 #   docker build -f docs/deploy/Dockerfile -t ttbi .
-# The base image: pin it by digest (docs/operations.md, "Pinning images"), e.g.
+# The base image, pinned by digest (docs/operations.md, "Pinning images"); another with
 #   docker build --build-arg PYTHON_IMAGE=python:3.11-slim@sha256:<digest> ...
-ARG PYTHON_IMAGE=python:3.11-slim
+ARG PYTHON_IMAGE=python:3.11-slim@sha256:0dd364ba7e10242f07755449e3a3d0e35f9efd987952737b90def6709ab0c5ce
 FROM ${PYTHON_IMAGE}
 
 ENV PYTHONUNBUFFERED=1 \
