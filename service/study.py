@@ -205,7 +205,11 @@ def parse_range(path: str, spec: dict) -> RangeAxis:
         raise ValueError(f"{where}: 'unit' is only for train.speed ('m/s' or 'km/h'); give other ranges in SI units")
     if unit is not None and unit not in SPEED_UNITS:
         raise ValueError(f"{where}: unit {unit!r} is not allowed; allowed: {', '.join(SPEED_UNITS)}")
-    count = math.floor((stop - start) / step + 1e-9) + 1
+    quotient = (stop - start) / step  # infinite for a step below the float range's resolution (1e-323)
+    if not quotient < 1e15:  # beyond it the count is not an exact integer (and infinity has none)
+        raise ValueError(f"{where}: the range from {start:g} to {stop:g} in steps of {step:g} has more than "
+                         f"{MAX_RANGE_VALUES} values; at most {MAX_RANGE_VALUES}")
+    count = math.floor(quotient + 1e-9) + 1
     if count > MAX_RANGE_VALUES:
         raise ValueError(f"{where}: the range has {count} values; at most {MAX_RANGE_VALUES}")
     axis = RangeAxis(path, start, step, count, unit)

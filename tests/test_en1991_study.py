@@ -50,6 +50,8 @@ def test_range_axes_combine_with_other_axes_in_a_grid() -> None:
     ({"from": 10, "to": 100, "step": 5, "unit": "mph"}, "unit 'mph' is not allowed; allowed: m/s, km/h"),
     ({"from": 10, "to": 20, "step": "1"}, "'step' must be a number"),
     ({"from": 1, "to": 100, "step": 1e-4}, "the range has 990001 values; at most 100000"),
+    ({"from": 1, "to": 100, "step": 1e-323}, "the range from 1 to 100 in steps of 9.88131e-324 has more than 100000 "
+                                             "values; at most 100000"),
 ])
 def test_bad_ranges_are_refused_naming_the_axis(spec: dict, message: str) -> None:
     with pytest.raises(ValidationError, match="axis 'train.speed': " + message):
