@@ -58,16 +58,18 @@ def test_default_rail_mesh_is_within_5_percent_of_a_mesh_twice_as_fine() -> None
     same mesh, agree within 5 % (measured: 0.1 % for the rail acceleration at B and 0.2 % for its amplification,
     0.8 % for the bridge acceleration's, 1.4 % at most over all peaks; one element per bay was 13 % and 15 % off,
     docs/model.md 'Rail mesh')."""
-    base = {"train": {"speed": 100.0, "cars": 2}, "output": {"keep_series": False}}
+    # 30 m lead-in and lead-out, as above (the mesh rule does not depend on them; the bench runs the default 80 m).
+    base = {"train": {"speed": 100.0, "cars": 2}, "output": {"keep_series": False},
+            "track": {"lead_in": 30.0, "lead_out": 30.0}}
     voids = {"unsupported_sleepers": [{"x": 28.0}, {"x": 29.0}]}
     rule = Model.model_validate(base).mesh_rule()
     default_n = rule["recommended"]
     peaks = {}
     for n in (None, 2 * default_n):
-        track = {} if n is None else {"track": {"elements_per_sleeper_bay": n,
-                                                "section_elements_per_sleeper_bay": 2 * rule["section_recommended"]}}
+        track = {} if n is None else {"elements_per_sleeper_bay": n,
+                                      "section_elements_per_sleeper_bay": 2 * rule["section_recommended"]}
         for name, extra in (("intact", {}), ("voids", voids)):
-            result = simulate(Model.model_validate({**base, **track, **extra}))
+            result = simulate(Model.model_validate({**base, "track": {**base["track"], **track}, **extra}))
             assert result.meta["mesh_rule"]["elements_per_sleeper_bay"] == (n or default_n)
             assert result.meta["time_step"] == 4.8e-05  # the step follows the rail band, not the mesh
             peaks[(n, name)] = result.peaks

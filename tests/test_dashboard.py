@@ -9,6 +9,7 @@ import fnmatch
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import httpx
@@ -86,10 +87,21 @@ def test_study_page_follows_progress_to_100_and_matches_the_api(page, processes,
     page.locator("#amplification tr").nth(7).wait_for()
     assert page.locator("#metric").input_value() == answer["metric"]
     worst = page.locator("#worst tr")
-    assert worst.count() == len(answer["quantities"])
-    for row, expected in zip(worst.all(), answer["quantities"], strict=True):
-        cells = row.locator("td").all_inner_texts()
-        assert expected["metric"] in cells[2] and float(cells[1]) == pytest.approx(expected["amplification"], abs=5e-4)
+
+    def shown() -> list[tuple[str, float]]:
+        return [(cells[2], float(cells[1])) for cells in (row.locator("td").all_inner_texts() for row in worst.all())]
+
+    def agrees(rows: list[tuple[str, float]]) -> bool:
+        return len(rows) == len(answer["quantities"]) and all(
+            expected["metric"] in name and value == pytest.approx(expected["amplification"], abs=5e-4)
+            for (name, value), expected in zip(rows, answer["quantities"], strict=True))
+
+    # The table is refreshed when the study ends: read until it shows the finished study's answer (a slow machine
+    # may still show the one drawn from the cases done before the last), within a few seconds.
+    deadline = time.monotonic() + 15
+    while not agrees(shown()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert agrees(shown()), (shown(), answer["quantities"])
     assert answer["metric"] in page.locator("#governing").inner_text()
     # Another metric picked by the user stays picked (the rail at A: the one this study's warnings concern).
     metric = "rail_acceleration_vertical_left_A"

@@ -146,18 +146,19 @@ def test_the_multi_span_ballasted_example_runs_and_its_void_metrics_amplify(tmp_
         assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)
         return done.stdout
 
-    # The example as written, at its faster speed only (the slower doubles the cost and claims nothing more; every
-    # one of its 6 cases is expanded and validated above).
+    # The example as written, at its faster speed and with its larger gap only (the slower speed and the smaller
+    # gap triple the cost and claim nothing more; every one of its 6 cases is expanded and validated above).
     study = load_yaml((ROOT / "examples" / "three_span_ballasted.yaml").read_text())
     study["axes"]["train.speed"] = [90]
+    study["axes"]["unsupported_sleepers"].pop("gap_1mm")
     (tmp_path / "three_span_ballasted.yaml").write_text(json.dumps(study))
     out = ttbi("run", "three_span_ballasted.yaml", "--workers", "2", "--plots", "")
-    assert "3 succeeded" in out
+    assert "2 succeeded" in out
     study_id = out.split("(", 1)[1].split(")", 1)[0]
     for metric in ("ballast_pressure_left_void1_next", "sleeper_ballast_force_left_void1",
                    "rail_acceleration_vertical_left_M2"):
         rows = json.loads(ttbi("amplification", study_id, "--metric", metric, "--json"))["items"]
-        assert len(rows) == 2 and all(r["amplification"] is not None for r in rows), metric
+        assert len(rows) == 1 and all(r["amplification"] is not None for r in rows), metric
     # The voided sleeper's neighbour carries more than intact; the void itself less (its gap opens).
     rows = json.loads(ttbi("amplification", study_id, "--metric", "ballast_pressure_left_void1_next", "--json"))
     assert all(r["amplification"] > 1.2 for r in rows["items"])
