@@ -146,11 +146,15 @@ def test_the_multi_span_ballasted_example_runs_and_its_void_metrics_amplify(tmp_
         assert done.returncode == 0 and "Traceback" not in done.stderr, (done.stdout, done.stderr)
         return done.stdout
 
-    # The example as written, at its faster speed and with its larger gap only (the slower speed and the smaller
-    # gap triple the cost and claim nothing more; every one of its 6 cases is expanded and validated above).
+    # The example as written, at its faster speed and with its larger gap only, on one rail element per bay at a
+    # 0.1 ms step (the converged defaults cost 40 s a case; they are checked by tests/test_convergence.py): it runs
+    # end to end on the user's own bridge and its void metrics amplify. Every one of its 6 cases is expanded and
+    # validated above.
     study = load_yaml((ROOT / "examples" / "three_span_ballasted.yaml").read_text())
     study["axes"]["train.speed"] = [90]
     study["axes"]["unsupported_sleepers"].pop("gap_1mm")
+    study["base"]["track"]["elements_per_sleeper_bay"] = 1
+    study["base"]["solver"] = {"time_step": 1e-4}
     (tmp_path / "three_span_ballasted.yaml").write_text(json.dumps(study))
     out = ttbi("run", "three_span_ballasted.yaml", "--workers", "2", "--plots", "")
     assert "2 succeeded" in out
