@@ -281,6 +281,14 @@ def _point(rows: _Rows, point: GridPointStatistics) -> dict[str, Any]:
     }
 
 
+def _header(study: Study, metric: str, of: str, confidence: float, sampling: Sampling) -> dict[str, Any]:
+    """The leading fields of every body here (service/api/schemas.py: StatisticsBase), in its order; `reason`
+    follows."""
+    unit, display_unit, display_factor = value_unit(metric, of)
+    return {"study_id": study.id, "metric": metric, "of": of, "unit": unit, "display_unit": display_unit,
+            "display_factor": display_factor, "confidence": confidence, "sampling": sampling_summary(sampling)}
+
+
 def _described(point: GridPointStatistics) -> dict[str, Any]:
     """The descriptive fields of a grid point (service/api/schemas.py: GridPointStatistics): samples, summary,
     exceedances."""
@@ -355,17 +363,9 @@ def study_statistics(
     sampling, rows, found = _grid(
         session, study, metric, of, confidence, filters, known_metrics, threshold, percentiles, analyse=False
     )
-    unit, display_unit, display_factor = value_unit(metric, of)
     items = [{**_point(rows, point), **_described(point)} for point in found]
     return {
-        "study_id": study.id,
-        "metric": metric,
-        "of": of,
-        "unit": unit,
-        "display_unit": display_unit,
-        "display_factor": display_factor,
-        "confidence": confidence,
-        "sampling": sampling_summary(sampling),
+        **_header(study, metric, of, confidence, sampling),
         "reason": _reason(session, study, metric, of, found, "summary"),
         "percentiles": [float(q) for q in percentiles],
         "characteristic_fractile": CHARACTERISTIC_FRACTILE,
@@ -398,17 +398,9 @@ def study_sensitivity(
     sampling, rows, found = _grid(
         session, study, metric, of, confidence, filters, known_metrics, describe=False, resamples=SENSITIVITY_RESAMPLES
     )
-    unit, display_unit, display_factor = value_unit(metric, of)
     items = [{**_point(rows, point), **_analysed(point)} for point in found]
     return {
-        "study_id": study.id,
-        "metric": metric,
-        "of": of,
-        "unit": unit,
-        "display_unit": display_unit,
-        "display_factor": display_factor,
-        "confidence": confidence,
-        "sampling": sampling_summary(sampling),
+        **_header(study, metric, of, confidence, sampling),
         "reason": _reason(session, study, metric, of, found, "sensitivity"),
         "analysis": sampling.analysis,
         "items": items,
@@ -466,7 +458,6 @@ def study_convergence(
         if sampling.analysis != "none"
         else [(n, [None] * len(points)) for n, points in described]
     )
-    unit, display_unit, display_factor = value_unit(metric, of)
     full = described[-1][1]
     # A Morris design has no distribution to describe: its reason is that of its screening.
     reason_of = (analysed[-1][1], "sensitivity") if sampling.analysis == "morris" else (full, "summary")
@@ -485,14 +476,7 @@ def study_convergence(
             step.update(_analysed(sensitivity) if sensitivity is not None else {"sobol": None, "morris": None})
             item["steps"].append(step)
     return {
-        "study_id": study.id,
-        "metric": metric,
-        "of": of,
-        "unit": unit,
-        "display_unit": display_unit,
-        "display_factor": display_factor,
-        "confidence": confidence,
-        "sampling": sampling_summary(sampling),
+        **_header(study, metric, of, confidence, sampling),
         "reason": _reason(session, study, metric, of, *reason_of),
         "analysis": sampling.analysis,
         "count_of": COUNT_OF[sampling.analysis],
