@@ -175,3 +175,169 @@ def cars_on_modal_beam(L: float, EI: float, m: float, damping: dict[int, float],
     shown = np.isin(modes, shown_modes)
     acceleration = np.array([rhs(time, y)[modes.size : 2 * modes.size] for time, y in zip(sol.t, sol.y.T, strict=True)])
     return sol.t, mid @ sol.y[: modes.size], acceleration @ (mid * shown)
+
+
+def _car_matrices(cars: list[dict], offsets: np.ndarray, first: int, add, spring) -> tuple[np.ndarray, np.ndarray]:
+    """2-D rail cars (per car a body and two bogies in bounce and pitch, four wheelsets in bounce; each suspension
+    the per-side 3-D values twice) into a model whose vehicle DOFs start at `first`; returns the wheelset DOFs and
+    the static axle loads (N, each car's weight shared by its four axles)."""
+    wheels, loads = [], []
+    for i, car in enumerate(cars):
+        o = offsets[4 * i : 4 * i + 4]
+        body = first + 10 * i
+        bogies, axles = (body + 2, body + 4), [body + 6 + j for j in range(4)]
+        add([body], m=car["car_body_mass"])
+        add([body + 1], m=car["car_body_pitch_inertia"])
+        centre = o.mean()  # behind the leading axle; lever arms r (forward positive) = centre − offset
+        for bogie, pair in zip(bogies, ((0, 1), (2, 3)), strict=True):
+            add([bogie], m=car["bogie_mass"])
+            add([bogie + 1], m=car["bogie_pitch_inertia"])
+            bogie_centre = o[list(pair)].mean()
+            spring([body, body + 1, bogie], [1.0, centre - bogie_centre, -1.0],
+                   2 * car["secondary_vertical_stiffness"], 2 * car["secondary_vertical_damping"])
+            for j in pair:
+                spring([bogie, bogie + 1, axles[j]], [1.0, bogie_centre - o[j], -1.0],
+                       2 * car["primary_vertical_stiffness"], 2 * car["primary_vertical_damping"])
+        for axle in axles:
+            add([axle], m=car["wheelset_mass"])
+        wheels += axles
+        loads += [(car["car_body_mass"] + 2 * car["bogie_mass"] + 4 * car["wheelset_mass"]) * 9.81 / 4] * 4
+    return np.array(wheels, dtype=int), np.array(loads)
+
+
+def _layers_per_sleeper(layers: dict, rail_nodes: np.ndarray, sleeper: np.ndarray, block: np.ndarray,
+                        on_girder: np.ndarray, girder_shapes: np.ndarray, add, spring) -> None:
+    """Per sleeper: its mass and its block's, pad (rail node − sleeper), ballast (sleeper − block), deck springs
+    (block − the girder's modes, `girder_shapes` at the sleeper) or subgrade (block − ground), shear (block − next
+    block); both rails' values in parallel."""
+    two = {name: 2 * value for name, value in layers.items() if isinstance(value, float)}
+    modes = list(range(girder_shapes.shape[1]))
+    for j in range(sleeper.size):
+        add([sleeper[j]], m=layers["sleeper_mass"])  # the whole sleeper
+        add([block[j]], m=two["ballast_mass"])
+        spring([rail_nodes[j], sleeper[j]], [1.0, -1.0], two["pad_stiffness"], two["pad_damping"])
+        spring([sleeper[j], block[j]], [1.0, -1.0], two["ballast_stiffness"], two["ballast_damping"])
+        if on_girder[j]:
+            spring([block[j], *modes], [1.0, *(-girder_shapes[j])], two["deck_stiffness"], two["deck_damping"])
+        else:
+            spring([block[j]], [1.0], two["subgrade_stiffness"], two["subgrade_damping"])
+        if j + 1 < sleeper.size:
+            spring([block[j], block[j + 1]], [1.0, -1.0], two["ballast_shear_stiffness"], two["ballast_shear_damping"])
+
+
+def ballasted_track_over_modal_beam(span: dict, layers: dict, rail: dict, sleeper_spacing: float, track_ends: tuple,
+                                    v: float, dt: float, t_end: float, offsets: np.ndarray,
+                                    axle_loads: np.ndarray | None = None, cars: list[dict] | None = None,
+                                    contact_stiffness: float = 0.0, modes: int = 12, rail_elements_per_bay: int = 2,
+                                    start: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mid-span deflection and acceleration (m, m/s², upward positive, every mode) against time of a simply supported
+    girder under a ballasted track crossed at speed v by moving forces (`axle_loads`) or 2-D rail cars (`cars`).
+
+    A 2-D model with an assembly of its own: the girder in its first `modes` sine modes (`span`: start, length,
+    EI, mass per length, Rayleigh alpha and beta of the girder alone); the two rails as one Euler–Bernoulli beam
+    (`rail`: EI and mass per length of one rail; Hermite elements, clamped at `track_ends`) on, at every sleeper,
+    the pads, the sleeper (bounce), the ballasts and one block of both rails' ballast mass, the blocks joined to
+    their neighbours by the shear springs and to the ground (subgrade) or to the girder's modes (deck springs,
+    on the girder from its start to its end) — each layer both rails' `layers` values in parallel. Cars: each
+    wheelset on a linear contact spring per wheel (`contact_stiffness`), displacements from the static
+    equilibrium of the cars on rigid ground; the leading axle starts at `start` (default: the first track end)
+    with the others on the rigid rail behind it, from rest. Newmark's average acceleration rule with step dt; the
+    contact forces by fixed-point iteration within each step (converged to 1e-13 m)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    x0, L = span["start"], span["length"]
+    k_modes = np.arange(1, modes + 1) * np.pi / L
+    s = sleeper_spacing
+    x_sleepers = np.arange(np.ceil(track_ends[0] / s - 1e-9), np.floor(track_ends[1] / s + 1e-9) + 1) * s
+    n_s = x_sleepers.size
+    on_girder = (x_sleepers >= x0 - 1e-9) & (x_sleepers <= x0 + L + 1e-9)
+    x_rail = np.linspace(x_sleepers[0], x_sleepers[-1], (n_s - 1) * rail_elements_per_bay + 1)
+    n_r, h = x_rail.size, x_rail[1] - x_rail[0]
+    rail_w = modes + 2 * np.arange(n_r)  # rail deflection DOFs; the rotation follows each
+    sleeper = modes + 2 * n_r + np.arange(n_s)
+    block = sleeper + n_s
+    first_vehicle = modes + 2 * n_r + 2 * n_s
+    n = first_vehicle + 10 * len(cars or [])
+    rows: list = []
+    cols: list = []
+    values: dict[str, list] = {"k": [], "c": [], "m": []}
+
+    def add(dofs: list, k=None, c=None, m=None) -> None:
+        d = np.asarray(dofs)
+        rows.append(np.repeat(d, d.size))
+        cols.append(np.tile(d, d.size))
+        for name, value in (("k", k), ("c", c), ("m", m)):
+            values[name].append(np.zeros(d.size**2) if value is None else np.ravel(value))
+
+    def spring(dofs: list, vector: list, k: float, c: float) -> None:
+        outer = np.outer(vector, vector)
+        add(dofs, k * outer, c * outer)
+
+    modal_mass = span["mass_per_length"] * L / 2
+    for i in range(modes):
+        modal_stiffness = span["EI"] * k_modes[i] ** 4 * L / 2
+        add([i], modal_stiffness, span["alpha"] * modal_mass + span["beta"] * modal_stiffness, modal_mass)
+    EI, mass = 2 * rail["EI"], 2 * rail["mass_per_length"]
+    ke = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                               [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
+    me = mass * h / 420 * np.array([[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+                                    [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
+    for e in range(n_r - 1):
+        add([rail_w[e], rail_w[e] + 1, rail_w[e + 1], rail_w[e + 1] + 1], ke, None, me)
+    girder_shapes = np.where(on_girder[:, None], np.sin(np.outer(x_sleepers - x0, k_modes)), 0.0)
+    _layers_per_sleeper(layers, rail_w[::rail_elements_per_bay], sleeper, block, on_girder, girder_shapes, add, spring)
+    k_axle = 2 * contact_stiffness  # two wheels per axle
+    if cars:
+        wheels, axle_loads = _car_matrices(cars, offsets, first_vehicle, add, spring)
+        for w in wheels:
+            add([w], k=k_axle)  # the contact spring's wheel side; the rail side is iterated
+    assert axle_loads is not None
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    K, C, M = (sp.csc_matrix((np.concatenate(values[name]), (r, c)), shape=(n, n)) for name in "kcm")
+    free = np.setdiff1d(np.arange(n), [rail_w[0], rail_w[0] + 1, rail_w[-1], rail_w[-1] + 1])  # clamped rail ends
+    K, C, M = (A[free][:, free] for A in (K, C, M))
+    index = np.full(n, -1)
+    index[free] = np.arange(free.size)
+    wheel_index = index[wheels] if cars else np.zeros(0, int)
+    a0, a1 = 4 / dt**2, 2 / dt
+    solve = spla.splu((K + a0 * M + a1 * C).tocsc()).solve
+
+    def rail_shape(t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per axle: the four rail DOFs (free numbering) of its element and their Hermite weights (0 off the track)."""
+        x = (track_ends[0] if start is None else start) + v * t - offsets
+        on = (x > x_rail[0]) & (x < x_rail[-1])
+        e = np.where(on, np.minimum(np.floor((x - x_rail[0]) / h).astype(int), n_r - 2), 0)
+        xi = (x - x_rail[e]) / h
+        weights = np.stack([1 - 3 * xi**2 + 2 * xi**3, h * (xi - 2 * xi**2 + xi**3), 3 * xi**2 - 2 * xi**3,
+                            h * (xi**3 - xi**2)], axis=1)
+        dofs = index[np.stack([rail_w[e], rail_w[e] + 1, rail_w[e + 1], rail_w[e + 1] + 1], axis=1)]
+        weights = np.where(on[:, None] & (dofs >= 0), weights, 0.0)
+        return np.maximum(dofs, 0), weights
+
+    steps = int(round(t_end / dt))
+    u, ud, udd = np.zeros(free.size), np.zeros(free.size), np.zeros(free.size)
+    mid = np.sin(k_modes * L / 2)
+    deflection, acceleration = np.zeros(steps + 1), np.zeros(steps + 1)
+    for step in range(1, steps + 1):
+        dofs, weights = rail_shape(step * dt)
+        history = M @ (a0 * u + 4 / dt * ud + udd) + C @ (a1 * u + ud)
+        new = u
+        for _ in range(100):
+            rail_under = np.sum(new[dofs] * weights, axis=1)
+            force = np.zeros(free.size)
+            if cars:
+                compression = axle_loads + k_axle * (rail_under - new[wheel_index])
+                np.add.at(force, wheel_index, k_axle * rail_under)
+            else:
+                compression = axle_loads
+            np.add.at(force, dofs.ravel(), -(compression[:, None] * weights).ravel())
+            previous, new = new, solve(history + force)
+            if not cars or np.max(np.abs(new - previous)) < 1e-13:
+                break
+        else:
+            raise RuntimeError("contact iteration did not converge")
+        ud, udd = 2 / dt * (new - u) - ud, a0 * (new - u) - 4 / dt * ud - udd
+        u = new
+        deflection[step], acceleration[step] = mid @ u[:modes], mid @ udd[:modes]
+    return np.arange(steps + 1) * dt, deflection, acceleration

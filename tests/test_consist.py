@@ -16,12 +16,12 @@ from pydantic import ValidationError
 from service.en1991 import is_en1991_study
 from service.study import StudyDefinition, StudyError, expand
 from solver import Model, simulate
-from solver.metrics import regular_car_length, static_axle_loads
+from solver.metrics import EN_PASSBAND_GAIN, regular_car_length, static_axle_loads, zero_phase_lowpass
 from solver.model.trains import TRAINS
 from solver.registry import metric_names
 from solver.vehicle import build_train
 
-from .analytic import cars_on_modal_beam
+from .analytic import ballasted_track_over_modal_beam, cars_on_modal_beam
 from .conftest import ttbi_in_process
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "trains.md"
@@ -255,10 +255,10 @@ def test_ave_s103_on_ballasted_track_equals_a_modal_superposition_with_the_track
     # cars on the girder (tests/analytic.py: cars_on_modal_beam) with the track's mass per metre added to the
     # girder's and the girder's own Rayleigh damping (C = α M_girder + β K_girder, so ζ_n = (α m_girder + β EI
     # (nπ/L)⁴) / (2 ω_n m)). Below f_max = f3 ≈ 41 Hz the track moves with the deck (its bounce on the deck springs
-    # is near 80 Hz), so it is mass to the girder. The ballast blocks' shear coupling is off: on the bridge it is a
-    # shear layer anchored on both embankments that stiffens mode 1 by about 2.5 %, which the smeared model does
-    # not have (docs/trains.md, "Checks"). Measured: deflection +0.03 %, deck acceleration +0.23 % (at the default
-    # time step 1.7e-5 s the same to 1e-4: the bridge's band is far below what the coarser step resolves).
+    # is near 80 Hz), so it is mass to the girder. The ballast blocks' shear coupling is off: the smeared model
+    # has no blocks to couple (the next test checks the coupling against a model of the layered track). Measured:
+    # deflection +0.03 %, deck acceleration +0.23 % (at the default time step 1.7e-5 s the same to 1e-4: the
+    # bridge's band is far below what the coarser step resolves).
     speed = 300 / 3.6
     track = {"kind": "ballasted", "sleeper_spacing": 0.6,
              "ballast": {"ballast_shear_stiffness": 0.0, "ballast_shear_damping": 0.0}}
@@ -292,6 +292,43 @@ def test_ave_s103_on_ballasted_track_equals_a_modal_superposition_with_the_track
     print(f"ballasted AVE S103: deflection {ttbi[0] / real[0] - 1:+.2%}, deck acceleration {ttbi[1] / real[1] - 1:+.2%}"
           f" against the modal model; eight middle cars {alike[0] / ttbi[0] - 1:+.2%} deflection")
     assert abs(ttbi[0] / alike[0] - 1) > 0.03
+
+
+@pytest.mark.slow
+def test_ave_s103_on_ballasted_track_with_its_shear_coupling_equals_a_2d_layered_track_model() -> None:
+    # The same train and girder on the default ballasted track, its blocks' shear coupling on, against an
+    # independent 2-D model of the whole layered track (tests/analytic.py: ballasted_track_over_modal_beam: rail
+    # beam, pads, sleepers, ballast blocks in shear, subgrade and deck springs, the girder in 12 modes, 2-D cars on
+    # linear contact springs). The smeared model above cannot follow the coupling: with the cars it lowers the deck
+    # acceleration by 7.7 % (with moving forces by 0.8 %), because the blocks' shear springs spread the step in
+    # support stiffness at the bridge ends (deck springs 1.38e8 N/m, subgrade 7.75e7 N/m) over several sleepers, and
+    # it is that step's wheel-force transient that the cars add to the deck (+8 % over the moving forces with the
+    # coupling off, −4 % when the subgrade is given the deck's stiffness). Measured (lead-in and -out 30 m):
+    # deflection +0.001 %, deck acceleration −0.03 % against the 2-D model; with the coupling off +0.00 %, −0.05 %.
+    speed, dt = 300 / 3.6, 1e-4
+    model = Model.model_validate({"track": {"kind": "ballasted", "sleeper_spacing": 0.6, "lead_in": 30.0,
+                                            "lead_out": 30.0},
+                                  "train": {"speed": speed, "preset": "ave_s103"},
+                                  "bridge": {"construction": "prestressed_concrete", "damping_ratio": "en1991"},
+                                  "output": {"keep_series": False}, "solver": {"time_step": dt}})
+    result = simulate(model)
+    bridge, track = model.bridge, model.track
+    span = {"start": bridge.start, "length": bridge.spans[0], "EI": bridge.youngs_modulus * bridge.inertia_vertical,
+            "mass_per_length": bridge.mass_per_length, "alpha": result.meta["rayleigh_alpha"],
+            "beta": result.meta["rayleigh_beta"]}
+    rail = {"EI": track.rail.youngs_modulus * track.rail.inertia_vertical,
+            "mass_per_length": track.rail.mass_per_length}
+    _, deflection, acceleration = ballasted_track_over_modal_beam(
+        span, track.ballast.model_dump(), rail, 0.6, (track.x_min, track.x_max), speed, dt, model.duration(),
+        np.array(model.axle_offsets()), cars=[car.model_dump() for car in model.train.consist],
+        contact_stiffness=model.contact.vertical_stiffness, start=model.start_position())
+    f_max = bridge.en1991_band(bridge.spans[0])[2]
+    reference = (float(np.max(np.abs(deflection))),
+                 float(np.max(np.abs(zero_phase_lowpass(acceleration, dt, f_max, EN_PASSBAND_GAIN)))))
+    ttbi = (result.peaks["bridge_displacement_vertical_span1"], result.peaks["bridge_deck_acceleration_en_span1"])
+    print(f"ballasted AVE S103 with shear coupling: deflection {ttbi[0] / reference[0] - 1:+.3%}, deck acceleration "
+          f"{ttbi[1] / reference[1] - 1:+.3%} against the 2-D layered track model")
+    assert ttbi[0] == pytest.approx(reference[0], rel=2e-3) and ttbi[1] == pytest.approx(reference[1], rel=5e-3)
 
 
 def test_the_quasi_static_reference_of_phi_dyn_carries_each_cars_own_axle_loads() -> None:
