@@ -237,6 +237,16 @@ class _Heartbeat:
             else:
                 failures += 1
 
+    def _take_back(self, session, values: dict) -> bool:
+        """A case re-queued for a late heartbeat (the process was starved of CPU or stopped a while) and not claimed
+        again is still this claim's (a new claim replaces claimed_by): running again, so that its message, when a
+        process takes it, does not compute it a second time."""
+        taken = session.execute(update(Case).where(Case.id == self.case_id, Case.state == "queued",
+                                                   Case.claimed_by == self.me).values(state="running", **values))
+        if taken.rowcount:
+            refresh_study_state(session, self.study_id)
+        return bool(taken.rowcount)
+
     def beat(self) -> bool:
         """Write the heartbeat (and the latest progress); returns whether it was stored."""
         fraction, self.fraction = self.fraction, None
@@ -246,8 +256,11 @@ class _Heartbeat:
         try:
             with session_scope(self.url) as session:
                 # Only this delivery's claim: a case re-queued and claimed by another process is not kept alive here.
-                session.execute(update(Case).where(Case.id == self.case_id, Case.state == "running",
-                                                   Case.claimed_by == self.me).values(**values))
+                beat = session.execute(update(Case).where(Case.id == self.case_id, Case.state == "running",
+                                                          Case.claimed_by == self.me).values(**values)).rowcount
+                if not beat and self._take_back(session, values):
+                    log.warning("case %s: re-queued while this process ran it (heartbeat late), taken back",
+                                self.case_id)
                 cancelled = session.execute(
                     select(Study.cancel_requested).where(Study.id == self.study_id)).scalar_one_or_none()
                 if fraction is not None:  # followers of the study see the new progress
@@ -335,9 +348,11 @@ def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall
 def _store(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
     with session_scope(url) as session:
         case = session.execute(select(Case).where(Case.id == case_id).with_for_update()).scalar_one_or_none()
-        if case is None or case.state != "running" or case.claimed_by != claimant():
+        if case is None or case.state not in ("running", "queued") or case.claimed_by != claimant():
             # Another delivery finished it, it was cancelled meanwhile, or it was re-queued and claimed by another
-            # process (which stores its own result).
+            # process (which stores its own result). Re-queued and not claimed again (its heartbeat was late: a
+            # starved or briefly stopped process), the claim is still this one's: the result is kept, and the case's
+            # message, when it comes, finds the case finished.
             return "skipped"
         case.state, case.finished_at, case.wall_time, case.error, case.progress = state, utcnow(), wall, error, 1.0
         if payload is not None:

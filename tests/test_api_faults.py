@@ -8,6 +8,7 @@ import sys
 import time
 from datetime import timedelta
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
@@ -19,7 +20,7 @@ from service.auth import create_token
 from service.config import Settings
 from service.db.models import Case, utcnow
 from service.db.session import session_factory, session_scope
-from service.studies import Reaper
+from service.studies import Reaper, reap
 
 from .conftest import ROOT, SMALL_STUDY
 from .test_service_api import NoExecutor, _fake_results
@@ -488,6 +489,75 @@ def test_the_reaper_leaves_a_case_claimed_again_while_it_judged_the_old_claim(sq
     monkeypatch.setattr(service.studies, "claimant_gone", gone_and_claimed_again)
     reaper = Reaper(settings, broker)
     assert reaper.tick() == [] and "old|1|1" in judged
+    with session_scope(sqlite_url) as session:
+        case = session.get(Case, case_id)
+        assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)
+
+
+def _claimed_case(sqlite_url: str, claimed_by: str, heartbeat_age: float) -> tuple[Settings, NoExecutor, str]:
+    """A stored study whose first case is running under `claimed_by`, its heartbeat `heartbeat_age` s old."""
+    migrations.upgrade(sqlite_url)
+    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
+    broker = NoExecutor()
+    with TestClient(create_app(settings, broker)) as c:
+        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    with session_scope(sqlite_url) as session:
+        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
+        session.execute(update(Case).where(Case.id == case_id).values(
+            state="running", claimed_by=claimed_by, heartbeat_at=utcnow() - timedelta(seconds=heartbeat_age),
+            deliveries=1))
+    return settings, broker, case_id
+
+
+def _stored_result():
+    from types import SimpleNamespace
+
+    result = SimpleNamespace(meta={"wall_time": 1.0}, peaks={"rail_acceleration_vertical_left_A": 3.0}, series={},
+                             time=np.zeros(0))
+    return result, [], 100
+
+
+def test_a_case_requeued_for_a_late_heartbeat_whose_process_lives_on_is_taken_back_and_its_result_kept(
+        sqlite_url) -> None:
+    """A process starved of CPU (or stopped a while) misses its heartbeats: the reaper re-queues its case. Nobody has
+    claimed it again when the process runs on: its next beat takes the case back and its result is stored, so the
+    case's message later finds it finished instead of computing it a second time."""
+    from service.runner import _claim, _Heartbeat, _store, claimant
+
+    settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=60.0)
+    assert reap(settings, broker) == [case_id]
+    with session_scope(sqlite_url) as session:
+        assert session.get(Case, case_id).state == "queued"
+        study_id = session.get(Case, case_id).study_id
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0).beat()
+    with session_scope(sqlite_url) as session:
+        case = session.get(Case, case_id)
+        assert (case.state, case.claimed_by, case.deliveries) == ("running", claimant(), 1)
+        assert (utcnow() - case.heartbeat_at.replace(tzinfo=utcnow().tzinfo)).total_seconds() < 5
+    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0) == "succeeded"
+    assert _claim(sqlite_url, case_id, 3, settings.stale_after_seconds) is None  # the message: nothing to do
+    with session_scope(sqlite_url) as session:
+        case = session.get(Case, case_id)
+        assert (case.state, case.deliveries) == ("succeeded", 1)
+
+    # Re-queued and not yet beaten again, the result alone is kept as well.
+    settings, broker, other = _claimed_case(sqlite_url.replace(".db", "-2.db"), claimant(), heartbeat_age=60.0)
+    url = settings.database_url
+    assert reap(settings, broker) == [other]
+    assert _store(url, other, "succeeded", _stored_result(), None, 1.0) == "succeeded"
+
+
+def test_a_case_requeued_and_claimed_again_is_not_taken_back_by_its_first_process(sqlite_url) -> None:
+    from service.runner import _Heartbeat, _store, claimant
+
+    settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=60.0)
+    assert reap(settings, broker) == [case_id]
+    with session_scope(sqlite_url) as session:  # the redelivered message claimed by another process
+        session.execute(update(Case).where(Case.id == case_id).values(
+            state="running", claimed_by="new|2|2", heartbeat_at=utcnow(), deliveries=2))
+        study_id = session.get(Case, case_id).study_id
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0).beat()  # stored nothing, and that is no failure
+    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0) == "skipped"
     with session_scope(sqlite_url) as session:
         case = session.get(Case, case_id)
         assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)

@@ -130,8 +130,19 @@ def print_statistics(body: dict) -> None:
         highlight=False,
         soft_wrap=True,
     )
-    for note in sorted({n for i in body["items"] for n in i["notes"]}):
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    _print_notes(body)
+
+
+def _print_notes(body: dict) -> None:
+    """The grid points' notes, each once, with how many grid points it concerns when not all of them."""
+    items = body["items"]
+    counts: dict[str, int] = {}
+    for item in items:
+        for note in item["notes"]:
+            counts[note] = counts.get(note, 0) + 1
+    for note, count in sorted(counts.items()):
+        which = "" if count == len(items) else f" ({count} of {len(items)} grid points)"
+        console.print(f"note: {note}{which}", highlight=False, soft_wrap=True)
 
 
 def print_sensitivity(body: dict) -> None:
@@ -186,8 +197,7 @@ def print_sensitivity(body: dict) -> None:
                     str(morris["trajectories"]),
                 )
     console.print(table)
-    for note in sorted({n for i in body["items"] for n in i["notes"]}):
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    _print_notes(body)
 
 
 def print_convergence(body: dict) -> None:
@@ -238,8 +248,7 @@ def print_convergence(body: dict) -> None:
             highlight=False,
             soft_wrap=True,
         )
-    for note in sorted({n for i in body["items"] for n in i["notes"]}):
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    _print_notes(body)
 
 
 def stats_cmd(
