@@ -714,7 +714,8 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
                      percentiles: list[float] | None) -> Figure:
     """Per grid point without its speed: the band between the lowest and the highest percentile asked (5 and 95 by
     default) and the median (else the mean) of a metric's peaks or factors against speed, with the standard's
-    limit and a given threshold."""
+    limit and a given threshold; where there is a threshold, beside it the probability of exceeding each (the
+    standard's and the given one) against speed with its interval, and how many samples exceed it."""
     from .study_statistics import PERCENTILES, study_statistics
 
     asked = sorted({*(percentiles or PERCENTILES), 50.0})
@@ -731,8 +732,9 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
     lines: dict[str, list[dict]] = defaultdict(list)
     for item in items:
         lines[_point_name(item["grid_point"], SPEED_AXIS)].append(item)
-    fig = _new_figure()
-    ax = fig.axes[0]
+    limits = list(dict.fromkeys((e["threshold"], e["source"]) for i in items for e in i["exceedances"]))
+    fig = _figure(figsize=(14, 5) if limits else (8, 5))
+    ax, *side = fig.subplots(1, 2 if limits else 1, squeeze=False)[0]
     for i, (name, found) in enumerate(sorted(lines.items())):
         found.sort(key=lambda item: item["speed"])
         x = [item["speed"] / SPEED_UNITS[speed_shown] for item in found]
@@ -747,15 +749,48 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
                 label=f"{name or 'all samples'}: median, band {low}–{high} %")
         ax.plot(x, [f["summary"]["mean"]["value"] * factor for f in found], color=colour, lw=0.9, ls="--",
                 label=f"{name or 'all samples'}: mean")
-    _threshold_lines(ax.axhline, [(e["threshold"], e["source"]) for i in items for e in i["exceedances"]], factor,
-                     unit)
+        for k, limit in enumerate(limits):
+            _exceedance_line(side[0], x, found, limit, colour, f"{name or 'all samples'}", ("-", ":")[k % 2])
+    _threshold_lines(ax.axhline, limits, factor, unit)
+    if side:
+        texts = "; ".join(f"{source} {value * factor:.3g}" + ("" if unit == "-" else f" {unit}")
+                          for value, source in limits)
+        side[0].set_xlabel(f"Train speed ({speed_shown})")
+        side[0].set_ylabel("Probability of exceeding (-)")
+        # Small probabilities readable: the axis up to the largest interval end shown (at least 0.1), not always 1.
+        tops = [e["probability"]["high"] for i in items for e in i["exceedances"] if e["probability"]["high"] is not None]
+        top = min(1.0, max([0.1, *tops]) * 1.1)
+        side[0].set_ylim(-0.02 * top, top + 0.02 * top)
+        side[0].grid(alpha=0.3)
+        side[0].legend(fontsize=8)
+        side[0].set_title(f"P(> threshold), {round(100 * body['confidence'])} % interval: {texts}", fontsize=9,
+                          wrap=True)
     ax.set_xlabel(f"Train speed ({speed_shown})")
     ax.set_ylabel(label)
     ax.ticklabel_format(axis="y", useOffset=False)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(_sampled_title(study, f"percentiles of {label} against speed", None), fontsize=10)
+    fig.tight_layout()
     return fig
+
+
+def _exceedance_line(ax, x: list[float], found: list[dict], limit: tuple[float, str], colour: str, name: str,
+                     style: str) -> None:
+    """One grid point's probability of exceeding `limit` against speed, its interval as error bars, each point
+    marked with exceeding/samples."""
+    chosen = [next((e for e in f["exceedances"] if (e["threshold"], e["source"]) == limit), None) for f in found]
+    value = np.array([np.nan if e is None else e["probability"]["value"] for e in chosen])
+    low = np.array([np.nan if e is None or e["probability"]["low"] is None else e["probability"]["low"] for e in chosen])
+    high = np.array([np.nan if e is None or e["probability"]["high"] is None else e["probability"]["high"]
+                     for e in chosen])
+    given = limit[1].startswith("given")
+    ax.errorbar(x, value, yerr=[np.nan_to_num(value - low), np.nan_to_num(high - value)], color=colour, ls=style,
+                marker="o", ms=4, capsize=3, lw=1.2, label=f"{name}{' (given threshold)' if given else ''}")
+    for xi, e in zip(x, chosen, strict=True):
+        if e is not None:
+            ax.annotate(f"{e['exceeding']}/{e['samples']}", (xi, e["probability"]["value"]), textcoords="offset points",
+                        xytext=(3, 4), fontsize=6, color=colour)
 
 
 def _sensitivity_axes(session: Session, study: Study, metric: str, of: str, speed: float | None, analysis: str,

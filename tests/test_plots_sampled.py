@@ -18,7 +18,7 @@ from service.api.app import create_app
 from service.config import Settings
 from service.db.models import Study
 from service.db.session import session_scope
-from service.plots import plot_heatmap, plot_histogram, plot_sleepers, plot_speed
+from service.plots import plot_heatmap, plot_histogram, plot_percentiles, plot_sleepers, plot_speed
 from service.study import StudyDefinition, expand
 
 from .sampled import DECK, DEFECT_FACTOR, SAMPLED_STUDY, deck_peak, store_sampled_study
@@ -130,6 +130,24 @@ def test_speed_sleepers_and_heatmap_draw_the_mean_over_the_samples(store) -> Non
     }
     steps = {line.get_label(): line for line in cdf_ax.get_lines()}
     assert np.array_equal(steps["A1"].get_xdata(), np.sort(expected[("A1", "60")]))  # the highest speed's samples
+
+
+def test_the_percentile_band_has_the_probability_of_exceeding_each_threshold_beside_it(store) -> None:
+    url, ids = store
+    expected = _expected()
+    with session_scope(url) as session:
+        figure = plot_percentiles(session, session.get(Study, ids["sampled"]), DECK, "peak", 4.5, None)
+    band, side = figure.axes
+    assert side.get_ylabel() == "Probability of exceeding (-)"
+    containers = {c.get_label(): c for c in side.containers}  # errorbar: one per grid point and threshold
+    assert set(containers) == {"intact", "A1", "intact (given threshold)", "A1 (given threshold)"}
+    for label, defect in (("A1", "A1"), ("A1 (given threshold)", "A1")):
+        limit = 4.5 if "given" in label else 5.0  # the direct-fastening deck's 5 m/s², then the given 4.5
+        shares = [float(np.mean(expected[(defect, s)] > limit)) for s in ("40", "60")]
+        assert np.allclose(containers[label].lines[0].get_ydata(), shares, rtol=1e-12), label
+    notes = {t.get_text() for t in side.texts}
+    count = int(np.sum(expected[("A1", "60")] > 4.5))
+    assert f"{count}/{expected[('A1', '60')].size}" in notes  # exceeding/samples at each point
 
 
 def test_ttbi_plot_draws_a_sampled_figure_on_the_local_store(store, tmp_path: Path) -> None:
