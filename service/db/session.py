@@ -34,6 +34,9 @@ def connect_args(url: str) -> dict:
     return {"application_name": _application_name} if normalise_url(url).startswith("postgresql") else {}
 
 
+SQLITE_MMAP_BYTES = 1 << 30  # the part of a SQLite store read through a memory map, bytes
+
+
 def make_engine(url: str) -> Engine:
     url = normalise_url(url)
     if url.startswith("sqlite"):
@@ -46,6 +49,11 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA busy_timeout=30000")
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.execute("PRAGMA synchronous=NORMAL")
+            # Reads through a memory map instead of a read() per page: a study's rows are scattered over the file
+            # (each case row carries its model), and the statistics of a 10 000-case study read most of them; the
+            # join behind its factors takes 36-50 ms mapped against 54-245 ms (2026-12-25, 2-core AMD EPYC VM).
+            # Address space only, up to the file's size; writes are unchanged.
+            cursor.execute(f"PRAGMA mmap_size={SQLITE_MMAP_BYTES}")
             cursor.close()
 
         return engine
