@@ -217,11 +217,7 @@ def test_after_reaching_the_store_again_the_reaper_waits_one_stale_after_period(
     reaper re-queues stale running cases only once it has reached the store for a whole stale-after period."""
     import service.studies
 
-    migrations.upgrade(sqlite_url)
-    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
-    broker = NoExecutor()
-    with TestClient(create_app(settings, broker)) as c:
-        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    settings, broker, study_id = _stored_study(sqlite_url)
     with session_scope(sqlite_url) as session:
         session.execute(update(Case).where(Case.study_id == study_id).values(
             state="running", heartbeat_at=utcnow() - timedelta(seconds=10 * settings.stale_after_seconds)))
@@ -465,16 +461,7 @@ def test_the_reaper_leaves_a_case_claimed_again_while_it_judged_the_old_claim(sq
     (its heartbeat and result no longer match) and spend a delivery."""
     import service.studies
 
-    migrations.upgrade(sqlite_url)
-    settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
-    broker = NoExecutor()
-    with TestClient(create_app(settings, broker)) as c:
-        study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
-    with session_scope(sqlite_url) as session:
-        case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
-        session.execute(update(Case).where(Case.id == case_id).values(
-            state="running", claimed_by="old|1|1", heartbeat_at=utcnow(), deliveries=1))
-
+    settings, broker, case_id = _claimed_case(sqlite_url, "old|1|1", heartbeat_age=0.0)
     judged: list[str | None] = []
 
     def gone_and_claimed_again(claimed_by: str | None) -> bool:
@@ -494,13 +481,19 @@ def test_the_reaper_leaves_a_case_claimed_again_while_it_judged_the_old_claim(sq
         assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)
 
 
-def _claimed_case(sqlite_url: str, claimed_by: str, heartbeat_age: float) -> tuple[Settings, NoExecutor, str]:
-    """A stored study whose first case is running under `claimed_by`, its heartbeat `heartbeat_age` s old."""
+def _stored_study(sqlite_url: str) -> tuple[Settings, NoExecutor, str]:
+    """SMALL_STUDY stored through the API on a new SQLite store, nothing run; the reaper left to the test."""
     migrations.upgrade(sqlite_url)
     settings = Settings(database_url=sqlite_url, executor="local", reaper_interval_seconds=3600)
     broker = NoExecutor()
     with TestClient(create_app(settings, broker)) as c:
         study_id = c.post("/api/v1/studies", json=SMALL_STUDY).json()["id"]
+    return settings, broker, study_id
+
+
+def _claimed_case(sqlite_url: str, claimed_by: str, heartbeat_age: float) -> tuple[Settings, NoExecutor, str]:
+    """A stored study whose first case is running under `claimed_by`, its heartbeat `heartbeat_age` s old."""
+    settings, broker, study_id = _stored_study(sqlite_url)
     with session_scope(sqlite_url) as session:
         case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
         session.execute(update(Case).where(Case.id == case_id).values(
