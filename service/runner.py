@@ -147,6 +147,12 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
             session.refresh(case)
         if not claimed:
             fresh = case.heartbeat_at is not None and _aware(case.heartbeat_at) >= stale and not orphaned
+            if _may_be_taken_back(case, stale_after):
+                # Re-queued on its last delivery for a late heartbeat: its process may still take it back. The
+                # store's lost-message rule sends it again later; the case fails only once that process is silent.
+                log.info("case %s: re-queued on its last delivery, its process may take it back; not failed yet",
+                         case_id)
+                return None
             if case.state in UNFINISHED and case.deliveries >= max_deliveries and not (case.state == "running" and fresh):
                 # Started too often without a result (a poison case that kills its worker): give up.
                 case.state, case.finished_at = "failed", utcnow()
@@ -160,9 +166,22 @@ def _claim(url: str, case_id: str, max_deliveries: int, stale_after: float,
             return None
         refresh_study_state(session, case.study_id)
         channels = (study.definition or {}).get("channels", []) if study else []
-        claim = {"model": case.model, "channels": channels, "study_id": case.study_id}
+        # The delivery number identifies this claim: a retry restarts the count and a new claim raises it, so a
+        # process may take back or finish a re-queued case only while the count is still its own.
+        claim = {"model": case.model, "channels": channels, "study_id": case.study_id, "delivery": case.deliveries}
     count(DELIVERIES)
     return claim
+
+
+TAKE_BACK_WINDOW = 3  # stale-after periods: how long a re-queued case waits for its process to take it back
+
+
+def _may_be_taken_back(case: Case, stale_after: float) -> bool:
+    """A case re-queued for a late heartbeat (state queued, its claim kept) whose process is not known to be gone
+    and has beaten within TAKE_BACK_WINDOW stale-after periods."""
+    if case.state != "queued" or not case.claimed_by or case.heartbeat_at is None or claimant_gone(case.claimed_by):
+        return False
+    return _aware(case.heartbeat_at) >= utcnow() - timedelta(seconds=TAKE_BACK_WINDOW * stale_after)
 
 
 def release_claim(url: str, case_id: str, claimed: str) -> bool:
@@ -203,8 +222,9 @@ class _Heartbeat:
     all I/O happens here.
     """
 
-    def __init__(self, url: str, case_id: str, study_id: str, interval: float):
+    def __init__(self, url: str, case_id: str, study_id: str, interval: float, delivery: int | None = None):
         self.url, self.case_id, self.study_id, self.interval = url, case_id, study_id, interval
+        self.delivery = delivery  # the claim's delivery number (None: never take a re-queued case back)
         self.me = claimant()
         self.fraction: float | None = None  # latest progress not yet written
         self.cancelled = False
@@ -239,10 +259,14 @@ class _Heartbeat:
 
     def _take_back(self, session, values: dict) -> bool:
         """A case re-queued for a late heartbeat (the process was starved of CPU or stopped a while) and not claimed
-        again is still this claim's (a new claim replaces claimed_by): running again, so that its message, when a
-        process takes it, does not compute it a second time."""
+        again is still this claim's (a new claim replaces claimed_by and raises the delivery count; a retry resets
+        it; a change of owner clears the claim): running again, so that its message, when a process takes it, does
+        not compute it a second time."""
+        if self.delivery is None:
+            return False
         taken = session.execute(update(Case).where(Case.id == self.case_id, Case.state == "queued",
-                                                   Case.claimed_by == self.me).values(state="running", **values))
+                                                   Case.claimed_by == self.me, Case.deliveries == self.delivery)
+                                .values(state="running", **values))
         if taken.rowcount:
             refresh_study_state(session, self.study_id)
         return bool(taken.rowcount)
@@ -255,7 +279,7 @@ class _Heartbeat:
             values["progress"] = fraction
         try:
             with session_scope(self.url) as session:
-                # Only this delivery's claim: a case re-queued and claimed by another process is not kept alive here.
+                # Only this process's running claim: a case claimed by another process is not kept alive here.
                 beat = session.execute(update(Case).where(Case.id == self.case_id, Case.state == "running",
                                                           Case.claimed_by == self.me).values(**values)).rowcount
                 if not beat and self._take_back(session, values):
@@ -289,7 +313,7 @@ def run_case(url: str, case_id: str, *, max_deliveries: int = 3, heartbeat_secon
     claim = _claim(url, case_id, max_deliveries, stale_after_seconds, local_run, worker)
     if claim is None:
         return "skipped"
-    with _Heartbeat(url, case_id, claim["study_id"], heartbeat_seconds) as heartbeat:
+    with _Heartbeat(url, case_id, claim["study_id"], heartbeat_seconds, claim["delivery"]) as heartbeat:
         return _run_claimed(url, case_id, claim, heartbeat, series_max_points, time_limit_errors, time_limit)
 
 
@@ -298,6 +322,11 @@ def _run_claimed(url: str, case_id: str, claim: dict, heartbeat: _Heartbeat, ser
     from solver import simulate  # here, not at the top: the API imports this module but runs no case itself
 
     started = time.perf_counter()
+
+    def finish(state: str, payload, error: str | None, failure: str | None = None) -> str:
+        return _finish(url, case_id, heartbeat.delivery, state, payload, error, time.perf_counter() - started,
+                       failure=failure)
+
     try:
         model = Model.model_validate(claim["model"])
         result = simulate(model, progress=heartbeat.progress)
@@ -306,24 +335,22 @@ def _run_claimed(url: str, case_id: str, claim: dict, heartbeat: _Heartbeat, ser
         if bad:
             raise SolverError(f"non-finite peaks: {', '.join(bad[:5])}")
     except SimulationCancelled:
-        return _finish(url, case_id, "cancelled", None, None, time.perf_counter() - started)
+        return finish("cancelled", None, None)
     except time_limit_errors:
         limit = f" of {time_limit:g} s" if time_limit else ""
-        return _finish(url, case_id, "failed", None, f"TimeLimit: the case exceeded the time limit per case{limit} "
-                       "(TTBI_TASK_SOFT_TIME_LIMIT)", time.perf_counter() - started, failure="time_limit")
+        return finish("failed", None, f"TimeLimit: the case exceeded the time limit per case{limit} "
+                      "(TTBI_TASK_SOFT_TIME_LIMIT)", failure="time_limit")
     except (SolverError, ValidationError, ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
         log.warning("case %s failed: %s", case_id, error)
-        return _finish(url, case_id, "failed", None, f"{type(error).__name__}: {error}", time.perf_counter() - started)
+        return finish("failed", None, f"{type(error).__name__}: {error}")
     except Exception as error:  # a bug, not bad input: keep the worker alive and the reason readable
         log.exception("case %s crashed", case_id)
         tail = traceback.format_exc(limit=3)
-        return _finish(url, case_id, "failed", None, f"internal error {type(error).__name__}: {error}\n{tail}",
-                       time.perf_counter() - started)
-    return _finish(url, case_id, "succeeded", (result, claim["channels"], series_max_points), None,
-                   time.perf_counter() - started)
+        return finish("failed", None, f"internal error {type(error).__name__}: {error}\n{tail}")
+    return finish("succeeded", (result, claim["channels"], series_max_points), None)
 
 
-def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall: float,
+def _finish(url: str, case_id: str, delivery: int | None, state: str, payload, error: str | None, wall: float,
             attempts: int = 4, failure: str | None = None) -> str:
     """Store the outcome in one transaction, only if this delivery still owns the running case.
 
@@ -333,7 +360,7 @@ def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall
     """
     for attempt in range(1, attempts + 1):
         try:
-            stored = _store(url, case_id, state, payload, error, wall)
+            stored = _store(url, case_id, state, payload, error, wall, delivery)
             if stored != "skipped":
                 observe_case(stored, wall, payload[0].meta.get("wall_time") if payload else None, failure)
             return stored
@@ -345,16 +372,23 @@ def _finish(url: str, case_id: str, state: str, payload, error: str | None, wall
     raise AssertionError("unreachable")
 
 
-def _store(url: str, case_id: str, state: str, payload, error: str | None, wall: float) -> str:
+def _store(url: str, case_id: str, state: str, payload, error: str | None, wall: float,
+           delivery: int | None = None) -> str:
+    """The outcome, written only while the case is this claim's: running under it, or re-queued for a late
+    heartbeat and not claimed again (its delivery count still `delivery`). The check is the write itself (one
+    conditional UPDATE), so that a claim committed meanwhile always wins, on SQLite as on PostgreSQL."""
+    own = Case.state == "running"
+    if delivery is not None:
+        own = or_(own, and_(Case.state == "queued", Case.deliveries == delivery))
     with session_scope(url) as session:
-        case = session.execute(select(Case).where(Case.id == case_id).with_for_update()).scalar_one_or_none()
-        if case is None or case.state not in ("running", "queued") or case.claimed_by != claimant():
-            # Another delivery finished it, it was cancelled meanwhile, or it was re-queued and claimed by another
-            # process (which stores its own result). Re-queued and not claimed again (its heartbeat was late: a
-            # starved or briefly stopped process), the claim is still this one's: the result is kept, and the case's
-            # message, when it comes, finds the case finished.
+        written = session.execute(
+            update(Case).where(Case.id == case_id, Case.claimed_by == claimant(), own)
+            .values(state=state, finished_at=utcnow(), wall_time=wall, error=error, progress=1.0)).rowcount
+        if not written:
+            # Another delivery finished it, it was cancelled or retried meanwhile, or it was claimed by another
+            # process (which stores its own result).
             return "skipped"
-        case.state, case.finished_at, case.wall_time, case.error, case.progress = state, utcnow(), wall, error, 1.0
+        case = session.get(Case, case_id)
         if payload is not None:
             result, channels, max_points = payload
             case.result_case_id = case.id

@@ -226,7 +226,7 @@ class LocalLease:
             if not renew_local_run(session, self.study_id, self.local_run):
                 raise StudyBusy(f"study {self.study_id[:8]} was taken over by another process; this run stops")
             lost = _lost_running(session, self.study_id, self.settings.stale_after_seconds)
-            requeue(session, lost)
+            requeue(session, lost, keep_claim=True)  # a pool process that runs on may take its case back
             if executor.backlog() == 0:
                 lost += [i for i in queued_cases(session, self.study_id) if i not in lost]
             if lost:

@@ -491,14 +491,16 @@ def _stored_study(sqlite_url: str) -> tuple[Settings, NoExecutor, str]:
     return settings, broker, study_id
 
 
-def _claimed_case(sqlite_url: str, claimed_by: str, heartbeat_age: float) -> tuple[Settings, NoExecutor, str]:
-    """A stored study whose first case is running under `claimed_by`, its heartbeat `heartbeat_age` s old."""
+def _claimed_case(sqlite_url: str, claimed_by: str, heartbeat_age: float,
+                  deliveries: int = 1) -> tuple[Settings, NoExecutor, str]:
+    """A stored study whose first case is running under `claimed_by` (delivery `deliveries`), its heartbeat
+    `heartbeat_age` s old."""
     settings, broker, study_id = _stored_study(sqlite_url)
     with session_scope(sqlite_url) as session:
         case_id = session.execute(select(Case.id).where(Case.study_id == study_id)).scalars().first()
         session.execute(update(Case).where(Case.id == case_id).values(
             state="running", claimed_by=claimed_by, heartbeat_at=utcnow() - timedelta(seconds=heartbeat_age),
-            deliveries=1))
+            deliveries=deliveries))
     return settings, broker, case_id
 
 
@@ -508,6 +510,12 @@ def _stored_result():
     result = SimpleNamespace(meta={"wall_time": 1.0}, peaks={"rail_acceleration_vertical_left_A": 3.0}, series={},
                              time=np.zeros(0))
     return result, [], 100
+
+
+def _case_row(url: str, case_id: str) -> tuple:
+    with session_scope(url) as session:
+        case = session.get(Case, case_id)
+        return case.state, case.claimed_by, case.deliveries
 
 
 def test_a_case_requeued_for_a_late_heartbeat_whose_process_lives_on_is_taken_back_and_its_result_kept(
@@ -520,24 +528,20 @@ def test_a_case_requeued_for_a_late_heartbeat_whose_process_lives_on_is_taken_ba
     settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=60.0)
     assert reap(settings, broker) == [case_id]
     with session_scope(sqlite_url) as session:
-        assert session.get(Case, case_id).state == "queued"
         study_id = session.get(Case, case_id).study_id
-    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0).beat()
+    assert _case_row(sqlite_url, case_id) == ("queued", claimant(), 1)
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0, delivery=1).beat()
+    assert _case_row(sqlite_url, case_id) == ("running", claimant(), 1)
     with session_scope(sqlite_url) as session:
-        case = session.get(Case, case_id)
-        assert (case.state, case.claimed_by, case.deliveries) == ("running", claimant(), 1)
-        assert (utcnow() - case.heartbeat_at.replace(tzinfo=utcnow().tzinfo)).total_seconds() < 5
-    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0) == "succeeded"
+        assert (utcnow() - session.get(Case, case_id).heartbeat_at.replace(tzinfo=utcnow().tzinfo)).total_seconds() < 5
+    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0, delivery=1) == "succeeded"
     assert _claim(sqlite_url, case_id, 3, settings.stale_after_seconds) is None  # the message: nothing to do
-    with session_scope(sqlite_url) as session:
-        case = session.get(Case, case_id)
-        assert (case.state, case.deliveries) == ("succeeded", 1)
+    assert _case_row(sqlite_url, case_id)[::2] == ("succeeded", 1)
 
     # Re-queued and not yet beaten again, the result alone is kept as well.
     settings, broker, other = _claimed_case(sqlite_url.replace(".db", "-2.db"), claimant(), heartbeat_age=60.0)
-    url = settings.database_url
     assert reap(settings, broker) == [other]
-    assert _store(url, other, "succeeded", _stored_result(), None, 1.0) == "succeeded"
+    assert _store(settings.database_url, other, "succeeded", _stored_result(), None, 1.0, delivery=1) == "succeeded"
 
 
 def test_a_case_requeued_and_claimed_again_is_not_taken_back_by_its_first_process(sqlite_url) -> None:
@@ -549,8 +553,63 @@ def test_a_case_requeued_and_claimed_again_is_not_taken_back_by_its_first_proces
         session.execute(update(Case).where(Case.id == case_id).values(
             state="running", claimed_by="new|2|2", heartbeat_at=utcnow(), deliveries=2))
         study_id = session.get(Case, case_id).study_id
-    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0).beat()  # stored nothing, and that is no failure
-    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0) == "skipped"
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0, delivery=1).beat()  # stored nothing, and that is no failure
+    assert _store(sqlite_url, case_id, "succeeded", _stored_result(), None, 1.0, delivery=1) == "skipped"
+    assert _case_row(sqlite_url, case_id) == ("running", "new|2|2", 2)
+
+
+def test_a_cancelled_and_retried_case_is_not_taken_back_by_the_process_that_ran_it(sqlite_url) -> None:
+    """The user cancels a study while a starved process still computes one of its cases (stale: cancelled at once),
+    then retries it: the retry queues the case from scratch (delivery count 0). The old process's beat and outcome
+    write nothing, and the retry's message runs the case."""
+    from service.runner import _claim, _Heartbeat, _store, claimant
+    from service.studies import cancel_study, retry_study
+
+    settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=60.0)
     with session_scope(sqlite_url) as session:
-        case = session.get(Case, case_id)
-        assert (case.state, case.claimed_by, case.deliveries) == ("running", "new|2|2", 2)
+        study_id = session.get(Case, case_id).study_id
+        cancel_study(session, settings, study_id)
+    assert _case_row(sqlite_url, case_id)[0] == "cancelled"
+    with session_scope(sqlite_url) as session:
+        assert case_id in retry_study(session, settings, study_id)
+    heartbeat = _Heartbeat(sqlite_url, case_id, study_id, 2.0, delivery=1)
+    assert heartbeat.beat() and not heartbeat.cancelled
+    assert _store(sqlite_url, case_id, "cancelled", None, None, 1.0, delivery=1) == "skipped"
+    assert _case_row(sqlite_url, case_id)[::2] == ("queued", 0)
+    assert _claim(sqlite_url, case_id, 3, settings.stale_after_seconds) is not None  # the retry runs it
+    assert _case_row(sqlite_url, case_id)[::2] == ("running", 1)
+
+
+def test_a_case_requeued_on_its_last_delivery_waits_for_its_process_before_it_fails(sqlite_url) -> None:
+    """On its last delivery a re-queued case cannot be claimed again. While its process may still take it back
+    (it beat within three stale-after periods and is not known to be gone) its message leaves it queued; once that
+    process has been silent longer, the case fails as one that lost its worker each time."""
+    from service.runner import _claim, _Heartbeat, claimant
+
+    settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=15.0, deliveries=3)
+    assert reap(settings, broker) == [case_id]
+    assert _claim(sqlite_url, case_id, 3, settings.stale_after_seconds) is None
+    assert _case_row(sqlite_url, case_id) == ("queued", claimant(), 3)  # not failed: its process may come back
+    with session_scope(sqlite_url) as session:
+        study_id = session.get(Case, case_id).study_id
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0, delivery=3).beat()
+    assert _case_row(sqlite_url, case_id) == ("running", claimant(), 3)
+
+    settings, broker, silent = _claimed_case(sqlite_url.replace(".db", "-2.db"), claimant(), heartbeat_age=60.0,
+                                             deliveries=3)
+    assert reap(settings, broker) == [silent]
+    assert _claim(settings.database_url, silent, 3, settings.stale_after_seconds) is None
+    assert _case_row(settings.database_url, silent)[0] == "failed"
+
+
+def test_a_study_that_changes_hands_clears_the_claims_of_its_lost_cases(sqlite_url) -> None:
+    from service.db.queries import requeue
+    from service.runner import _Heartbeat, claimant
+
+    settings, broker, case_id = _claimed_case(sqlite_url, claimant(), heartbeat_age=60.0)
+    with session_scope(sqlite_url) as session:
+        study_id = session.get(Case, case_id).study_id
+        requeue(session, [case_id])  # as a new owner takes the study over
+    assert _case_row(sqlite_url, case_id) == ("queued", None, 1)
+    assert _Heartbeat(sqlite_url, case_id, study_id, 2.0, delivery=1).beat()
+    assert _case_row(sqlite_url, case_id) == ("queued", None, 1)

@@ -726,10 +726,14 @@ def stale_running(session: Session, older_than: float, *where, study_id: str | N
     ).scalars())
 
 
-def requeue(session: Session, case_ids: list[str]) -> None:
+def requeue(session: Session, case_ids: list[str], keep_claim: bool = False) -> None:
+    """Running cases back to queued. `keep_claim`: their owner re-queues them for a late heartbeat, and a process
+    of its that still runs one may take it back (service.runner); otherwise (the study changed hands, its run
+    stopped) the claim is cleared, so that no earlier process writes into the case."""
     if case_ids:
+        cleared = {} if keep_claim else {"claimed_by": None, "worker": None}
         session.execute(update(Case).where(Case.id.in_(case_ids), Case.state == "running")
-                        .values(state="queued", progress=0.0, queued_at=utcnow()))
+                        .values(state="queued", progress=0.0, queued_at=utcnow(), **cleared))
 
 
 def unsent_queued(session: Session, *where, limit: int = 10000) -> list[str]:
