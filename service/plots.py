@@ -638,12 +638,18 @@ def _colour(session: Session, study: Study, point: dict[str, str], i: int) -> st
     return defect_styles(session, study).get(defect, {}).get("color") or _PALETTE[i % len(_PALETTE)]
 
 
+def _threshold_text(value: float, source: str, factor: float, unit: str) -> str:
+    """A threshold's source with its value in display units, unless the source already ends with it."""
+    shown = f"{value * factor:.3g}" + ("" if unit == "-" else f" {unit}")
+    return source if source.endswith(f"= {value * factor:g}") else f"{source}: {shown}"
+
+
 def _threshold_lines(draw, thresholds: list[tuple[float, str]], factor: float, unit: str) -> None:
     """Each threshold once, the standard's red and dashed, a given one purple and dotted, labelled with its value."""
     for value, source in dict.fromkeys(thresholds):
         given = source.startswith("given")
         draw(value * factor, color="purple" if given else "red", ls=":" if given else "--", lw=1.5, zorder=5,
-             label=f"{source}: {value * factor:.3g}" + ("" if unit == "-" else f" {unit}"))
+             label=_threshold_text(value, source, factor, unit))
 
 
 def _sampled_title(study: Study, what: str, speed: float | None, note: str = "") -> str:
@@ -753,8 +759,7 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
             _exceedance_line(side[0], x, found, limit, colour, f"{name or 'all samples'}", ("-", ":")[k % 2])
     _threshold_lines(ax.axhline, limits, factor, unit)
     if side:
-        texts = "; ".join(f"{source} {value * factor:.3g}" + ("" if unit == "-" else f" {unit}")
-                          for value, source in limits)
+        texts = "; ".join(_threshold_text(value, source, factor, unit) for value, source in limits)
         side[0].set_xlabel(f"Train speed ({speed_shown})")
         side[0].set_ylabel("Probability of exceeding (-)")
         # Small probabilities readable: the axis up to the largest interval end shown (at least 0.1), not always 1.
