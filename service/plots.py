@@ -739,7 +739,7 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
     for item in items:
         lines[_point_name(item["grid_point"], SPEED_AXIS)].append(item)
     limits = list(dict.fromkeys((e["threshold"], e["source"]) for i in items for e in i["exceedances"]))
-    fig = _figure(figsize=(14, 5) if limits else (8, 5))
+    fig = _figure(figsize=(14, 6.5) if limits else (8, 6.5))
     ax, *side = fig.subplots(1, 2 if limits else 1, squeeze=False)[0]
     for i, (name, found) in enumerate(sorted(lines.items())):
         found.sort(key=lambda item: item["speed"])
@@ -767,15 +767,21 @@ def plot_percentiles(session: Session, study: Study, metric: str, of: str, thres
         top = min(1.0, max([0.1, *tops]) * 1.1)
         side[0].set_ylim(-0.02 * top, top + 0.02 * top)
         side[0].grid(alpha=0.3)
-        side[0].legend(fontsize=8)
-        side[0].set_title(f"P(> threshold), {round(100 * body['confidence'])} % interval: {texts}", fontsize=9,
-                          wrap=True)
+        side[0].legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3)
+        side[0].set_title(f"Probability of exceeding ({round(100 * body['confidence'])} % interval): {texts}",
+                          fontsize=9)
     ax.set_xlabel(f"Train speed ({speed_shown})")
     ax.set_ylabel(label)
     ax.ticklabel_format(axis="y", useOffset=False)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(_sampled_title(study, f"percentiles of {label} against speed", None), fontsize=10)
+    # Below the axes, so that it hides neither the band nor the limit.
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
+    title = _sampled_title(study, f"percentiles of {label} against speed", None)
+    if side:
+        fig.suptitle(title, fontsize=10)
+        ax.set_title(f"Band {low}–{high} %, median and mean", fontsize=9)
+    else:
+        ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return fig
 
