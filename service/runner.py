@@ -364,10 +364,11 @@ def _finish(url: str, case_id: str, delivery: int | None, state: str, payload, e
             if stored != "skipped":
                 observe_case(stored, wall, payload[0].meta.get("wall_time") if payload else None, failure)
             return stored
-        except DBAPIError as failure:
+        except DBAPIError as db_error:  # not `failure`: an except target is unbound after its block
             if attempt == attempts:
                 raise
-            log.warning("case %s: storing the result failed (%s), retrying", case_id, type(failure).__name__)
+            log.warning("case %s: storing the result failed (%s: %s), retrying", case_id, type(db_error).__name__,
+                        str(getattr(db_error, "orig", db_error)).strip().splitlines()[0][:200])
             time.sleep(0.2 * 2**attempt)
     raise AssertionError("unreachable")
 
@@ -376,34 +377,39 @@ def _store(url: str, case_id: str, state: str, payload, error: str | None, wall:
            delivery: int | None = None) -> str:
     """The outcome, written only while the case is this claim's: running under it, or re-queued for a late
     heartbeat and not claimed again (its delivery count still `delivery`). The check is the write itself (one
-    conditional UPDATE), so that a claim committed meanwhile always wins, on SQLite as on PostgreSQL."""
+    conditional UPDATE), so that a claim committed meanwhile always wins, on SQLite as on PostgreSQL.
+
+    The case row is updated once: on PostgreSQL a second update of a row this transaction has already updated
+    checks its foreign keys again, which share-locks the study's row, and two cases finishing at once would then
+    deadlock on refresh_study_state's lock of it."""
     own = Case.state == "running"
     if delivery is not None:
         own = or_(own, and_(Case.state == "queued", Case.deliveries == delivery))
+    values: dict = {"state": state, "finished_at": utcnow(), "wall_time": wall, "error": error, "progress": 1.0}
+    if payload is not None:
+        result, channels, max_points = payload
+        meta = dict(result.meta)
+        # The fingerprint of the solver that computed this result: the key of its reuse (db.queries.create_study).
+        fingerprint = meta.setdefault("solver_fingerprint", solver_fingerprint())
+        values.update(result_case_id=case_id, meta=meta, solver_fingerprint=fingerprint)
     with session_scope(url) as session:
-        written = session.execute(
-            update(Case).where(Case.id == case_id, Case.claimed_by == claimant(), own)
-            .values(state=state, finished_at=utcnow(), wall_time=wall, error=error, progress=1.0)).rowcount
-        if not written:
+        study_id = session.execute(
+            update(Case).where(Case.id == case_id, Case.claimed_by == claimant(), own).values(**values)
+            .returning(Case.study_id)).scalar_one_or_none()
+        if study_id is None:
             # Another delivery finished it, it was cancelled or retried meanwhile, or it was claimed by another
             # process (which stores its own result).
             return "skipped"
-        case = session.get(Case, case_id)
         if payload is not None:
-            result, channels, max_points = payload
-            case.result_case_id = case.id
-            case.meta = {k: v for k, v in result.meta.items()}
-            # The fingerprint of the solver that computed this result: the key of its reuse (db.queries.create_study).
-            case.solver_fingerprint = case.meta.setdefault("solver_fingerprint", solver_fingerprint())
-            session.add_all(Peak(case_id=case.id, metric=k, value=float(v)) for k, v in result.peaks.items())
+            session.add_all(Peak(case_id=case_id, metric=k, value=float(v)) for k, v in result.peaks.items())
             wanted = [c for c in channels if c in result.series]
             if wanted:
                 stride = max(1, int(np.ceil(result.time.size / max_points)))
-                session.add(Series(case_id=case.id, channel="time", points=result.time[::stride].size,
+                session.add(Series(case_id=case_id, channel="time", points=result.time[::stride].size,
                                    data=encode_series(result.time[::stride])))
                 for channel in wanted:
-                    values = result.series[channel][::stride]
-                    session.add(Series(case_id=case.id, channel=channel, points=values.size,
-                                       data=encode_series(values)))
-        refresh_study_state(session, case.study_id)
+                    samples = result.series[channel][::stride]
+                    session.add(Series(case_id=case_id, channel=channel, points=samples.size,
+                                       data=encode_series(samples)))
+        refresh_study_state(session, study_id)
     return state
