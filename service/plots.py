@@ -791,10 +791,11 @@ def _exceedance_line(ax, x: list[float], found: list[dict], limit: tuple[float, 
     """One grid point's probability of exceeding `limit` against speed, its interval as error bars, each point
     marked with exceeding/samples."""
     chosen = [next((e for e in f["exceedances"] if (e["threshold"], e["source"]) == limit), None) for f in found]
-    value = np.array([np.nan if e is None else e["probability"]["value"] for e in chosen])
-    low = np.array([np.nan if e is None or e["probability"]["low"] is None else e["probability"]["low"] for e in chosen])
-    high = np.array([np.nan if e is None or e["probability"]["high"] is None else e["probability"]["high"]
-                     for e in chosen])
+    def ends(key: str) -> np.ndarray:
+        return np.array([np.nan if e is None or e["probability"][key] is None else e["probability"][key]
+                         for e in chosen])
+
+    value, low, high = ends("value"), ends("low"), ends("high")
     given = limit[1].startswith("given")
     ax.errorbar(x, value, yerr=[np.nan_to_num(value - low), np.nan_to_num(high - value)], color=colour, ls=style,
                 marker="o", ms=4, capsize=3, lw=1.2, label=f"{name}{' (given threshold)' if given else ''}")

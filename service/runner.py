@@ -28,6 +28,7 @@ from solver.fingerprint import solver_fingerprint
 from .db.models import Case, Peak, Series, Study, utcnow
 from .db.queries import encode_series, refresh_study_state
 from .db.session import session_scope
+from .db.wait import database_error_line
 from .observability import DELIVERIES, FAILED, count, observe_case
 from .states import UNFINISHED
 
@@ -368,7 +369,7 @@ def _finish(url: str, case_id: str, delivery: int | None, state: str, payload, e
             if attempt == attempts:
                 raise
             log.warning("case %s: storing the result failed (%s: %s), retrying", case_id, type(db_error).__name__,
-                        str(getattr(db_error, "orig", db_error)).strip().splitlines()[0][:200])
+                        database_error_line(db_error))
             time.sleep(0.2 * 2**attempt)
     raise AssertionError("unreachable")
 

@@ -21,7 +21,7 @@ class DatabaseUnavailable(RuntimeError):
     """The database did not answer within the allowed time."""
 
 
-def _reason(error: BaseException, limit: int = 200) -> str:
+def database_error_line(error: BaseException, limit: int = 200) -> str:
     """The first line of a database error, from the driver's own exception when SQLAlchemy wraps one."""
     return str(getattr(error, "orig", error)).strip().splitlines()[0][:limit]
 
@@ -44,7 +44,7 @@ def wait_for_current_schema(url: str, timeout_seconds: float) -> None:
         raise StoreNotReady(str(error)) from None
     except SQLAlchemyError as error:  # e.g. the connection lost right after the wait, or no SELECT on its tables
         raise StoreNotReady(f"the schema revision of the database at {safe_url(url)} could not be read "
-                            f"({_reason(error)})") from None
+                            f"({database_error_line(error)})") from None
 
 
 def wait_for_database(url: str, timeout_seconds: float) -> int:
@@ -67,7 +67,7 @@ def wait_for_database(url: str, timeout_seconds: float) -> int:
     def _log_retry(state) -> None:
         error = state.outcome.exception()
         log.warning("database at %s not reachable yet (attempt %d, %s); retrying for up to %g s", safe_url(url),
-                    state.attempt_number, _reason(error, 160),
+                    state.attempt_number, database_error_line(error, 160),
                     timeout_seconds)
 
     try:
@@ -77,7 +77,7 @@ def wait_for_database(url: str, timeout_seconds: float) -> int:
                 _ping()
     except RetryError as error:
         last = error.last_attempt.exception()
-        reason = _reason(last)
+        reason = database_error_line(last)
         raise DatabaseUnavailable(f"the database at {safe_url(url)} did not answer within {timeout_seconds:g} s "
                                   f"({attempts} attempts; last error: {reason}); is it running, and is "
                                   "TTBI_DATABASE_URL right? (TTBI_DATABASE_WAIT_SECONDS sets the wait)") from None
